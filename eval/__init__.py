@@ -1,0 +1,1 @@
+"""LIBERO evaluation: environment wrapper, episode runner, stage-latched progress, reports."""
