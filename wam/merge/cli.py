@@ -1,0 +1,121 @@
+"""``wam-merge``: merge checkpoints by model arithmetic, optionally evaluate the result on LIBERO.
+
+    wam-merge --checkpoints A B C --method greedy --val-data DIR --out OUT
+    wam-merge --checkpoints A B C --weights 0.5 0.3 0.2 --out OUT
+    wam-merge --checkpoints A B --method gradient --val-data DIR --out OUT \\
+        --eval-suites libero_spatial --eval-trials 10
+
+The validation batches are built by the builder registered for the checkpoints' ``model_type``
+(:mod:`wam.merge.registry`); without ``--val-data`` the builder picks its default held-out split
+(for the WAM: the heuristic-DAgger recovery split of the recipe's dataset). The LIBERO evaluation
+runs ``wam-eval`` in a subprocess (``wam`` never imports ``eval``); its summary is added to the report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from wam.merge import registry
+from wam.merge.candidates import MergeInputError
+from wam.merge.pipeline import NEEDS_VALIDATION, REPORT, run_merge
+from wam.merge.search import METHODS
+from wam.merge.writer import check_output_folder, write_json_atomic
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="wam-merge", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--checkpoints", nargs="+", required=True, help="candidate checkpoint folders (>= 2)")
+    p.add_argument("--out", required=True, help="merged checkpoint folder to create")
+    how = p.add_mutually_exclusive_group()
+    how.add_argument("--method", choices=METHODS, default="greedy", help="weight search (default: greedy)")
+    how.add_argument("--weights", nargs="+", type=float, help="fixed weights, one per checkpoint, sum 1")
+    p.add_argument("--val-data", help="held-out dataset (default: the builder's own, e.g. DAgger recovery)")
+    p.add_argument("--no-validation", action="store_true",
+                   help="average / --weights only: skip scoring (no losses in the report)")
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--val-batches", type=int, default=16, help="number of fixed validation batches")
+    p.add_argument("--seed", type=int, default=0, help="batch b is scored with draws seeded seed + b")
+    p.add_argument("--device", default="cpu", help="device for scoring (cpu, cuda, cuda:1, ...)")
+    p.add_argument("--iterations", type=int, default=50, help="gradient: Adam iterations")
+    p.add_argument("--lr", type=float, default=0.05, help="gradient: initial step (cosine to 1%%)")
+    p.add_argument("--group-mb", type=float, default=256, help="tensors mixed per group, MiB per candidate")
+    p.add_argument("--model-class", help="module:Class (from_pretrained + compute_loss) over the registry")
+    p.add_argument("--batches", help="module:function overriding the registry's validation-batch builder")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
+    p.add_argument("--eval-suites", nargs="+", help="after merging, evaluate OUT on these LIBERO suites")
+    p.add_argument("--eval-trials", type=int, help="trials per task for --eval-suites")
+    p.add_argument("--eval-args", default="", help="extra arguments passed to wam-eval (one string)")
+    return p
+
+
+def eval_command(out: Path, suites: Sequence[str], trials: int | None, extra: str) -> list[str]:
+    """The ``wam-eval`` command line evaluating checkpoint ``out`` (results in ``out/eval``)."""
+    cmd = [sys.executable, "-m", "eval.cli", "--policy", str(out), "--suites", *suites,
+           "--out", str(out / "eval")]
+    if trials is not None:
+        cmd += ["--trials", str(trials)]
+    return cmd + extra.split()
+
+
+def run_eval(out: Path, suites: Sequence[str], trials: int | None, extra: str = "") -> dict:
+    """Run ``wam-eval`` on ``out``; return ``{"command", "returncode", "metrics"}`` for the report."""
+    cmd = eval_command(out, suites, trials, extra)
+    proc = subprocess.run(cmd, check=False)
+    metrics_file = out / "eval" / "metrics.json"
+    metrics = json.loads(metrics_file.read_text()) if metrics_file.is_file() else None
+    return {"command": cmd[1:], "returncode": proc.returncode, "metrics": metrics}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    method = "manual" if args.weights is not None else args.method
+    if args.no_validation and method in NEEDS_VALIDATION:
+        print(f"wam-merge: error: --no-validation cannot be used with --method {method}", file=sys.stderr)
+        return 2
+    if args.eval_trials is not None and not args.eval_suites:
+        print("wam-merge: error: --eval-trials needs --eval-suites", file=sys.stderr)
+        return 2
+    try:
+        check_output_folder(args.out, args.overwrite, args.checkpoints)
+        model_cls = batches = None
+        validation_info = None
+        if not args.no_validation:
+            first = Path(args.checkpoints[0])
+            model_cls = registry.resolve(
+                args.model_class or registry.lookup(registry.MODEL_CLASSES, first, "model class"))
+            build = registry.resolve(
+                args.batches or registry.lookup(registry.BATCH_BUILDERS, first, "batches"))
+            val_data = None if args.val_data is None else Path(args.val_data)
+            if val_data is not None and not val_data.exists():
+                raise MergeInputError(f"validation data not found: {val_data}")
+            batches = build(val_data, first, args.batch_size, args.val_batches, args.seed)
+            validation_info = {"data": None if val_data is None else str(val_data),
+                               "batch_size": args.batch_size}
+        report = run_merge(
+            args.checkpoints, args.out, method=args.method, weights=args.weights, model_cls=model_cls,
+            batches=batches, seed=args.seed, device=args.device, iterations=args.iterations, lr=args.lr,
+            overwrite=args.overwrite, group_bytes=int(args.group_mb * 2**20),
+            validation_info=validation_info, log=lambda s: print(f"wam-merge: {s}", file=sys.stderr),
+        )
+    except (MergeInputError, FileExistsError, FileNotFoundError, ValueError) as e:
+        print(f"wam-merge: error: {e}", file=sys.stderr)
+        return 2
+    if args.eval_suites:
+        out = Path(args.out)
+        report["eval"] = run_eval(out, args.eval_suites, args.eval_trials, args.eval_args)
+        write_json_atomic(out / REPORT, report)
+        if report["eval"]["returncode"] != 0:
+            print(f"wam-merge: evaluation failed (exit {report['eval']['returncode']})", file=sys.stderr)
+            return 1
+    print(json.dumps({k: report[k] for k in ("method", "weights", "candidate_losses", "merged_loss")}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

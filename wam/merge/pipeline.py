@@ -1,0 +1,148 @@
+"""One merge from candidate folders to a merged checkpoint folder and its ``merge_report.json``.
+
+Order of work: every input check first (output folder, candidate compatibility, weights, the
+validation set), then the search, then all files into a staged folder that is renamed into place.
+So a bad input raises before anything is written, and a failure mid-way leaves no partial output.
+
+Output folder (the candidates' layout, no ``trainer_state/``): ``model.safetensors`` (or the same
+shards + index as the first candidate), ``model_config.json`` (shared by all candidates),
+``norm_stats.json`` (mixed with the same weights), ``config.json`` (the recipe of the
+highest-weight candidate plus a ``"merge"`` entry) and ``merge_report.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+from safetensors import safe_open
+
+from data.normalize import save_stats
+from wam.merge import search
+from wam.merge.candidates import (
+    INDEX_FILE,
+    MODEL_CONFIG,
+    NORM_STATS,
+    RECIPE,
+    Candidates,
+    MergeInputError,
+    check_weights,
+)
+from wam.merge.objective import ValidationObjective
+from wam.merge.writer import StreamingSafetensorsWriter, check_output_folder, staged_folder, write_json_atomic
+
+REPORT = "merge_report.json"
+NEEDS_VALIDATION = ("inverse-loss", "greedy", "gradient")
+
+
+def write_merged(candidates: Candidates, weights: Sequence[float], out: Path, extra_config: dict,
+                 group_bytes: int = 256 << 20) -> None:
+    """Write the merged tensors, configs and stats into the (empty, staged) folder ``out``."""
+    wm = candidates.weight_maps[0]
+    files = list(dict.fromkeys(wm[n] for n in candidates.names))
+    for file in files:
+        names = [n for n in candidates.names if wm[n] == file]
+        with safe_open(candidates.folders[0] / file, framework="pt") as f:
+            metadata = f.metadata()
+        writer = StreamingSafetensorsWriter(out / file, [candidates.infos[n] for n in names], metadata)
+        try:
+            for name, t in candidates.iter_mixed(weights, names, group_bytes):
+                writer.write(name, t)
+        finally:
+            writer.close()
+    if candidates.sharded:
+        index = {"metadata": {"total_size": candidates.total_bytes}, "weight_map": wm}
+        write_json_atomic(out / INDEX_FILE, index)
+    shutil.copyfile(candidates.folders[0] / MODEL_CONFIG, out / MODEL_CONFIG)
+    stats = candidates.mixed_norm_stats(weights)
+    if stats is not None:
+        save_stats(stats, out / NORM_STATS)
+    top = candidates.folders[int(np.argmax(weights))] / RECIPE
+    recipe = json.loads(top.read_text()) if top.is_file() else {}
+    recipe["merge"] = extra_config
+    write_json_atomic(out / RECIPE, recipe)
+
+
+def run_merge(
+    checkpoints: Sequence[str | Path],
+    out: str | Path,
+    *,
+    method: str = "greedy",
+    weights: Sequence[float] | None = None,
+    model_cls: type | None = None,
+    batches: Sequence[Mapping] | Callable[[], Sequence[Mapping]] | None = None,
+    seed: int = 0,
+    device: str = "cpu",
+    iterations: int = 50,
+    lr: float = 0.05,
+    overwrite: bool = False,
+    group_bytes: int = 256 << 20,
+    validation_info: dict | None = None,
+    log: Callable[[str], None] = lambda s: None,
+) -> dict:
+    """Merge ``checkpoints`` into ``out`` and return the report (also saved as ``out/merge_report.json``).
+
+    method: one of :data:`wam.merge.search.METHODS`; ignored when ``weights`` is given ("manual").
+    model_cls: class with ``from_pretrained(dir)`` and ``compute_loss(batch, generator=None)``;
+        needed whenever a validation set is given.
+    batches: the held-out batches (or a callable returning them); required by inverse-loss, greedy
+        and gradient; optional for average / manual weights (then losses are reported too).
+    seed: batch ``b`` is scored with noise/time draws seeded ``seed + b``.
+    """
+    t0 = time.perf_counter()
+    out = check_output_folder(out, overwrite, checkpoints)
+    if weights is None and method not in search.METHODS:
+        raise MergeInputError(f"unknown method {method!r}; choose from {search.METHODS} or give weights")
+    cands = Candidates(checkpoints)
+    if weights is not None:
+        method = "manual"
+        check_weights(weights, len(cands))
+    if method in NEEDS_VALIDATION and batches is None:
+        raise MergeInputError(f"method {method!r} needs a validation set")
+    scorer = model = None
+    if batches is not None:
+        if model_cls is None:
+            raise MergeInputError("scoring on a validation set needs the model class")
+        objective = ValidationObjective(batches() if callable(batches) else batches, seed=seed, device=device)
+        model = model_cls.from_pretrained(cands.folders[0]).to(device)
+        scorer = search.MergeScorer(cands, model, objective, group_bytes)
+        log(f"validation: {len(objective.batches)} batches, {objective.n_samples} samples, seed {seed}")
+    t_search = time.perf_counter()
+    if method == "manual":
+        result = search.manual(weights, scorer)
+    elif method == "average":
+        result = search.average(len(cands), scorer)
+    elif method == "inverse-loss":
+        result = search.inverse_loss(scorer)
+    elif method == "greedy":
+        result = search.greedy(scorer)
+    else:
+        result = search.gradient(scorer, iterations=iterations, lr=lr,
+                                 progress=lambda it, loss: log(f"gradient iteration {it}: loss {loss:.6f}"))
+    t_write = time.perf_counter()
+    report = {
+        "method": result.method,
+        "checkpoints": [str(c) for c in cands.folders],
+        "weights": result.weights,
+        "candidate_losses": result.candidate_losses,
+        "merged_loss": result.merged_loss,
+        "validation": None if scorer is None else {
+            **(validation_info or {}), "batches": len(scorer.objective.batches),
+            "samples": scorer.objective.n_samples, "seed": seed, "evaluations": scorer.evaluations,
+        },
+        "search": {"iterations": iterations, "lr": lr} if result.method == "gradient" else {},
+        "trace": result.trace,
+    }
+    scorer = model = None  # free the resident model before writing
+    with staged_folder(out, overwrite) as stage:
+        merge_entry = {k: report[k] for k in ("method", "checkpoints", "weights")}
+        write_merged(cands, result.weights, stage, merge_entry, group_bytes)
+        report["seconds"] = {"setup": t_search - t0, "search": t_write - t_search,
+                             "write": time.perf_counter() - t_write}
+        write_json_atomic(stage / REPORT, report)
+    log(f"wrote {out} (weights {np.round(result.weights, 4).tolist()}, merged loss {result.merged_loss})")
+    return report
