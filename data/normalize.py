@@ -51,7 +51,10 @@ class FeatureStats:
         dims = {k: v.shape[0] for k, v in arrays.items()}
         if len(set(dims.values())) != 1:
             raise ValueError(f"{where}: per-dimension lists differ in length: {dims}")
-        return cls(count=int(obj["count"]), **arrays)
+        count = obj["count"]
+        if isinstance(count, (list, tuple)):  # LeRobot writes the count as a one-element list
+            count = np.asarray(count).reshape(-1)[0]
+        return cls(count=int(count), **arrays)
 
 
 def normalize(x: np.ndarray, stats: FeatureStats) -> np.ndarray:

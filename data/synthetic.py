@@ -1,0 +1,71 @@
+"""Small synthetic LIBERO-shaped episodes whose frames encode their own (episode, frame) numbers.
+
+Used by the tests and benchmarks to check that loaders return the right frames after a lossy
+codec: every frame is a flat colour ``(20 + 16 (t mod 14), 20 + 16 (t div 14 mod 14), 20 + 16 (e mod 14))``
+with a moving bright square (for realistic motion) kept out of the image centre, so
+:func:`decode_code` recovers ``(t, e)`` from the centre patch within codec error (+-8 levels).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from data.features import AGENTVIEW, WRIST, Schema, libero_features
+from data.writer import DatasetWriter, Episode
+
+STEP, BASE, MOD = 16, 20, 14
+
+
+def frame_code_image(episode: int, t: int, size: tuple[int, int], view: int = 0) -> np.ndarray:
+    """``(H, W, 3) uint8`` frame carrying ``(t, episode)`` in its colour (view 1 is inverted)."""
+    h, w = size
+    rgb = np.array([BASE + STEP * (t % MOD), BASE + STEP * ((t // MOD) % MOD), BASE + STEP * (episode % MOD)])
+    img = np.empty((h, w, 3), np.uint8)
+    img[:] = rgb if view == 0 else 255 - rgb
+    s = max(2, h // 8)
+    y = int((h // 4) * (1 + np.sin(t / 7.0)) / 2)
+    x = int((w - s) * (t % 40) / 40)
+    img[y : y + s, x : x + s] = 250
+    return img
+
+
+def decode_code(img: np.ndarray, view: int = 0) -> tuple[int, int]:
+    """``(t mod 196, episode mod 14)`` read back from a (possibly decoded) frame's centre patch."""
+    h, w = img.shape[:2]
+    patch = img[h // 2 - max(1, h // 8) : h // 2 + max(1, h // 8), w // 4 : 3 * w // 4].reshape(-1, 3).mean(0)
+    if view == 1:
+        patch = 255 - patch
+    q = np.rint((patch - BASE) / STEP).astype(int)
+    return int(q[0] + MOD * q[1]), int(q[2])
+
+
+def synthetic_episode(
+    episode: int, length: int, size: tuple[int, int] = (64, 64), task: str | None = None, seed: int = 0
+) -> Episode:
+    """An episode of ``length`` frames: coded frames in both views, random state, actions in [-1, 1]."""
+    rng = np.random.default_rng((seed, episode))
+    views = {
+        AGENTVIEW: np.stack([frame_code_image(episode, t, size, 0) for t in range(length)]),
+        WRIST: np.stack([frame_code_image(episode, t, size, 1) for t in range(length)]),
+    }
+    state = np.cumsum(rng.normal(scale=0.01, size=(length, 8)), 0).astype(np.float32)
+    action = np.clip(rng.normal(scale=0.4, size=(length, 7)), -1, 1).astype(np.float32)
+    return Episode(
+        task=task or f"synthetic task {episode % 3}",
+        frames=views,
+        columns={"observation.state": state, "action": action},
+        meta={"success": bool(episode % 2 == 0)},
+    )
+
+
+def write_synthetic_dataset(
+    root: str | Path, lengths: list[int], size: tuple[int, int] = (64, 64), **writer_kwargs
+) -> list[Episode]:
+    """Write ``len(lengths)`` synthetic episodes to ``root``; returns them (for comparison)."""
+    eps = [synthetic_episode(i, n, size) for i, n in enumerate(lengths)]
+    with DatasetWriter(root, Schema(libero_features(size)), **writer_kwargs) as w:
+        for ep in eps:
+            w.add(ep)
+    return eps
