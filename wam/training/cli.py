@@ -1,0 +1,56 @@
+"""``wam-train RECIPE.yaml [key=value ...]`` (also ``scripts/train.py`` under ``accelerate launch``).
+
+Every recipe key can be overridden with a dotted ``key=value`` (YAML value). ``--dry-run`` validates
+the recipe and prints it resolved, without building anything. Exit status 2 on an invalid recipe.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from collections.abc import Sequence
+
+import yaml
+
+from wam.training.recipe import load_recipe
+from wam.training.schema import RecipeError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="wam-train",
+        description="Train from a YAML recipe. Multi-GPU / DeepSpeed: "
+        "accelerate launch --config_file recipes/accelerate/zero2.yaml scripts/train.py RECIPE key=value ...",
+    )
+    p.add_argument("recipe", help="recipe YAML, e.g. recipes/tiny/joint.yaml")
+    p.add_argument("overrides", nargs="*", metavar="key=value",
+                   help="dotted overrides, e.g. data.path=DIR max_steps=10 resume_from=latest")
+    p.add_argument("--dry-run", action="store_true", help="validate and print the resolved recipe, then exit")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        recipe = load_recipe(args.recipe, args.overrides)
+    except RecipeError as e:
+        print(f"wam-train: invalid recipe: {e}", file=sys.stderr)
+        return 2
+    if args.dry_run:
+        print(yaml.safe_dump(recipe.to_dict(), sort_keys=False), end="")
+        return 0
+    from wam.training.trainer import Trainer
+
+    try:
+        result = Trainer(recipe).fit()
+    except RecipeError as e:
+        print(f"wam-train: invalid recipe: {e}", file=sys.stderr)
+        return 2
+    if result.checkpoint is not None and os.environ.get("RANK", "0") == "0":
+        print(f"wam-train: step {result.step}, last checkpoint {result.checkpoint}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,374 @@
+"""The one training loop, on ``accelerate.Accelerator``, for every :class:`~wam.training.task.Task`.
+
+Single process, DDP and DeepSpeed ZeRO-1/2 (from the ``accelerate launch`` config); mixed precision,
+gradient accumulation and clipping, AdamW with warm-up + cosine / constant schedule, optional EMA and
+gradient checkpointing; losses averaged over steps and ranks into ``metrics.jsonl`` / TensorBoard;
+atomic checkpoints every ``save_every`` steps; exact resume (weights, optimizer, scheduler, every
+rank's RNG, data position, the open metrics window).
+
+A step is one optimizer update = ``grad_accum`` micro-batches of ``batch_size`` per rank.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from accelerate import Accelerator
+from accelerate.utils import DistributedType, InitProcessGroupKwargs, set_seed
+from tqdm.auto import tqdm
+
+from wam import checkpoint as layout
+from wam.training import state as st
+from wam.training.data import BatchStream, DataPosition, make_loader, to_device
+from wam.training.ema import EMA
+from wam.training.metrics import LossWindow, RunWriters
+from wam.training.recipe import Recipe
+from wam.training.schedule import build_scheduler
+from wam.training.schema import RecipeError
+from wam.training.task import Datasets, LossModule, Task, resolve_task
+
+EVAL_SEED_OFFSET = 100_003
+
+
+@dataclass
+class FitResult:
+    step: int
+    checkpoint: Path | None  # the last checkpoint written by this call
+    last_record: dict[str, Any] = field(default_factory=dict)
+
+
+def make_accelerator(recipe: Recipe) -> Accelerator:
+    """An Accelerator for the recipe; on CPU the process group uses gloo (needed by DeepSpeed there)."""
+    env = os.environ
+    deepspeed = env.get("ACCELERATE_USE_DEEPSPEED", "").lower() == "true"
+    force_cpu = env.get("ACCELERATE_USE_CPU", "").lower() in ("1", "true") and not deepspeed
+    on_cpu = force_cpu or not torch.cuda.is_available()
+    distributed = int(env.get("WORLD_SIZE", "1")) > 1 or deepspeed
+    handlers = [InitProcessGroupKwargs(backend="gloo")] if on_cpu and distributed else []
+    return Accelerator(
+        mixed_precision="no" if recipe.mixed_precision == "fp32" else recipe.mixed_precision,
+        gradient_accumulation_steps=recipe.grad_accum,
+        cpu=force_cpu,
+        kwargs_handlers=handlers,
+    )
+
+
+class Trainer:
+    """``Trainer(recipe).fit()``; ``task`` may be passed in (otherwise built from ``recipe.task``)."""
+
+    def __init__(self, recipe: Recipe, task: Task | None = None, accelerator: Accelerator | None = None):
+        self.recipe = recipe
+        self.accelerator = accelerator or make_accelerator(recipe)
+        self.task = task or resolve_task(recipe.task)(recipe)
+        self.out = Path(recipe.output_dir)
+        self.is_deepspeed = self.accelerator.distributed_type == DistributedType.DEEPSPEED
+        self.model: torch.nn.Module | None = None  # the bare model, set by fit()
+
+    # ------------------------------------------------------------------ set-up
+    def _resolve_resume(self) -> Path | None:
+        r = self.recipe.resume_from
+        existing = layout.list_checkpoints(self.out)
+        if r is None:
+            if existing:
+                raise RecipeError(
+                    f"output_dir {self.out} already holds checkpoints (newest: {existing[-1][1].name}); "
+                    "set resume_from=latest to continue, or choose another output_dir"
+                )
+            return None
+        if r in ("latest", "auto"):
+            full = [p for _, p in existing if (p / layout.TRAINER_STATE).is_dir()]
+            if not full and r == "latest":
+                raise RecipeError(f"resume_from=latest: no checkpoint with trainer_state/ in {self.out}")
+            return full[-1] if full else None
+        path = Path(r)
+        if path.resolve().parent == self.out.resolve():
+            later = [p.name for s, p in existing if s > layout.checkpoint_step(path)]
+            if later:
+                raise RecipeError(
+                    f"resume_from={r}: output_dir also holds later checkpoints {later}; remove them or "
+                    "resume into a fresh output_dir"
+                )
+        return path
+
+    def _build_optimizer(self, model: torch.nn.Module) -> torch.optim.Optimizer:
+        o = self.recipe.optim
+        params = [p for p in model.parameters() if p.requires_grad]
+        if not params:
+            raise ValueError(f"task {self.task.name!r}: the model has no trainable parameters")
+        return torch.optim.AdamW(params, lr=o.lr, betas=o.betas, eps=o.eps, weight_decay=o.weight_decay)
+
+    def _configure_deepspeed(self) -> None:
+        cfg = self.accelerator.state.deepspeed_plugin.deepspeed_config
+        stage = cfg.get("zero_optimization", {}).get("stage", 0)
+        if stage == 3:
+            raise ValueError("DeepSpeed ZeRO-3 partitions the weights; this trainer supports ZeRO stages 0-2")
+        for key in ("optimizer", "scheduler"):
+            if key in cfg:
+                raise ValueError(f"DeepSpeed config: remove its {key!r} section (the recipe sets it)")
+        cfg["train_micro_batch_size_per_gpu"] = self.recipe.batch_size
+        cfg["gradient_clipping"] = self.recipe.optim.grad_clip
+
+    # ------------------------------------------------------------------ the loop
+    def fit(self, until_step: int | None = None) -> FitResult:
+        """Train to ``max_steps`` (or stop after ``until_step``, e.g. to simulate an interruption)."""
+        r, acc = self.recipe, self.accelerator
+        if acc.is_main_process:
+            self.out.mkdir(parents=True, exist_ok=True)
+            st.clean_stale_tmp(self.out)
+        acc.wait_for_everyone()
+        resume = self._resolve_resume()
+        resume_state = layout_state(resume) if resume else None
+        if resume_state and resume_state["world_size"] != acc.num_processes:
+            raise RecipeError(
+                f"resume_from={resume}: written by {resume_state['world_size']} processes, now "
+                f"{acc.num_processes}; exact resume needs the same number"
+            )
+
+        set_seed(r.seed)  # identical init on every rank
+        model = self.task.build_model()
+        if resume is not None:
+            model.load_state_dict(layout.load_weights(resume), strict=True)
+        if r.gradient_checkpointing:
+            self.task.enable_gradient_checkpointing(model)
+        datasets = self.task.build_datasets()
+        if not isinstance(datasets, Datasets):
+            raise TypeError(f"task {self.task.name!r}: build_datasets() must return a Datasets")
+        optimizer = self._build_optimizer(model)
+        scheduler = build_scheduler(optimizer, max_steps=r.max_steps, warmup_ratio=r.optim.warmup_ratio,
+                                    schedule=r.optim.schedule, min_lr_ratio=r.optim.min_lr_ratio)
+        if self.is_deepspeed:
+            self._configure_deepspeed()
+        engine, optimizer = acc.prepare(LossModule(model, self.task), optimizer)
+        model = self.model = acc.unwrap_model(engine).model  # the bare model, kept for callers
+        ema = EMA(model, r.ema.decay, r.ema.warmup) if r.ema.enabled else None
+
+        step, position, window = 0, DataPosition(), LossWindow()
+        if resume is not None:
+            step = self._load_state(resume, resume_state, engine, optimizer, scheduler, ema, window)
+            position = DataPosition(resume_state["epoch"], resume_state["batch"])
+        else:
+            set_seed(r.seed + acc.process_index)  # training randomness differs per rank
+
+        loader, sampler = make_loader(
+            datasets.train, batch_size=r.batch_size, rank=acc.process_index, world=acc.num_processes,
+            seed=r.seed, num_workers=r.num_workers, collate_fn=datasets.collate_fn,
+            pin_memory=acc.device.type == "cuda")
+        stream = BatchStream(loader, sampler, position)
+        writers = self._writers(step) if acc.is_main_process else None
+        stop = min(r.max_steps, until_step) if until_step is not None else r.max_steps
+        bar = tqdm(total=r.max_steps, initial=step, disable=not acc.is_main_process, unit="step",
+                   dynamic_ncols=True, desc=f"train {self.out.name}")
+        global_batch = r.batch_size * r.grad_accum * acc.num_processes
+        last_ckpt, record = None, {}
+        t_window, steps_window = time.perf_counter(), 0
+        try:
+            while step < stop:
+                lr = scheduler.get_last_lr()[0]  # the rate this update uses
+                grad_norm = self._train_step(engine, optimizer, stream, window, step)
+                if not acc.optimizer_step_was_skipped:
+                    scheduler.step()
+                step += 1
+                steps_window += 1
+                if ema is not None:
+                    ema.update(model)
+                if grad_norm is not None:
+                    window.add({"grad_norm": torch.as_tensor(grad_norm, device=acc.device)})
+                do_eval = r.eval_every > 0 and datasets.val is not None and step % r.eval_every == 0
+                if step % r.log_every == 0 or do_eval or step == r.max_steps:
+                    dt = time.perf_counter() - t_window
+                    record = self._log_record(window, step, lr, stream, steps_window * global_batch / dt)
+                    if do_eval:
+                        record.update(self._evaluate(engine, datasets))
+                    if writers is not None:
+                        writers.write(record)
+                        bar.set_postfix(loss=f"{record['loss']:.4g}", lr=f"{record['lr']:.2e}",
+                                        samples_s=f"{record['samples_per_s']:.1f}")
+                    t_window, steps_window = time.perf_counter(), 0
+                if step % r.save_every == 0 or step == r.max_steps:
+                    last_ckpt = self._save(step, stream.position, engine, optimizer, scheduler, ema, model,
+                                           window, writers)
+                bar.update(1)
+        finally:
+            bar.close()
+            stream.close()
+            if writers is not None:
+                writers.close()
+        acc.wait_for_everyone()
+        return FitResult(step, last_ckpt, record)
+
+    def _train_step(self, engine, optimizer, stream: BatchStream, window: LossWindow, step: int) -> Any:
+        """``grad_accum`` micro-batches and one optimizer update; returns the global grad norm."""
+        acc, r = self.accelerator, self.recipe
+        grad_norm = None
+        for _ in range(r.grad_accum):
+            batch = to_device(stream.next(), acc.device)
+            with acc.accumulate(engine):
+                losses = engine(batch)
+                _check_losses(losses, self.task.name, step)
+                acc.backward(losses["loss"])
+                if acc.sync_gradients:
+                    max_norm = r.optim.grad_clip if r.optim.grad_clip > 0 else math.inf
+                    grad_norm = acc.clip_grad_norm_(engine.parameters(), max_norm)
+                optimizer.step()
+                optimizer.zero_grad(set_to_none=True)
+            window.add(losses, 1.0 / r.grad_accum)
+        window.count += 1
+        return grad_norm
+
+    def _log_record(self, window: LossWindow, step: int, lr: float, stream: BatchStream,
+                    samples_per_s: float) -> dict[str, Any]:
+        means = window.reduce(self.accelerator)
+        window.clear()
+        bad = {k: v for k, v in means.items() if not math.isfinite(v) and k != "grad_norm"}
+        if bad:
+            raise FloatingPointError(f"non-finite losses in the steps up to {step}: {bad}")
+        pos = stream.position
+        return {"step": step, **means, "lr": lr,
+                "epoch": pos.epoch + pos.batch / stream.sampler.batches_per_epoch,
+                "samples_per_s": samples_per_s}
+
+    @torch.no_grad()
+    def _evaluate(self, engine, datasets: Datasets) -> dict[str, float]:
+        """Mean validation losses over ``eval_batches`` batches per rank, with a fixed noise seed."""
+        acc, r = self.accelerator, self.recipe
+        saved = st.capture_rng()
+        set_seed(r.seed + EVAL_SEED_OFFSET + acc.process_index)
+        loader, _ = make_loader(datasets.val, batch_size=r.batch_size, rank=acc.process_index,
+                                world=acc.num_processes, seed=r.seed, num_workers=0,
+                                collate_fn=datasets.collate_fn, shuffle=False)
+        window = LossWindow()
+        engine.eval()
+        try:
+            for i, batch in enumerate(loader):
+                if i >= r.eval_batches:
+                    break
+                window.add(engine(to_device(batch, acc.device)))
+                window.count += 1
+        finally:
+            engine.train()
+            st.restore_rng(saved)
+        return {f"val/{k}": v for k, v in window.reduce(acc).items()}
+
+    def _writers(self, step: int) -> RunWriters:
+        lg = self.recipe.logging
+        return RunWriters(self.out, step, tensorboard=lg.tensorboard, wandb=lg.wandb,
+                          wandb_project=lg.wandb_project, run_name=lg.run_name or self.out.name,
+                          config=self.recipe.to_dict())
+
+    # ------------------------------------------------------------------ checkpoints
+    def _save(self, step: int, position: DataPosition, engine, optimizer, scheduler, ema: EMA | None,
+              model: torch.nn.Module, window: LossWindow, writers: RunWriters | None) -> Path:
+        acc, r = self.accelerator, self.recipe
+        tmp, final = st.tmp_checkpoint_dir(self.out, step), self.out / layout.checkpoint_name(step)
+        ts = tmp / layout.TRAINER_STATE
+        if acc.is_main_process:
+            if tmp.exists():
+                import shutil
+
+                shutil.rmtree(tmp)
+            (ts / "rng").mkdir(parents=True)
+        acc.wait_for_everyone()
+        st.save_torch(st.capture_rng(), st.rng_file(tmp, acc.process_index))
+        if self.is_deepspeed:
+            engine.save_checkpoint(str(ts / "deepspeed"), tag=st.DS_TAG)
+        if acc.is_main_process:
+            self._write_model_folder(model, tmp)
+            if ema is not None:
+                (tmp / layout.EMA).mkdir()
+                st.swap_weights_and_save(model, ema.shadow,
+                                         lambda m: self._write_model_folder(m, tmp / layout.EMA))
+                from safetensors.torch import save_file
+
+                shadow = {k: v.contiguous().cpu() for k, v in ema.shadow.items()}
+                save_file(shadow, str(ts / "ema.safetensors"))
+            if not self.is_deepspeed:
+                st.save_torch(optimizer.state_dict(), ts / "optimizer.pt")
+            st.save_torch(scheduler.state_dict(), ts / "scheduler.pt")
+            if acc.scaler is not None:
+                st.save_torch(acc.scaler.state_dict(), ts / "grad_scaler.pt")
+            layout.write_json_atomic(ts / st.STATE_FILE, {
+                "step": step, "epoch": position.epoch, "batch": position.batch,
+                "world_size": acc.num_processes, "deepspeed": self.is_deepspeed,
+                "window": window.state_dict(), "ema": ema.state_dict() if ema is not None else None,
+                "time": time.time(),
+            })
+            if writers is not None:
+                writers.sync()
+        acc.wait_for_everyone()
+        if acc.is_main_process:
+            layout.publish_dir(tmp, final)
+            st.rotate(self.out, r.keep_last, r.keep_old_weights)
+        acc.wait_for_everyone()
+        return final
+
+    def _write_model_folder(self, model: torch.nn.Module, folder: Path) -> None:
+        """Weights + model_config.json (the task), config.json (recipe), norm_stats.json."""
+        self.task.save_model(model, folder)
+        if not layout.has_weights(folder) or not (folder / layout.MODEL_CONFIG).is_file():
+            raise RuntimeError(
+                f"task {self.task.name!r}: save_model wrote no {layout.WEIGHTS} / {layout.MODEL_CONFIG} "
+                f"in {folder}"
+            )
+        layout.write_json_atomic(folder / layout.RECIPE, self.recipe.to_dict())
+        stats = self.task.norm_stats()
+        if stats:
+            from data.normalize import save_stats
+
+            save_stats(stats, folder / layout.NORM_STATS)
+
+    def _load_state(self, ckpt: Path, state: dict, engine, optimizer, scheduler, ema: EMA | None,
+                    window: LossWindow) -> int:
+        acc = self.accelerator
+        ts = ckpt / layout.TRAINER_STATE
+        if state["deepspeed"] != self.is_deepspeed:
+            raise RecipeError(
+                f"resume_from={ckpt}: saved {'with' if state['deepspeed'] else 'without'} DeepSpeed, "
+                f"now {'with' if self.is_deepspeed else 'without'}; launch with the same accelerate config"
+            )
+        if self.is_deepspeed:
+            path, _ = engine.load_checkpoint(str(ts / "deepspeed"), tag=st.DS_TAG, load_optimizer_states=True,
+                                             load_lr_scheduler_states=False)
+            if path is None:
+                raise FileNotFoundError(f"{ts / 'deepspeed'}: DeepSpeed found no checkpoint to load")
+        else:
+            optimizer.load_state_dict(st.load_torch(ts / "optimizer.pt"))
+        scheduler.load_state_dict(st.load_torch(ts / "scheduler.pt"))
+        if acc.scaler is not None and (ts / "grad_scaler.pt").is_file():
+            acc.scaler.load_state_dict(st.load_torch(ts / "grad_scaler.pt"))
+        if ema is not None:
+            ema_file = ts / "ema.safetensors"
+            if not ema_file.is_file() or state.get("ema") is None:
+                raise FileNotFoundError(f"ema.enabled=true but {ckpt} was saved without EMA ({ema_file})")
+            from safetensors.torch import load_file
+
+            shadow = {k: v.to(acc.device) for k, v in load_file(str(ema_file)).items()}
+            ema.load_state_dict(state["ema"], shadow)
+        window.load_state_dict(state["window"], acc.device)
+        st.restore_rng(st.load_torch(st.rng_file(ckpt, acc.process_index)))
+        return int(state["step"])
+
+
+def layout_state(ckpt: Path) -> dict:
+    """``trainer_state/state.json`` of a checkpoint folder."""
+    import json
+
+    f = ckpt / layout.TRAINER_STATE / st.STATE_FILE
+    if not f.is_file():
+        raise FileNotFoundError(f"{ckpt} cannot be resumed: {f} is missing")
+    return json.loads(f.read_text())
+
+
+def _check_losses(losses: Any, task: str, step: int) -> None:
+    if not isinstance(losses, dict) or "loss" not in losses:
+        keys = sorted(losses) if isinstance(losses, dict) else type(losses).__name__
+        raise TypeError(f"task {task!r}: compute_losses must return a dict with a 'loss' entry, got {keys}")
+    for k, v in losses.items():
+        if not (isinstance(v, torch.Tensor) and v.ndim == 0):
+            shape = tuple(v.shape) if isinstance(v, torch.Tensor) else type(v).__name__
+            raise TypeError(f"task {task!r}: loss {k!r} at step {step} must be a scalar tensor, got {shape}")
