@@ -5,10 +5,11 @@ shards for the ranks (the tail that does not fill a global batch is dropped). Th
 stream is ``(epoch, batches done in that epoch)``: resuming starts the sampler right there without
 reading the skipped samples.
 
-Randomness inside ``dataset[i]`` (augmentation) is made a function of ``(seed, epoch, i)`` too: the
-dataset is wrapped in :class:`SeededDataset`, which seeds Python's, NumPy's and torch's global RNGs
-per item (and, in the main process, restores them afterwards), so the same item gets the same
-augmentation whether it is read by a worker, by the main process, before or after a resume.
+Randomness inside ``dataset[i]`` (augmentation) is made a function of the position in the stream
+too: the dataset is wrapped in :class:`SeededDataset`, which seeds Python's, NumPy's and torch's
+global RNGs once per batch from ``(seed, epoch, first index)`` (and, in the main process, restores
+them afterwards), so a batch gets the same augmentation whether it is read by a worker, by the main
+process, before or after a resume.
 Datasets that keep a private ``np.random.Generator`` of their own are outside this guarantee.
 """
 
@@ -35,7 +36,12 @@ def _item_seed(seed: int, epoch: int, index: int) -> int:
 
 
 class SeededDataset(Dataset):
-    """``dataset[(epoch, i)]`` = ``dataset[i]`` read with RNGs seeded from ``(seed, epoch, i)``."""
+    """Reads a batch of ``(epoch, i)`` keys with the RNGs seeded from ``(seed, epoch, first i)``.
+
+    The DataLoader hands each batch's keys to one process at once (``__getitems__``), so seeding
+    once per batch makes every item's randomness a function of the batch alone (cheap: one reseed
+    per batch, not per item).
+    """
 
     def __init__(self, dataset: Dataset, seed: int):
         self.dataset = dataset
@@ -45,16 +51,19 @@ class SeededDataset(Dataset):
         return len(self.dataset)
 
     def __getitem__(self, key: tuple[int, int]) -> Any:
-        epoch, index = key
-        s = _item_seed(self.seed, epoch, index)
+        return self.__getitems__([key])[0]
+
+    def __getitems__(self, keys: list[tuple[int, int]]) -> list[Any]:
+        epoch, first = keys[0]
+        s = _item_seed(self.seed, epoch, first)
         in_main = get_worker_info() is None
         if in_main:
             saved = random.getstate(), np.random.get_state(), torch.random.get_rng_state()
         random.seed(s)
         np.random.seed(s % 2**32)
-        torch.manual_seed(s)
+        torch.default_generator.manual_seed(s)  # CPU only: torch.manual_seed also queues CUDA seeding (slow)
         try:
-            return self.dataset[index]
+            return [self.dataset[i] for _, i in keys]
         finally:
             if in_main:
                 random.setstate(saved[0])
