@@ -5,10 +5,14 @@
     wam-merge --checkpoints A B --method gradient --val-data DIR --out OUT \\
         --eval-suites libero_spatial --eval-trials 10
 
-The validation batches are built by the builder registered for the checkpoints' ``model_type``
-(:mod:`wam.merge.registry`); without ``--val-data`` the builder picks its default held-out split
-(for the WAM: the heuristic-DAgger recovery split of the recipe's dataset). The LIBERO evaluation
-runs ``wam-eval`` in a subprocess (``wam`` never imports ``eval``); its summary is added to the report.
+Validation (the deterministic held-out loss every method is scored on) comes from the first
+candidate's recipe (``config.json``, written by the trainer; :mod:`wam.merge.tasks`): its task
+builds the model, the loss and the batches, with ``--val-data`` pointing the task's dataset at a
+held-out set (all of it is used) and ``--val-set KEY=VALUE`` setting any recipe key; without
+either, the recipe's own val split. Checkpoints without a recipe name ``--model-class`` (with
+``from_pretrained`` + ``compute_loss``) and ``--batches`` (``build(val_data, checkpoint,
+batch_size, max_batches, seed) -> list of batches``). The LIBERO evaluation runs ``wam-eval`` in a
+subprocess (``wam`` never imports ``eval``); its summary is added to the report.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from wam.merge import registry
+from wam.merge import registry, tasks
 from wam.merge.candidates import MergeInputError
 from wam.merge.pipeline import NEEDS_VALIDATION, REPORT, run_merge
 from wam.merge.search import METHODS
@@ -35,7 +39,9 @@ def build_parser() -> argparse.ArgumentParser:
     how = p.add_mutually_exclusive_group()
     how.add_argument("--method", choices=METHODS, default="greedy", help="weight search (default: greedy)")
     how.add_argument("--weights", nargs="+", type=float, help="fixed weights, one per checkpoint, sum 1")
-    p.add_argument("--val-data", help="held-out dataset (default: the builder's own, e.g. DAgger recovery)")
+    p.add_argument("--val-data", help="held-out dataset for the recipe's task (default: its val split)")
+    p.add_argument("--val-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="recipe override for building the validation data (repeatable)")
     p.add_argument("--no-validation", action="store_true",
                    help="average / --weights only: skip scoring (no losses in the report)")
     p.add_argument("--batch-size", type=int, default=8)
@@ -46,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=0.05, help="gradient: initial step (cosine to 1%%)")
     p.add_argument("--group-mb", type=float, default=256, help="tensors mixed per group, MiB per candidate")
     p.add_argument("--model-class", help="module:Class (from_pretrained + compute_loss) over the registry")
-    p.add_argument("--batches", help="module:function overriding the registry's validation-batch builder")
+    p.add_argument("--batches", help="module:function building the validation batches (with --model-class)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
     p.add_argument("--eval-suites", nargs="+", help="after merging, evaluate OUT on these LIBERO suites")
     p.add_argument("--eval-trials", type=int, help="trials per task for --eval-suites")
@@ -72,6 +78,38 @@ def run_eval(out: Path, suites: Sequence[str], trials: int | None, extra: str = 
     return {"command": cmd[1:], "returncode": proc.returncode, "metrics": metrics}
 
 
+def validation_source(args: argparse.Namespace) -> dict:
+    """``run_merge`` keyword arguments for the validation set: model loader, batches, loss, info."""
+    first = Path(args.checkpoints[0])
+    val_data = None if args.val_data is None else Path(args.val_data)
+    if val_data is not None and not val_data.exists():
+        raise MergeInputError(f"validation data not found: {val_data}")
+    info = {"data": None if val_data is None else str(val_data), "batch_size": args.batch_size,
+            "overrides": list(args.val_set)}
+    if args.model_class or args.batches:
+        if not (args.model_class and args.batches):
+            raise MergeInputError("--model-class and --batches go together")
+        cls = registry.resolve(args.model_class)
+        build = registry.resolve(args.batches)
+        return {"load_model": cls.from_pretrained, "validation_info": info,
+                "batches": lambda: build(val_data, first, args.batch_size, args.val_batches, args.seed)}
+    if not tasks.has_recipe(first):
+        raise MergeInputError(f"{first / 'config.json'} is not a trainer recipe (no 'task'); name the "
+                              "model and its validation data with --model-class and --batches, or pass "
+                              "--no-validation")
+    task = tasks.load_task(first, args.val_set)
+    if val_data is not None:
+        task = tasks.load_task(first, [tasks.val_data_override(task, val_data), *args.val_set])
+    info["task"] = task.name
+    return {
+        "load_model": lambda folder: tasks.load_model(task, folder),
+        "batches": lambda: tasks.build_batches(task, args.batch_size, args.val_batches, args.seed,
+                                               use_all=val_data is not None),
+        "loss_fn": tasks.task_loss(task),
+        "validation_info": info,
+    }
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     method = "manual" if args.weights is not None else args.method
@@ -83,25 +121,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         check_output_folder(args.out, args.overwrite, args.checkpoints)
-        model_cls = batches = None
-        validation_info = None
-        if not args.no_validation:
-            first = Path(args.checkpoints[0])
-            model_cls = registry.resolve(
-                args.model_class or registry.lookup(registry.MODEL_CLASSES, first, "model class"))
-            build = registry.resolve(
-                args.batches or registry.lookup(registry.BATCH_BUILDERS, first, "batches"))
-            val_data = None if args.val_data is None else Path(args.val_data)
-            if val_data is not None and not val_data.exists():
-                raise MergeInputError(f"validation data not found: {val_data}")
-            batches = build(val_data, first, args.batch_size, args.val_batches, args.seed)
-            validation_info = {"data": None if val_data is None else str(val_data),
-                               "batch_size": args.batch_size}
+        validation = {} if args.no_validation else validation_source(args)
         report = run_merge(
-            args.checkpoints, args.out, method=args.method, weights=args.weights, model_cls=model_cls,
-            batches=batches, seed=args.seed, device=args.device, iterations=args.iterations, lr=args.lr,
-            overwrite=args.overwrite, group_bytes=int(args.group_mb * 2**20),
-            validation_info=validation_info, log=lambda s: print(f"wam-merge: {s}", file=sys.stderr),
+            args.checkpoints, args.out, method=args.method, weights=args.weights, seed=args.seed,
+            device=args.device, iterations=args.iterations, lr=args.lr, overwrite=args.overwrite,
+            group_bytes=int(args.group_mb * 2**20), log=lambda s: print(f"wam-merge: {s}", file=sys.stderr),
+            **validation,
         )
     except (MergeInputError, FileExistsError, FileNotFoundError, ValueError) as e:
         print(f"wam-merge: error: {e}", file=sys.stderr)

@@ -5,10 +5,11 @@ the same weights differ, and a search chases that noise. Here batch ``b`` is alw
 fresh ``torch.Generator`` seeded ``seed + b``, so every candidate, every search step and the final
 merged model see the same noise and times: the objective is a deterministic function of the weights.
 
-Generic over the model: anything with ``compute_loss(batch, generator=None) -> {"loss": scalar, ...}``
-(``WorldActionModel``, the stage-advantage estimator, a test stand-in) works. The objective is the
-batch-size-weighted mean of ``loss`` over the batches, i.e. the mean per-sample loss when the model's
-loss is a per-sample mean.
+Generic over the model: the loss is ``loss_fn(model, batch, generator) -> scalar``, by default
+:func:`compute_loss` (``model.compute_loss(batch, generator=generator)["loss"]``: ``WorldActionModel``,
+the stage-advantage estimator, a test stand-in); :mod:`wam.merge.tasks` supplies one for any trainer
+task. The objective is the batch-size-weighted mean of the loss over the batches, i.e. the mean
+per-sample loss when the model's loss is a per-sample mean.
 """
 
 from __future__ import annotations
@@ -42,15 +43,24 @@ def to_device(obj: object, device: torch.device | str) -> object:
     return obj
 
 
-class _LossCall(nn.Module):
-    """``forward(batch, generator) -> loss``: lets ``functional_call`` reach ``compute_loss``."""
+LossFn = Callable[[nn.Module, Mapping, torch.Generator], torch.Tensor]
 
-    def __init__(self, model: nn.Module):
+
+def compute_loss(model: nn.Module, batch: Mapping, generator: torch.Generator) -> torch.Tensor:
+    """The default loss: ``model.compute_loss(batch, generator=generator)["loss"]``."""
+    return model.compute_loss(batch, generator=generator)["loss"]
+
+
+class _LossCall(nn.Module):
+    """``forward(batch, generator) -> loss``: lets ``functional_call`` reach the loss function."""
+
+    def __init__(self, model: nn.Module, loss_fn: LossFn):
         super().__init__()
         self.model = model
+        self.loss_fn = loss_fn
 
     def forward(self, batch: Mapping, generator: torch.Generator) -> torch.Tensor:
-        return self.model.compute_loss(batch, generator=generator)["loss"]
+        return self.loss_fn(self.model, batch, generator)
 
 
 class ValidationObjective:
@@ -59,9 +69,11 @@ class ValidationObjective:
     batches: the held-out batches (model-specific dicts, e.g. the WAM batch of notes/HELPERS.md);
         moved to ``device`` once, here.
     seed: batch ``b`` is scored with ``torch.Generator(device).manual_seed(seed + b)``.
+    loss_fn: ``(model, batch, generator) -> scalar loss``; default :func:`compute_loss`.
     """
 
-    def __init__(self, batches: Sequence[Mapping], seed: int = 0, device: str | torch.device = "cpu"):
+    def __init__(self, batches: Sequence[Mapping], seed: int = 0, device: str | torch.device = "cpu",
+                 loss_fn: LossFn = compute_loss):
         batches = list(batches)
         if not batches:
             raise ValueError("the validation set is empty: no batches to score the merge on")
@@ -74,6 +86,7 @@ class ValidationObjective:
         self.shares = [s / total for s in sizes]
         self.seed = int(seed)
         self.n_samples = int(total)
+        self.loss_fn = loss_fn
 
     def generator(self, b: int) -> torch.Generator:
         """The fresh generator batch ``b`` is always scored with."""
@@ -85,8 +98,7 @@ class ValidationObjective:
         model.eval()
         total = 0.0
         for b, (batch, share) in enumerate(zip(self.batches, self.shares, strict=True)):
-            loss = model.compute_loss(batch, generator=self.generator(b))["loss"]
-            total += share * float(loss)
+            total += share * float(self.loss_fn(model, batch, self.generator(b)))
         return _finite(total)
 
     def value_and_grad(
@@ -100,7 +112,7 @@ class ValidationObjective:
         Returns ``(loss, {name: dloss/dparam})``.
         """
         model.eval()
-        call = _LossCall(model)
+        call = _LossCall(model, self.loss_fn)
         leaves = {f"model.{k}": v.detach().requires_grad_(True) for k, v in params.items()}
         total = 0.0
         for b, (batch, share) in enumerate(zip(self.batches, self.shares, strict=True)):

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 from safetensors import safe_open
+from torch import nn
 
 from data.normalize import save_stats
 from wam.merge import search
@@ -32,7 +33,7 @@ from wam.merge.candidates import (
     MergeInputError,
     check_weights,
 )
-from wam.merge.objective import ValidationObjective
+from wam.merge.objective import LossFn, ValidationObjective, compute_loss
 from wam.merge.writer import StreamingSafetensorsWriter, check_output_folder, staged_folder, write_json_atomic
 
 REPORT = "merge_report.json"
@@ -73,8 +74,9 @@ def run_merge(
     *,
     method: str = "greedy",
     weights: Sequence[float] | None = None,
-    model_cls: type | None = None,
+    load_model: Callable[[Path], nn.Module] | None = None,
     batches: Sequence[Mapping] | Callable[[], Sequence[Mapping]] | None = None,
+    loss_fn: LossFn = compute_loss,
     seed: int = 0,
     device: str = "cpu",
     iterations: int = 50,
@@ -87,10 +89,13 @@ def run_merge(
     """Merge ``checkpoints`` into ``out`` and return the report (also saved as ``out/merge_report.json``).
 
     method: one of :data:`wam.merge.search.METHODS`; ignored when ``weights`` is given ("manual").
-    model_cls: class with ``from_pretrained(dir)`` and ``compute_loss(batch, generator=None)``;
-        needed whenever a validation set is given.
-    batches: the held-out batches (or a callable returning them); required by inverse-loss, greedy
-        and gradient; optional for average / manual weights (then losses are reported too).
+    load_model: candidate folder -> model (e.g. ``Class.from_pretrained``), called once on the
+        first candidate; its weights are then overwritten by each scored merge. Needed whenever a
+        validation set is given.
+    batches: the held-out batches (or a callable returning them, called after the input checks);
+        required by inverse-loss, greedy and gradient; optional for average / manual weights (then
+        losses are reported too).
+    loss_fn: ``(model, batch, generator) -> loss`` (default ``model.compute_loss(...)["loss"]``).
     seed: batch ``b`` is scored with noise/time draws seeded ``seed + b``.
     """
     t0 = time.perf_counter()
@@ -105,10 +110,11 @@ def run_merge(
         raise MergeInputError(f"method {method!r} needs a validation set")
     scorer = model = None
     if batches is not None:
-        if model_cls is None:
-            raise MergeInputError("scoring on a validation set needs the model class")
-        objective = ValidationObjective(batches() if callable(batches) else batches, seed=seed, device=device)
-        model = model_cls.from_pretrained(cands.folders[0]).to(device)
+        if load_model is None:
+            raise MergeInputError("scoring on a validation set needs a model loader")
+        objective = ValidationObjective(batches() if callable(batches) else batches, seed=seed, device=device,
+                                        loss_fn=loss_fn)
+        model = load_model(cands.folders[0]).to(device)
         scorer = search.MergeScorer(cands, model, objective, group_bytes)
         log(f"validation: {len(objective.batches)} batches, {objective.n_samples} samples, seed {seed}")
     t_search = time.perf_counter()

@@ -1,0 +1,125 @@
+"""Validation for checkpoints written by the trainer: model, held-out batches and loss from the recipe.
+
+Every trainer checkpoint carries its resolved recipe (``config.json``), which names the task
+(:mod:`wam.training.task`). From it this module rebuilds, for any task the trainer trains:
+
+- the model: ``Class.from_pretrained(checkpoint)`` when the ``model_type`` is registered in
+  :data:`wam.merge.registry.MODEL_CLASSES`, else ``task.build_model()`` + the checkpoint's weights;
+- the held-out batches: ``task.build_datasets()`` on the recipe with ``overrides`` applied (e.g. the
+  data path pointed at the validation set). With ``use_all`` (a dedicated held-out dataset) the
+  train and val splits are both used, otherwise only the recipe's own val split. ``max_batches``
+  batches of evenly spaced items, each item read with its augmentation RNG seeded from its index
+  (the trainer's ``SeededDataset``), batched by the task's ``collate_fn``;
+- the loss: ``model.compute_loss(batch, generator=g)["loss"]`` when the model has it, else
+  ``task.compute_losses(model, batch)["loss"]`` with the global torch RNG seeded from ``g`` (restored
+  afterwards), so draws are fixed per batch either way.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.utils.data import ConcatDataset, default_collate
+
+from wam.merge import registry
+from wam.merge.candidates import RECIPE, MergeInputError
+from wam.merge.objective import LossFn, compute_loss
+
+# task name -> the recipe key of its dataset location (what --val-data sets)
+VAL_DATA_KEYS: dict[str, str] = {
+    "toy": "data.path",
+}
+
+
+def has_recipe(checkpoint: str | Path) -> bool:
+    """True when ``checkpoint/config.json`` is a trainer recipe (it names a ``task``)."""
+    path = Path(checkpoint) / RECIPE
+    if not path.is_file():
+        return False
+    try:
+        return "task" in json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return False
+
+
+def load_task(checkpoint: str | Path, overrides: Sequence[str] = ()) -> Any:
+    """The :class:`~wam.training.task.Task` of ``checkpoint``'s recipe, with ``key=value`` overrides."""
+    from wam.training.recipe import apply_overrides, build_recipe, parse_overrides
+    from wam.training.task import resolve_task
+
+    path = Path(checkpoint) / RECIPE
+    raw = json.loads(path.read_text())
+    raw.pop("merge", None)  # a merged checkpoint's provenance entry is not a recipe key
+    recipe = build_recipe(apply_overrides(raw, parse_overrides(list(overrides))), str(path))
+    return resolve_task(recipe.task)(recipe)
+
+
+def val_data_override(task: Any, val_data: str | Path) -> str:
+    """``"KEY=VAL_DATA"`` for the task's dataset-location key (error if the task has none registered)."""
+    key = VAL_DATA_KEYS.get(task.name)
+    if key is None:
+        raise MergeInputError(
+            f"task {task.name!r} has no registered dataset key for --val-data "
+            f"(known: {sorted(VAL_DATA_KEYS)}); set the recipe key directly with --val-set KEY=VALUE"
+        )
+    return f"{key}={val_data}"
+
+
+def load_model(task: Any, checkpoint: str | Path) -> nn.Module:
+    """``checkpoint``'s model: the registered class's ``from_pretrained``, else ``build_model`` + weights."""
+    mt = registry.model_type(checkpoint)
+    if mt in registry.MODEL_CLASSES:
+        return registry.resolve(registry.MODEL_CLASSES[mt]).from_pretrained(checkpoint)
+    from wam.checkpoint import load_weights
+
+    model = task.build_model()
+    res = model.load_state_dict(load_weights(checkpoint), strict=False)
+    if res.missing_keys or res.unexpected_keys:
+        raise MergeInputError(
+            f"{checkpoint}: weights do not fit task {task.name!r}'s model: missing {res.missing_keys[:3]}, "
+            f"unexpected {res.unexpected_keys[:3]}"
+        )
+    return model
+
+
+def build_batches(task: Any, batch_size: int, max_batches: int, seed: int = 0, use_all: bool = False
+                  ) -> list[Mapping]:
+    """Up to ``max_batches`` fixed batches of ``batch_size`` evenly spaced items (see module docstring)."""
+    from wam.training.data import SeededDataset
+
+    if batch_size < 1 or max_batches < 1:
+        raise MergeInputError(f"batch_size and max_batches must be >= 1 (got {batch_size}, {max_batches})")
+    ds = task.build_datasets()
+    parts = [d for d in ((ds.train, ds.val) if use_all else (ds.val,)) if d is not None and len(d) > 0]
+    if not parts:
+        which = "the dataset" if use_all else "the recipe's val split (pass --val-data for a held-out set)"
+        raise MergeInputError(f"the validation set is empty: {which} has no samples")
+    data = parts[0] if len(parts) == 1 else ConcatDataset(parts)
+    n = min(len(data), batch_size * max_batches)
+    index = np.unique(np.linspace(0, len(data) - 1, n).round().astype(int)).tolist()
+    seeded = SeededDataset(data, seed)
+    collate = ds.collate_fn or default_collate
+    items = [seeded[(0, i)] for i in index]
+    return [collate(items[i : i + batch_size]) for i in range(0, len(items), batch_size)]
+
+
+def task_loss(task: Any) -> LossFn:
+    """The loss function for :class:`~wam.merge.objective.ValidationObjective` (see module docstring)."""
+
+    def loss(model: nn.Module, batch: Mapping, generator: torch.Generator) -> torch.Tensor:
+        fn = getattr(model, "compute_loss", None)
+        if fn is not None and "generator" in inspect.signature(fn).parameters:
+            return compute_loss(model, batch, generator)
+        devices = [generator.device] if generator.device.type == "cuda" else []
+        with torch.random.fork_rng(devices=devices):
+            torch.manual_seed(generator.initial_seed())
+            return task.compute_losses(model, batch)["loss"]
+
+    return loss
