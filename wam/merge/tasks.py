@@ -8,8 +8,9 @@ Every trainer checkpoint carries its resolved recipe (``config.json``), which na
 - the held-out batches: ``task.build_datasets()`` on the recipe with ``overrides`` applied (e.g. the
   data path pointed at the validation set). With ``use_all`` (a dedicated held-out dataset) the
   train and val splits are both used, otherwise only the recipe's own val split. ``max_batches``
-  batches of evenly spaced items, each item read with its augmentation RNG seeded from its index
-  (the trainer's ``SeededDataset``), batched by the task's ``collate_fn``;
+  batches of evenly spaced items, each item read with Python's, NumPy's and torch's global RNGs
+  seeded from ``(seed, index)`` (then restored), so any augmentation is fixed, batched by the task's
+  ``collate_fn``;
 - the loss: ``model.compute_loss(batch, generator=g)["loss"]`` when the model has it, else
   ``task.compute_losses(model, batch)["loss"]`` with the global torch RNG seeded from ``g`` (restored
   afterwards), so draws are fixed per batch either way.
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import inspect
 import json
+import random
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -92,8 +94,6 @@ def load_model(task: Any, checkpoint: str | Path) -> nn.Module:
 def build_batches(task: Any, batch_size: int, max_batches: int, seed: int = 0, use_all: bool = False
                   ) -> list[Mapping]:
     """Up to ``max_batches`` fixed batches of ``batch_size`` evenly spaced items (see module docstring)."""
-    from wam.training.data import SeededDataset
-
     if batch_size < 1 or max_batches < 1:
         raise MergeInputError(f"batch_size and max_batches must be >= 1 (got {batch_size}, {max_batches})")
     ds = task.build_datasets()
@@ -104,10 +104,24 @@ def build_batches(task: Any, batch_size: int, max_batches: int, seed: int = 0, u
     data = parts[0] if len(parts) == 1 else ConcatDataset(parts)
     n = min(len(data), batch_size * max_batches)
     index = np.unique(np.linspace(0, len(data) - 1, n).round().astype(int)).tolist()
-    seeded = SeededDataset(data, seed)
     collate = ds.collate_fn or default_collate
-    items = [seeded[(0, i)] for i in index]
+    items = [_seeded_item(data, i, seed) for i in index]
     return [collate(items[i : i + batch_size]) for i in range(0, len(items), batch_size)]
+
+
+def _seeded_item(data: Any, i: int, seed: int) -> Any:
+    """``data[i]`` with the global RNGs seeded from ``(seed, i)``, restored afterwards."""
+    saved = random.getstate(), np.random.get_state()
+    s = (seed * 1_000_003 + i * 7_919) % 2**32
+    try:
+        random.seed(s)
+        np.random.seed(s)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(s)
+            return data[i]
+    finally:
+        random.setstate(saved[0])
+        np.random.set_state(saved[1])
 
 
 def task_loss(task: Any) -> LossFn:
