@@ -1,0 +1,253 @@
+"""WorldActionModel.compute_loss: the switches act through the mask and the loss, as the paper says."""
+
+import pytest
+import torch
+from _model_helpers import gen, tiny_config, tiny_model
+
+from wam.models import WorldActionModel, make_example_batch
+from wam.models.model import split_clip
+
+
+def perturb_future(batch):
+    out = dict(batch)
+    lat = batch["latents"].clone()
+    lat[:, :, 1:] += torch.randn(lat[:, :, 1:].shape, generator=gen(9))
+    out["latents"] = lat
+    return out
+
+
+@pytest.mark.parametrize(
+    ("variant", "reads_video"), [("alignment", False), ("joint", True), ("self_feedback", True)]
+)
+def test_action_loss_reads_the_future_video_only_under_condition(variant, reads_video):
+    model = tiny_model(variant)
+    batch = make_example_batch(model.config, 2, with_latents=True)
+    with torch.no_grad():
+        a = model.compute_loss(batch, generator=gen(1))
+        b = model.compute_loss(perturb_future(batch), generator=gen(1))
+    assert not torch.equal(a["loss_video"], b["loss_video"])
+    assert torch.equal(a["loss_action"], b["loss_action"]) != reads_video
+
+
+def test_action_only_has_no_video_path():
+    model = tiny_model("action_only")
+    batch = make_example_batch(model.config, 2, with_latents=True)
+    with torch.no_grad():
+        a = model.compute_loss(batch, generator=gen(1))
+        b = model.compute_loss(perturb_future(batch), generator=gen(1))
+        c = model.compute_loss(
+            {**batch, "latents": batch["latents"][:, :, :1], "latent_mask": None}, generator=gen(1)
+        )
+    assert float(a["loss_video"]) == 0.0
+    assert (
+        torch.equal(a["loss"], a["loss_action"])
+        and torch.equal(a["loss"], b["loss"])
+        and torch.equal(a["loss"], c["loss"])
+    )
+    assert not model.backbone.proj_out.weight.requires_grad
+
+
+def grads(model, loss):
+    model.zero_grad(set_to_none=True)
+    loss.backward()
+    return {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
+
+
+@pytest.mark.parametrize("align", [0.0, 0.5])
+def test_with_lambda_zero_the_video_loss_never_reaches_the_backbone(align):
+    model = tiny_model("joint", align=align)  # video tokens exist and the action reads them
+    batch = make_example_batch(model.config, 2, with_latents=True)
+    g_loss = grads(model, model.compute_loss(batch, generator=gen(2))["loss"])
+    out = model.compute_loss(batch, generator=gen(2))
+    g_act = grads(model, out["loss_action"])
+    same = g_loss.keys() == g_act.keys() and all(torch.equal(g_loss[n], g_act[n]) for n in g_loss)
+    assert same == (align == 0.0)
+    assert out["loss_video"].requires_grad == (align > 0) and float(out["loss_video"]) > 0
+
+
+def test_self_feedback_video_target_runs_one_block_ahead():
+    cfg = tiny_config("self_feedback")  # 3 blocks, 2 latent frames per block
+    lat = torch.arange(1 + 2 * 4, dtype=torch.float32).view(1, 1, -1, 1, 1).expand(1, 768, -1, 4, 8)
+    mask = torch.ones(1, 9, dtype=torch.bool)
+    ctx, hist, target, tmask = split_clip(lat, mask, cfg)
+    assert ctx[0, 0, :, 0, 0].tolist() == [0.0]
+    assert hist[0, 0, :, 0, 0].tolist() == [1, 2, 3, 4, 5, 6]  # time blocks 0, 1, 2 (clean)
+    assert target[0, 0, :, 0, 0].tolist() == [
+        3,
+        4,
+        5,
+        6,
+        7,
+        8,
+    ]  # time blocks 1, 2, 3: one ahead of the action
+    _, hist_j, target_j, _ = split_clip(lat[:, :, :7], mask[:, :7], tiny_config("joint"))
+    assert hist_j[0, 0, :, 0, 0].tolist() == [1, 2, 3, 4] and target_j[0, 0, :, 0, 0].tolist() == [
+        1,
+        2,
+        3,
+        4,
+        5,
+        6,
+    ]
+    model = tiny_model("self_feedback")
+    batch = make_example_batch(model.config, 2, with_latents=True)
+    last = dict(batch, latents=batch["latents"].clone())
+    last["latents"][:, :, -2:] += 1.0  # only the last time block (the target of action block n - 1)
+    with torch.no_grad():
+        a, b = model.compute_loss(batch, generator=gen(1)), model.compute_loss(last, generator=gen(1))
+    assert not torch.equal(a["loss_video"], b["loss_video"])
+
+
+def test_every_trainable_parameter_gets_a_gradient_in_every_variant():
+    """So DDP runs without find_unused_parameters."""
+    for variant in ("action_only", "alignment", "joint", "self_feedback"):
+        model = tiny_model(variant)
+        model.compute_loss(make_example_batch(model.config, 2), generator=gen(0))["loss"].backward()
+        missing = [n for n, p in model.named_parameters() if p.requires_grad and p.grad is None]
+        assert missing == [], (variant, missing)
+
+
+def test_gradient_checkpointing_changes_nothing_but_memory():
+    model = tiny_model("joint").train()
+    batch = make_example_batch(model.config, 2, with_latents=True)
+    ref = grads(model, model.compute_loss(batch, generator=gen(3))["loss"])
+    model.gradient_checkpointing_enable()
+    ckpt = grads(model, model.compute_loss(batch, generator=gen(3))["loss"])
+    for n in ref:
+        torch.testing.assert_close(ckpt[n], ref[n], atol=1e-6, rtol=1e-5)
+
+
+def test_bf16_autocast_and_bf16_weights():
+    model = tiny_model("self_feedback")
+    batch = make_example_batch(model.config, 2)
+    with torch.no_grad():
+        ref = model.compute_loss(batch, generator=gen(4))["loss"]
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            amp = model.compute_loss(batch, generator=gen(4))["loss"]
+        bf16 = model.to(torch.bfloat16).compute_loss(batch, generator=gen(4))["loss"]
+    assert amp.dtype == bf16.dtype == torch.float32
+    assert abs(float(amp) - float(ref)) < 0.05 * float(ref) and abs(float(bf16) - float(ref)) < 0.05 * float(
+        ref
+    )
+
+
+def test_extra_conditioning_hook():
+    model = tiny_model("joint")
+    batch = make_example_batch(model.config, 2, with_latents=True)
+    batch["advantage"] = torch.tensor([1.0, 0.0])
+    dim = model.config.backbone.inner_dim
+
+    class Indicator(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.table = torch.nn.Embedding(2, dim)
+
+        def forward(self, b):
+            return self.table(b["advantage"].long())
+
+    with torch.no_grad():
+        before = model.compute_loss(batch, generator=gen(5))["loss"]
+    model.extra_conditioner = Indicator()
+    out = model.compute_loss(batch, generator=gen(5))
+    assert not torch.equal(out["loss"], before)
+    out["loss"].backward()
+    assert model.extra_conditioner.table.weight.grad is not None
+
+
+def test_trains_through_accelerate():
+    from accelerate import Accelerator
+
+    model = tiny_model("joint")
+    acc = Accelerator(cpu=True)
+    opt = torch.optim.AdamW(model.trainable_parameters(), lr=1e-3)
+    wrapped, opt = acc.prepare(model, opt)
+    batch = make_example_batch(model.config, 4, with_latents=True)
+    losses = []
+    for _ in range(8):
+        out = wrapped(batch, generator=gen(0))
+        acc.backward(out["loss"])
+        opt.step()
+        opt.zero_grad()
+        losses.append(float(out["loss"]))
+    assert losses[-1] < losses[0]
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        (
+            "actions",
+            torch.zeros(2, 3, 5, 7),
+            r"batch\['actions'\] has shape \(2, 3, 5, 7\); expected \(B=2, n_blocks=3, "
+            r"action_horizon=6, action_dim=7\)",
+        ),
+        (
+            "action_mask",
+            torch.ones(2, 3, 6),
+            r"batch\['action_mask'\] has dtype torch.float32; expected torch.bool",
+        ),
+        (
+            "state",
+            torch.zeros(2, 3, 7),
+            r"batch\['state'\] has shape \(2, 3, 7\); expected \(B=2, n_blocks=3, state_dim=8\)",
+        ),
+        (
+            "video",
+            torch.zeros(2, 3, 25, 64, 128),
+            r"batch\['video'\] has 25 frames on axis 2; expected video_frames=33 "
+            r"for n_blocks=3, self_feedback=True",
+        ),
+        (
+            "video",
+            torch.zeros(2, 3, 33, 64, 64),
+            r"batch\['video'\] has shape \(2, 3, 33, 64, 64\); expected \(B=2, 3=3, "
+            r"T=33, H=64, W=128\)",
+        ),
+        ("task", ["only one"], r"batch\['task'\] must be a list of 2"),
+        (
+            "state",
+            torch.zeros(2, 3, 8, device="meta"),
+            r"batch\['state'\] is on meta but the model is on cpu",
+        ),
+    ],
+)
+def test_bad_batches_name_the_tensor_and_the_expected_shape(key, value, message):
+    model = tiny_model("self_feedback")
+    batch = make_example_batch(model.config, 2)
+    batch[key] = value
+    with pytest.raises(ValueError, match=message):
+        model.compute_loss(batch)
+
+
+def test_bad_latents_and_missing_video():
+    model = tiny_model("joint")
+    batch = make_example_batch(model.config, 2, with_latents=True)
+    with pytest.raises(
+        ValueError, match=r"batch\['latents'\] has shape \(2, 16, 7, 4, 8\); expected \(B=2, C=768"
+    ):
+        model.compute_loss({**batch, "latents": torch.zeros(2, 16, 7, 4, 8)})
+    with pytest.raises(KeyError, match="needs 'video'"):
+        model.compute_loss({k: v for k, v in batch.items() if k not in ("latents", "latent_mask")})
+
+
+def test_video_batch_equals_its_pre_encoded_latents():
+    model = tiny_model("joint")
+    batch = make_example_batch(model.config, 2)
+    pre = {k: v for k, v in batch.items() if k not in ("video", "video_mask")}
+    pre["latents"] = model.encode_video(batch["video"])
+    from wam.models.batch import latent_mask_from_video_mask
+
+    pre["latent_mask"] = latent_mask_from_video_mask(batch["video_mask"])
+    assert pre["latent_mask"][-1].tolist() == [True] * 6 + [False]
+    with torch.no_grad():
+        a, b = model.compute_loss(batch, generator=gen(6)), model.compute_loss(pre, generator=gen(6))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_model_is_built_from_diffusers_classes():
+    from diffusers import WanTransformer3DModel
+
+    model = WorldActionModel(tiny_config("joint"))
+    assert isinstance(model.backbone, WanTransformer3DModel)
+    assert set(model.frozen_modules()) == {"codec", "text_encoder"}
+    assert not any(n.startswith(("frozen", "codec", "text")) for n in model.state_dict())

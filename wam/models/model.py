@@ -1,0 +1,533 @@
+"""``WorldActionModel``: one shared Wan2.2 DiT that denoises video latents and action chunks.
+
+Tokens (:mod:`wam.models.layout`): the clean context frame, clean history blocks (teacher forcing),
+one state token per block, and the noisy video and action tokens of each block; text enters through
+every block's cross-attention. Who sees whom is data (:mod:`wam.models.masks`); the variants differ only
+in the config switches (:mod:`wam.models.config`). Flow matching follows :mod:`wam.flow_matching`
+(tau = 0 noise, 1 data; clean tokens at tau = 1; Wan timestep = (1 - tau) * 1000).
+
+Training: ``model(batch)`` / ``model.compute_loss(batch)`` -> ``{"loss", "loss_action", "loss_video"}``
+with ``loss = loss_action + align * loss_video`` (``loss_video`` detached when ``align == 0``; a zero
+tensor for the action-only variant, which has no video tokens). Under DDP / DeepSpeed call the wrapped
+module (``forward``), not ``compute_loss`` directly. Inference: :mod:`wam.models.sampling`.
+
+Times: per sample and per block, video ``tau_v`` and action ``tau_a`` are drawn independently
+(``shared_time=False``) or ``tau_a = tau_v`` (``shared_time=True``), uniformly or with Wan's shift.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from diffusers import WanTransformer3DModel
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from wam import flow_matching as fm
+from wam.models import backbone as bb
+from wam.models.batch import check_batch, latent_mask_from_video_mask
+from wam.models.components import FrozenComponents
+from wam.models.config import MODEL_TYPE, WAMConfig, WanBackboneConfig
+from wam.models.heads import ActionDecoder, ActionEncoder, StateEncoder
+from wam.models.layout import TokenLayout, training_layout
+from wam.models.masks import MaskRules, attention_mask, prefix_is_closed
+
+log = logging.getLogger(__name__)
+
+WEIGHTS = "model.safetensors"
+WEIGHTS_INDEX = "model.safetensors.index.json"
+MODEL_CONFIG = "model_config.json"
+
+
+@dataclass
+class LoadReport:
+    """What loading pretrained backbone weights did (also logged)."""
+
+    missing: list[str] = field(default_factory=list)
+    unexpected: list[str] = field(default_factory=list)
+    mismatched: list[str] = field(default_factory=list)
+    initialised: list[str] = field(default_factory=list)  # new (non-Wan) parameters, freshly initialised
+
+
+@dataclass
+class Context:
+    """Everything a denoising step needs besides the noisy tokens (built by ``prepare_context``).
+
+    With ``prefix_kv`` set, the clean tokens' per-layer keys/values are reused (cached inference);
+    otherwise the clean tokens are run again with the noisy ones (training, uncached inference).
+    """
+
+    layout: TokenLayout
+    mask: torch.Tensor  # (S, S) bool
+    rope: bb.Rope  # (1, S, 1, head_dim / 2)
+    text_kv: list[bb.KV]
+    clean: torch.Tensor  # (B, n_clean, D)
+    prefix_kv: list[bb.KV] | None = None
+
+
+class WorldActionModel(nn.Module):
+    """Shared-DiT world-action model (see the module docstring). ``config``: :class:`WAMConfig`."""
+
+    def __init__(self, config: WAMConfig, backbone: WanTransformer3DModel | None = None):
+        super().__init__()
+        self.config = config
+        if backbone is None:
+            backbone = WanTransformer3DModel(**config.backbone.to_diffusers())
+        got = WanBackboneConfig.from_diffusers(backbone.config, where="backbone")
+        if got != config.backbone:
+            raise ValueError(f"backbone config {got} does not match the model config's {config.backbone}")
+        self.backbone = backbone
+        dim = config.backbone.inner_dim
+        self.state_encoder = StateEncoder(config.state_dim, dim)
+        self.action_encoder = ActionEncoder(
+            config.action_dim, config.action_horizon, dim, time_dim=config.backbone.freq_dim
+        )
+        self.action_decoder = ActionDecoder(dim, config.action_dim, config.action_horizon)
+        # Hook for extra per-sample conditioning (e.g. a stage-advantage indicator): a module mapping the
+        # batch to a (B, D) embedding added to every state token. None: no extra conditioning.
+        self.extra_conditioner: nn.Module | None = None
+        self.gradient_checkpointing = False
+        self.frozen = FrozenComponents(config)
+        self._memo: dict[tuple, Any] = {}
+        self._freeze_unused()
+
+    # ------------------------------------------------------------------ construction
+    def _freeze_unused(self) -> None:
+        """The video head gets no gradient when the video loss is off: freeze it (DDP needs no
+        ``find_unused_parameters``; every trainable parameter receives a gradient in every variant)."""
+        self.backbone.proj_out.requires_grad_(self.config.align > 0)
+
+    @classmethod
+    def from_wan_config(cls, wan_config: dict[str, Any], **overrides: Any) -> WorldActionModel:
+        """A fresh model whose backbone is ``WanTransformer3DModel(**wan_config)``; works under
+        ``torch.device("meta")`` (e.g. to count the 5B parameters without allocating them)."""
+        backbone = WanBackboneConfig.from_diffusers(wan_config)
+        return cls(WAMConfig(backbone=backbone, **overrides))
+
+    @classmethod
+    def from_wan_pretrained(
+        cls,
+        folder: str | Path,
+        subfolder: str | None = "transformer",
+        dtype: torch.dtype = torch.float32,
+        **overrides: Any,
+    ) -> tuple[WorldActionModel, LoadReport]:
+        """Backbone weights from a local diffusers Wan folder; new modules initialised fresh.
+
+        ``overrides`` are :class:`WAMConfig` fields; ``components_path`` defaults to ``folder`` (its
+        ``vae/``, ``text_encoder/``, ``tokenizer/`` are loaded on first use and checked now).
+        """
+        folder = Path(folder)
+        where = folder / subfolder if subfolder else folder
+        if not (where / "config.json").is_file():
+            raise FileNotFoundError(f"no diffusers Wan transformer config at {where / 'config.json'}")
+        wan, info = WanTransformer3DModel.from_pretrained(
+            folder, subfolder=subfolder, torch_dtype=dtype, output_loading_info=True
+        )
+        overrides.setdefault("components_path", str(folder))
+        cfg = WAMConfig(backbone=WanBackboneConfig.from_diffusers(wan.config, where=str(where)), **overrides)
+        check_component_configs(cfg)
+        model = cls(cfg, backbone=wan)
+        report = LoadReport(
+            missing=list(info.get("missing_keys", [])),
+            unexpected=list(info.get("unexpected_keys", [])),
+            mismatched=[str(m) for m in info.get("mismatched_keys", [])],
+            initialised=[n for n, _ in model.named_parameters() if not n.startswith("backbone.")],
+        )
+        log.info(
+            "backbone from %s: %d missing, %d unexpected keys; %d new parameters initialised",
+            where,
+            len(report.missing),
+            len(report.unexpected),
+            len(report.initialised),
+        )
+        for module in (model.state_encoder, model.action_encoder, model.action_decoder):
+            module.to(dtype)  # the backbone keeps diffusers' fp32 modules (_keep_in_fp32_modules)
+        return model, report
+
+    def load_backbone_state_dict(
+        self, state_dict: dict[str, torch.Tensor], strict: bool = False
+    ) -> LoadReport:
+        """Load a diffusers ``WanTransformer3DModel`` state dict (keys without ``backbone.``)."""
+        meta = any(p.is_meta for p in self.backbone.parameters())
+        res = self.backbone.load_state_dict(state_dict, strict=strict, assign=meta)
+        self._freeze_unused()
+        return LoadReport(missing=list(res.missing_keys), unexpected=list(res.unexpected_keys))
+
+    # ------------------------------------------------------------------ trainer-facing API
+    @property
+    def device(self) -> torch.device:
+        return self.backbone.patch_embedding.weight.device
+
+    @property
+    def compute_dtype(self) -> torch.dtype:
+        return self.backbone.patch_embedding.weight.dtype
+
+    def gradient_checkpointing_enable(self) -> None:
+        """Recompute each Wan block in the backward pass (activation memory ~ one block)."""
+        self.gradient_checkpointing = True
+
+    def gradient_checkpointing_disable(self) -> None:
+        self.gradient_checkpointing = False
+
+    def frozen_modules(self) -> dict[str, nn.Module]:
+        """The frozen components (codec, text encoder): outside ``parameters()`` and ``state_dict()``."""
+        return self.frozen.modules()
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def forward(
+        self, batch: dict[str, Any], generator: torch.Generator | None = None
+    ) -> dict[str, torch.Tensor]:
+        return self.compute_loss(batch, generator=generator)
+
+    # ------------------------------------------------------------------ frozen encoders
+    def encode_video(self, video: torch.Tensor) -> torch.Tensor:
+        """``(B, 3, 1 + 4k, H, W)`` in [-1, 1] -> latents ``(B, C, 1 + k, h, w)`` (frozen codec)."""
+        return self.frozen.codec(video.device).encode(video)
+
+    def text_states(self, tasks: list[str], device: torch.device | None = None) -> torch.Tensor:
+        """Instructions -> ``(B, text_len, text_dim)`` frozen encoder states (cached per instruction)."""
+        return self.frozen.text()(list(tasks), device or self.device, self.compute_dtype)
+
+    # ------------------------------------------------------------------ training
+    def compute_loss(
+        self, batch: dict[str, Any], generator: torch.Generator | None = None
+    ) -> dict[str, torch.Tensor]:
+        """Flow-matching losses of one batch (format: :mod:`wam.models.batch`)."""
+        cfg, dev, dt = self.config, self.device, self.compute_dtype
+        b = check_batch(batch, cfg, dev)
+        latents, latent_mask = self._batch_latents(batch)
+        ctx, hist, target, target_mask = split_clip(latents.to(dt), latent_mask, cfg)
+        n = cfg.n_blocks
+        tau_v = (
+            fm.sample_time((b, n), cfg.time_sampling, cfg.time_shift, generator, dev)
+            if cfg.has_video
+            else None
+        )
+        tau_a = (
+            tau_v
+            if (cfg.shared_time and tau_v is not None)
+            else fm.sample_time((b, n), cfg.time_sampling, cfg.time_shift, generator, dev)
+        )
+        actions = batch["actions"].to(dt)
+        noise_v = fm.sample_noise(tuple(target.shape), generator, dev, dt) if cfg.has_video else None
+        noise_a = fm.sample_noise(tuple(actions.shape), generator, dev, dt)
+
+        layout = self.token_layout("train")
+        context = self.prepare_context(
+            ctx,
+            hist,
+            batch["state"].to(dt),
+            self.text_states(batch["task"]),
+            layout,
+            cache=False,
+            condition=self._extra_condition(batch),
+        )
+        x_a = fm.interpolate(noise_a, actions, tau_a)
+        x_v = None
+        if cfg.has_video:
+            x_v = _per_frame_interpolate(noise_v, target, tau_v, cfg.latent_frames_per_block)
+        v_v, v_a = self.velocity(context, x_v, x_a, tau_v, tau_a)
+
+        m = batch["action_mask"].to(dev)[..., None].float()
+        err_a = (v_a.float() - fm.velocity_target(noise_a, actions).float()).pow(2)
+        loss_action = (err_a * m).sum() / (m.sum() * cfg.action_dim).clamp(min=1.0)
+        if cfg.has_video:
+            err_v = (v_v.float() - fm.velocity_target(noise_v, target).float()).pow(2).mean(dim=(1, 3, 4))
+            mv = target_mask.float()
+            loss_video = (err_v * mv).sum() / mv.sum().clamp(min=1.0)
+        else:
+            loss_video = loss_action.new_zeros(())
+        if cfg.align > 0:
+            loss = loss_action + cfg.align * loss_video
+        else:
+            loss, loss_video = loss_action, loss_video.detach()
+        return {"loss": loss, "loss_action": loss_action, "loss_video": loss_video}
+
+    def _batch_latents(self, batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B, C, F, h, w)`` latents and ``(B, F)`` bool validity (encoding the video if needed)."""
+        if batch.get("latents") is not None:
+            lat = batch["latents"]
+            mask = batch.get("latent_mask")
+            if mask is None:
+                mask = torch.ones(lat.shape[0], lat.shape[2], dtype=torch.bool, device=lat.device)
+            return lat, mask
+        video = batch["video"]
+        vmask = batch.get("video_mask")
+        if not self.config.has_video:  # action-only reads the context frame only
+            video, vmask = video[:, :, :1], None if vmask is None else vmask[:, :1]
+        lat = self.encode_video(video.float())
+        mask = (
+            latent_mask_from_video_mask(vmask)
+            if vmask is not None
+            else torch.ones(lat.shape[0], lat.shape[2], dtype=torch.bool, device=lat.device)
+        )
+        return lat, mask
+
+    def _extra_condition(self, batch: dict[str, Any]) -> torch.Tensor | None:
+        return None if self.extra_conditioner is None else self.extra_conditioner(batch)
+
+    # ------------------------------------------------------------------ the denoiser
+    def token_layout(self, which: str, with_video: bool | None = None) -> tuple[TokenLayout, torch.Tensor]:
+        """Memoised (layout, mask) for ``"train"`` or ``"infer"``."""
+        from wam.models.layout import inference_layout
+
+        key = ("layout", which, with_video)
+        if key not in self._memo:
+            layout = (
+                training_layout(self.config)
+                if which == "train"
+                else inference_layout(self.config, with_video)
+            )
+            mask = attention_mask(layout, MaskRules.from_config(self.config))
+            if not prefix_is_closed(mask, layout.n_clean):
+                raise AssertionError("mask lets a clean token attend to a noisy one")
+            self._memo[key] = (layout, mask)
+        return self._memo[key]
+
+    def _mask_and_rope(self, layout: TokenLayout, mask: torch.Tensor) -> tuple[torch.Tensor, bb.Rope]:
+        key = ("dev", id(layout), self.device)
+        if key not in self._memo:
+            rope = bb.rope_for_positions(self.backbone, layout.frame, layout.row, layout.col)
+            self._memo[key] = (mask.to(self.device), rope)
+        return self._memo[key]
+
+    def prepare_context(
+        self,
+        ctx: torch.Tensor,
+        hist: torch.Tensor | None,
+        state: torch.Tensor,
+        text: torch.Tensor | list[bb.KV],
+        layout: tuple[TokenLayout, torch.Tensor],
+        cache: bool,
+        condition: torch.Tensor | None = None,
+    ) -> Context:
+        """Embed the clean tokens; with ``cache`` also run them once and keep their keys/values.
+
+        ctx: ``(B, C, 1, h, w)``; hist: ``(B, C, n_hist * L, h, w)`` or None; state: ``(B, n, state_dim)``;
+        text: ``(B, text_len, text_dim)`` encoder states, or their per-layer keys/values from
+        :meth:`text_keys_values`; condition: optional ``(B, D)``; layout: from :meth:`token_layout`.
+        """
+        lay, mask = layout
+        mask, rope = self._mask_and_rope(lay, mask)
+        _check_latents("context latents", ctx, self.config, 1)
+        if lay.n_hist:
+            _check_latents("history latents", hist, self.config, lay.n_hist * lay.frames_per_block)
+        if state.shape[1:] != (lay.n_blocks, self.config.state_dim):
+            raise ValueError(
+                f"state has shape {tuple(state.shape)}; expected (B, {lay.n_blocks}, {self.config.state_dim})"
+            )
+        wan = self.backbone
+        parts = [bb.patchify(wan, ctx)]
+        if lay.n_hist:
+            parts.append(bb.patchify(wan, hist))
+        parts.append(self.state_encoder(state, condition))
+        clean = torch.cat(parts, dim=1)
+        text_kv = text if isinstance(text, list) else self.text_keys_values(text)
+        context = Context(layout=lay, mask=mask, rope=rope, text_kv=text_kv, clean=clean)
+        if cache:
+            n_c = lay.n_clean
+            t = torch.zeros(clean.shape[:2], device=clean.device)
+            _, temb6 = bb.time_embedding(wan, t, clean.dtype)
+            _, context.prefix_kv = bb.run_blocks(
+                wan, clean, temb6, _rope_slice(rope, 0, n_c), mask[:n_c, :n_c], text_kv
+            )
+        return context
+
+    def text_keys_values(self, text: torch.Tensor) -> list[bb.KV]:
+        """Encoder states ``(B, text_len, text_dim)`` -> per-layer cross-attention keys/values."""
+        wan = self.backbone
+        return bb.all_text_keys_values(wan, bb.embed_text(wan, text.to(self.compute_dtype)))
+
+    def velocity(
+        self,
+        context: Context,
+        x_v: torch.Tensor | None,
+        x_a: torch.Tensor,
+        tau_v: torch.Tensor | None,
+        tau_a: torch.Tensor,
+    ) -> tuple[torch.Tensor | None, torch.Tensor]:
+        """Predicted velocities of the noisy video ``(B, C, n L, h, w)`` and actions ``(B, n, H, 7)``.
+
+        tau_v, tau_a: ``(B, n)`` per-block times (0 = noise, 1 = data).
+        """
+        lay, wan, cfg = context.layout, self.backbone, self.config
+        if lay.has_video != (x_v is not None):
+            raise ValueError(f"x_v must be {'given' if lay.has_video else 'None'} for this layout")
+        b = x_a.shape[0]
+        if x_a.shape[1:] != (lay.n_blocks, cfg.action_horizon, cfg.action_dim):
+            raise ValueError(
+                f"noisy actions have shape {tuple(x_a.shape)}; expected (B, {lay.n_blocks}, "
+                f"{cfg.action_horizon}, {cfg.action_dim})"
+            )
+        lp = lay.frames_per_block * lay.tokens_per_frame
+        tokens, times = [], []
+        if x_v is not None:
+            _check_latents("noisy video latents", x_v, cfg, lay.n_blocks * lay.frames_per_block)
+            tokens.append(bb.patchify(wan, x_v))
+            times.append(fm.to_wan_timestep(tau_v).repeat_interleave(lp, dim=1))
+        tokens.append(self.action_encoder(x_a, tau_a))
+        times.append(fm.to_wan_timestep(tau_a).repeat_interleave(cfg.action_horizon, dim=1))
+        noisy, t_noisy = torch.cat(tokens, dim=1), torch.cat(times, dim=1).float()
+        n_c = lay.n_clean
+        if context.prefix_kv is not None:
+            x, t = noisy, t_noisy
+            mask, rope = context.mask[n_c:], _rope_slice(context.rope, n_c, lay.size)
+        else:
+            x = torch.cat([context.clean.to(noisy.dtype), noisy], dim=1)
+            t = torch.cat([torch.zeros(b, n_c, device=noisy.device), t_noisy], dim=1)
+            mask, rope = context.mask, context.rope
+        temb, temb6 = bb.time_embedding(wan, t, x.dtype)
+        ckpt = self.gradient_checkpointing and self.training
+        h, _ = bb.run_blocks(wan, x, temb6, rope, mask, context.text_kv, context.prefix_kv, ckpt)
+        feats = bb.output_features(wan, h, temb)[:, -noisy.shape[1] :]
+        v_v = None
+        if x_v is not None:
+            v_v = bb.unpatchify(
+                wan,
+                wan.proj_out(feats[:, : lay.n_blocks * lp]),
+                lay.n_blocks * lay.frames_per_block,
+                lay.grid,
+            )
+        v_a = self.action_decoder(feats[:, feats.shape[1] - lay.n_blocks * cfg.action_horizon :])
+        return v_v, v_a
+
+    # ------------------------------------------------------------------ checkpoints
+    def save_pretrained(self, folder: str | Path, state_dict: dict[str, torch.Tensor] | None = None) -> None:
+        """Write ``model.safetensors`` + ``model_config.json`` (``"model_type": "world_action_model"``)."""
+        folder = Path(folder)
+        folder.mkdir(parents=True, exist_ok=True)
+        sd = self.state_dict() if state_dict is None else state_dict
+        tensors = {k: v.detach().contiguous().cpu() for k, v in sd.items()}
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{WEIGHTS}.", suffix=".tmp")
+        os.close(fd)
+        save_file(tensors, tmp, metadata={"format": "pt", "model_type": MODEL_TYPE})
+        os.replace(tmp, folder / WEIGHTS)
+        _write_json(folder / MODEL_CONFIG, {"model_type": MODEL_TYPE, **self.config.to_dict()})
+
+    @classmethod
+    def from_pretrained(
+        cls,
+        folder: str | Path,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype | None = None,
+        components_path: str | None = None,
+    ) -> WorldActionModel:
+        """Load a folder written by :meth:`save_pretrained` (strict: every key must match)."""
+        from accelerate import init_empty_weights
+
+        folder = Path(folder)
+        cfg_file = folder / MODEL_CONFIG
+        if not cfg_file.is_file():
+            raise FileNotFoundError(f"{folder} has no {MODEL_CONFIG}")
+        raw = json.loads(cfg_file.read_text())
+        if raw.get("model_type") != MODEL_TYPE:
+            raise ValueError(f"{cfg_file}: model_type {raw.get('model_type')!r}; expected {MODEL_TYPE!r}")
+        cfg = WAMConfig.from_dict(raw, where=str(cfg_file))
+        if components_path is not None:
+            cfg = cfg.replace(components_path=str(components_path))
+        with init_empty_weights():
+            model = cls(cfg)
+        sd = _load_weights(folder, device)
+        res = model.load_state_dict(sd, strict=False, assign=True)
+        if res.missing_keys or res.unexpected_keys:
+            raise KeyError(
+                f"{folder / WEIGHTS}: {len(res.missing_keys)} missing keys (e.g. "
+                f"{res.missing_keys[:3]}), {len(res.unexpected_keys)} unexpected (e.g. "
+                f"{res.unexpected_keys[:3]})"
+            )
+        model.to(device)
+        if dtype is not None:
+            model.to(dtype)
+        model._freeze_unused()
+        return model
+
+
+def split_clip(
+    latents: torch.Tensor, latent_mask: torch.Tensor, cfg: WAMConfig
+) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
+    """Cut a clip's latents ``(B, C, F, h, w)`` into context, clean history and video targets.
+
+    Time block j is latent frames ``1 + L j .. L (j + 1)``. Returns ``ctx (B, C, 1, h, w)``; history =
+    time blocks ``0 .. n_hist - 1`` ``(B, C, n_hist L, h, w)``; targets = time blocks ``s .. s + n - 1``
+    (``s`` = 1 under self-feedback: the video target runs one block ahead of the action) with their
+    ``(B, n L)`` validity. History and targets are None for the action-only variant.
+    """
+    ctx = latents[:, :, :1]
+    if not cfg.has_video:
+        return ctx, None, None, None
+    L, n, s = cfg.latent_frames_per_block, cfg.n_blocks, cfg.video_shift
+    n_hist = n - 1 + s
+    hist = latents[:, :, 1 : 1 + n_hist * L] if n_hist else None
+    target = latents[:, :, 1 + s * L : 1 + (s + n) * L]
+    return ctx, hist, target, latent_mask[:, 1 + s * L : 1 + (s + n) * L]
+
+
+def check_component_configs(cfg: WAMConfig) -> None:
+    """Read the VAE / text-encoder ``config.json`` under ``components_path`` and check their widths."""
+    if cfg.components_path is None:
+        return
+    root = Path(cfg.components_path)
+    if cfg.codec == "wan_vae" and (root / "vae" / "config.json").is_file():
+        z = json.loads((root / "vae" / "config.json").read_text()).get("z_dim")
+        if z != cfg.backbone.in_channels:
+            raise ValueError(
+                f"{root / 'vae' / 'config.json'}: z_dim={z} latent channels, but the backbone "
+                f"expects in_channels={cfg.backbone.in_channels}"
+            )
+    if cfg.text_encoder == "umt5" and (root / "text_encoder" / "config.json").is_file():
+        d = json.loads((root / "text_encoder" / "config.json").read_text()).get("d_model")
+        if d != cfg.backbone.text_dim:
+            raise ValueError(
+                f"{root / 'text_encoder' / 'config.json'}: d_model={d}, but the backbone "
+                f"expects text_dim={cfg.backbone.text_dim}"
+            )
+
+
+def _check_latents(name: str, x: torch.Tensor | None, cfg: WAMConfig, frames: int) -> None:
+    h, w = cfg.latent_size
+    want = (cfg.backbone.in_channels, frames, h, w)
+    if x is None or x.ndim != 5 or tuple(x.shape[1:]) != want:
+        got = None if x is None else tuple(x.shape)
+        raise ValueError(f"{name} have shape {got}; expected (B, C={want[0]}, F={frames}, h={h}, w={w})")
+
+
+def _per_frame_interpolate(
+    noise: torch.Tensor, data: torch.Tensor, tau: torch.Tensor, frames: int
+) -> torch.Tensor:
+    """x_tau for ``(B, C, n L, h, w)`` latents with one tau per block ``(B, n)``."""
+    t = tau.repeat_interleave(frames, dim=1)  # (B, n L)
+    return fm.interpolate(noise.transpose(1, 2), data.transpose(1, 2), t).transpose(1, 2)
+
+
+def _rope_slice(rope: bb.Rope, start: int, stop: int) -> bb.Rope:
+    return bb.Rope(cos=rope.cos[:, start:stop], sin=rope.sin[:, start:stop])
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(obj, f, indent=2)
+    os.replace(tmp, path)
+
+
+def _load_weights(folder: Path, device: torch.device | str) -> dict[str, torch.Tensor]:
+    if (folder / WEIGHTS).is_file():
+        return load_file(folder / WEIGHTS, device=str(device))
+    index = folder / WEIGHTS_INDEX
+    if index.is_file():
+        files = sorted(set(json.loads(index.read_text())["weight_map"].values()))
+        out: dict[str, torch.Tensor] = {}
+        for name in files:
+            out.update(load_file(folder / name, device=str(device)))
+        return out
+    raise FileNotFoundError(f"{folder} has neither {WEIGHTS} nor {WEIGHTS_INDEX}")
