@@ -1,0 +1,137 @@
+"""The world-action model through the trainer: the recipes describe the paper, every tiny variant trains
+on a LeRobot dataset, checkpoints load as wam-eval policies, resume is exact with flow-matching noise."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from wam import checkpoint as layout
+from wam.models.config import VARIANTS
+from wam.training.metrics import read_metrics
+from wam.training.recipe import load_recipe
+from wam.training.schema import RecipeError
+from wam.training.trainer import Trainer
+
+ROOT = Path(__file__).resolve().parents[1]
+RECIPES = ROOT / "recipes"
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    from data.synthetic import write_synthetic_dataset
+
+    root = tmp_path_factory.mktemp("wam_data") / "ds"
+    write_synthetic_dataset(root, [60, 90, 40], size=(64, 64))
+    return root
+
+
+def tiny(variant: str, data: Path, out: Path, *overrides: str):
+    return load_recipe(RECIPES / "tiny" / f"{variant}.yaml",
+                       [f"data.path={data}", f"output_dir={out}", "logging.tensorboard=false", *overrides])
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+def test_recipes_set_the_model_variant_switches(variant):
+    for scale in ("tiny", "libero"):
+        r = load_recipe(RECIPES / scale / f"{variant}.yaml", check_paths=False)
+        cfg = r.model.model_config()
+        assert {k: getattr(cfg, k) for k in VARIANTS[variant]} == VARIANTS[variant], scale
+        assert cfg.variant == variant and r.task == "wam"
+        assert r.output_dir == f"runs/{scale}/{variant}"
+
+
+def test_libero_recipe_is_the_papers_setup():
+    r = load_recipe(RECIPES / "libero" / "joint.yaml", check_paths=False)
+    assert (r.max_steps, r.save_every, r.batch_size, r.seed) == (40000, 1000, 1, 42)
+    assert r.mixed_precision == "bf16"
+    assert (r.optim.lr, r.optim.weight_decay, r.optim.warmup_ratio) == (1e-5, 1e-5, 0.05)
+    cfg = r.model.model_config()
+    assert cfg.image_size == (160, 320) and cfg.video_frames == 33 and cfg.latent_frames == 9
+    assert cfg.action_horizon == 24 and cfg.n_blocks == 4
+    from wam.models.model import WorldActionModel
+
+    with torch.device("meta"):
+        model = WorldActionModel(cfg)
+    assert sum(p.numel() for p in model.backbone.parameters()) == 4_999_787_712
+    with pytest.raises(RecipeError, match=r"model.pretrained = 'checkpoints/Wan2.2-TI2V-5B-Diffusers'"):
+        load_recipe(RECIPES / "libero" / "joint.yaml")
+
+
+def test_data_path_is_required(tmp_path):
+    with pytest.raises(RecipeError, match=r"data.path = '/nowhere' \(dir not found\)"):
+        load_recipe(RECIPES / "tiny" / "joint.yaml", ["data.path=/nowhere"])
+    with pytest.raises(RecipeError, match="data: path is required"):
+        load_recipe(RECIPES / "tiny" / "joint.yaml", ["data.path="])
+
+
+@pytest.mark.parametrize("variant", sorted(VARIANTS))
+def test_every_tiny_variant_trains_and_saves_a_policy(variant, dataset, tmp_path):
+    from wam.policy import Observation, load_checkpoint_policy
+
+    out = tmp_path / variant
+    result = Trainer(tiny(variant, dataset, out, "max_steps=2", "save_every=2", "num_workers=0")).fit()
+    recs = read_metrics(out / layout.METRICS)
+    assert [r["step"] for r in recs] == [1, 2]
+    assert all(np.isfinite(r["loss"]) and "loss_action" in r and "loss_video" in r for r in recs)
+    if variant == "action_only":
+        assert recs[0]["loss"] == recs[0]["loss_action"]
+    policy = load_checkpoint_policy(result.checkpoint, device="cpu")
+    assert policy.model.config.variant == variant
+    h, w = policy.image_size
+    policy.reset("synthetic task 0")
+    obs = Observation(images={c: np.zeros((h, w, 3), np.uint8) for c in ("agentview", "wrist")},
+                      state=np.zeros(8, np.float32), task="synthetic task 0")
+    chunk = policy.infer(obs)
+    assert chunk.shape == (24, 7) and chunk.dtype == np.float32 and np.isfinite(chunk).all()
+
+
+def test_wam_resume_is_exact(dataset, tmp_path):
+    """Flow-matching noise and times come from the global RNG: restored per rank, they repeat exactly."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    common = ["max_steps=4", "save_every=2", "num_workers=0"]
+    Trainer(tiny("self_feedback", dataset, a, *common)).fit()
+    Trainer(tiny("self_feedback", dataset, b, *common)).fit(until_step=3)
+    Trainer(tiny("self_feedback", dataset, b, *common, "resume_from=latest")).fit()
+    la = [(r["step"], r["loss"], r["loss_video"]) for r in read_metrics(a / layout.METRICS)]
+    assert la == [(r["step"], r["loss"], r["loss_video"]) for r in read_metrics(b / layout.METRICS)]
+    wa, wb = (layout.load_weights(x / "checkpoint-4") for x in (a, b))
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+def test_validation_split_and_stats_in_checkpoint(dataset, tmp_path):
+    from data.normalize import load_stats
+
+    out = tmp_path / "run"
+    Trainer(tiny("joint", dataset, out, "max_steps=2", "save_every=2", "eval_every=2", "eval_batches=1",
+                 "data.val_episodes=1", "num_workers=0")).fit()
+    rec = read_metrics(out / layout.METRICS)[-1]
+    assert np.isfinite(rec["val/loss"]) and np.isfinite(rec["val/loss_action"])
+    stats = load_stats(out / "checkpoint-2" / layout.NORM_STATS)
+    assert sorted(stats) == ["action", "observation.state"]
+    with pytest.raises(ValueError, match="val_episodes=3: .* has only 3 episodes"):
+        Trainer(tiny("joint", dataset, tmp_path / "x", "data.val_episodes=3")).fit()
+
+
+def test_train_script_writes_checkpoints_wam_eval_loads(dataset, tmp_path):
+    """The real entry point in a fresh process; the checkpoint passes wam-eval's policy-spec check."""
+    out = tmp_path / "run"
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ACCELERATE_")}
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "train.py"), str(RECIPES / "tiny" / "joint.yaml"),
+         f"data.path={dataset}", f"output_dir={out}", "max_steps=3", "save_every=3"],
+        cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert f"last checkpoint {out / 'checkpoint-3'}" in proc.stdout
+    ckpt = out / "checkpoint-3"
+    for name in (layout.WEIGHTS, layout.MODEL_CONFIG, layout.NORM_STATS, layout.RECIPE):
+        assert (ckpt / name).is_file()
+    from eval.policies import check_policy_spec
+
+    assert check_policy_spec(str(ckpt)) == str(ckpt.resolve())

@@ -1,0 +1,137 @@
+"""The world-action model as a trainer task (``task: wam`` in a recipe).
+
+``model``: every :class:`~wam.models.config.WAMConfig` field (the variant switches ``align`` /
+``condition`` / ``self_feedback``, the backbone, the layout, the frozen components) plus where the
+weights start: ``pretrained`` (a diffusers Wan folder: backbone weights, and its ``vae/``,
+``text_encoder/``, ``tokenizer/``) or random, then optionally ``init_from`` (a WAM checkpoint).
+
+``data``: a LeRobot dataset (``wam-data collect`` output or the public LIBERO set) cut into clips
+whose geometry follows the model (blocks, frames per block, action horizon, image size, one extra
+video block for self-feedback); the last ``val_episodes`` episodes are held out for the validation loss.
+The normalisation statistics (``observation.state``, ``action``) go into every checkpoint.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from wam.models.config import MODEL_TYPE, WAMConfig
+from wam.training.schema import input_path
+from wam.training.task import Datasets, Task
+
+log = logging.getLogger(__name__)
+
+STATE_KEY = "observation.state"
+ACTION_KEY = "action"
+
+
+@dataclass(frozen=True)
+class WAMModelSection(WAMConfig):
+    """A recipe's ``model`` section: the WAMConfig fields plus the initial weights."""
+
+    components_path: str | None = dataclasses.field(default=None, metadata={"path": "dir"})
+    pretrained: str = input_path("", "dir")  # diffusers Wan folder ("" = random backbone)
+    init_from: str = input_path("", "dir")  # a WAM checkpoint folder whose weights start the run
+
+    def model_config(self) -> WAMConfig:
+        """The pure :class:`WAMConfig` (what ``model_config.json`` holds)."""
+        return WAMConfig(**{f.name: getattr(self, f.name) for f in dataclasses.fields(WAMConfig)})
+
+
+@dataclass(frozen=True)
+class WAMDataConfig:
+    path: str = input_path("", "dir")  # LeRobot dataset root
+    frame_stride: int = 3  # action steps between consecutive video frames
+    start_stride: int = 1  # spacing of clip starts within an episode
+    val_episodes: int = 0  # the last N episodes form the validation set (0: none)
+    stats: str = input_path("", "file")  # statistics file to use instead of the dataset's meta/stats.json
+    advantage_key: str | None = None  # per-frame column with the stage-advantage indicator
+    check_videos: bool = True  # probe every video file when opening the dataset
+
+    def __post_init__(self):
+        if not self.path:
+            raise ValueError("path is required: the LeRobot dataset to train on (data.path=DIR)")
+        if self.frame_stride < 1 or self.start_stride < 1 or self.val_episodes < 0:
+            raise ValueError("frame_stride and start_stride must be >= 1, val_episodes >= 0")
+
+
+class WAMTask(Task):
+    name = "wam"
+    model_type = MODEL_TYPE
+    ModelConfig = WAMModelSection
+    DataConfig = WAMDataConfig
+
+    def __init__(self, recipe):
+        super().__init__(recipe)
+        self._stats: dict | None = None
+
+    def build_model(self) -> nn.Module:
+        from wam import checkpoint as layout
+        from wam.models.model import WorldActionModel
+
+        sec: WAMModelSection = self.recipe.model
+        cfg = sec.model_config()
+        if sec.pretrained:
+            overrides = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(WAMConfig)
+                         if f.name not in ("backbone", "components_path")}
+            if cfg.components_path:
+                overrides["components_path"] = cfg.components_path
+            model, report = WorldActionModel.from_wan_pretrained(sec.pretrained, **overrides)
+            if model.config.backbone != cfg.backbone:
+                diff = {f.name: (getattr(cfg.backbone, f.name), getattr(model.config.backbone, f.name))
+                        for f in dataclasses.fields(cfg.backbone)
+                        if getattr(cfg.backbone, f.name) != getattr(model.config.backbone, f.name)}
+                raise ValueError(f"model.pretrained={sec.pretrained}: its transformer config differs from "
+                                 f"the recipe's model.backbone (recipe, folder): {diff}")
+            if report.missing or report.unexpected:
+                log.warning("backbone from %s: %d missing, %d unexpected keys", sec.pretrained,
+                            len(report.missing), len(report.unexpected))
+        else:
+            model = WorldActionModel(cfg)
+        if sec.init_from:
+            state = layout.load_weights(sec.init_from)
+            model.load_state_dict(state, strict=True)
+        return model
+
+    def build_datasets(self) -> Datasets:
+        from data.clips import ClipConfig, WAMClipDataset, collate_clips
+        from data.normalize import load_stats
+        from data.reader import LeRobotDataset
+
+        d: WAMDataConfig = self.recipe.data
+        cfg = self.recipe.model.model_config()
+        full = LeRobotDataset(d.path, check_videos=d.check_videos)
+        episodes = list(full.episode_ids)
+        if d.val_episodes >= len(episodes):
+            raise ValueError(f"data.val_episodes={d.val_episodes}: {d.path} has only {len(episodes)} "
+                             "episodes")
+        cut = len(episodes) - d.val_episodes
+        stats = load_stats(d.stats) if d.stats else full.stats
+        missing = [k for k in (STATE_KEY, ACTION_KEY) if k not in stats]
+        if missing:
+            raise KeyError(f"data: no normalisation statistics for {missing} in {d.stats or d.path}")
+        self._stats = {k: stats[k] for k in (STATE_KEY, ACTION_KEY)}
+        clip = ClipConfig(
+            n_blocks=cfg.n_blocks, n_video_blocks=cfg.n_video_blocks, frames_per_block=cfg.frames_per_block,
+            action_horizon=cfg.action_horizon, frame_stride=d.frame_stride, height=cfg.image_size[0],
+            width=cfg.image_size[1], start_stride=d.start_stride, advantage_key=d.advantage_key,
+        )
+
+        def clips(eps: list[int]) -> WAMClipDataset:
+            return WAMClipDataset(LeRobotDataset(d.path, episodes=eps, check_videos=False), clip, stats)
+
+        val = clips(episodes[cut:]) if d.val_episodes else None
+        return Datasets(train=clips(episodes[:cut]), val=val, collate_fn=collate_clips)
+
+    def compute_losses(self, model: nn.Module, batch: Mapping[str, Any]) -> Mapping[str, torch.Tensor]:
+        return model.compute_loss(dict(batch))
+
+    def norm_stats(self):
+        return self._stats
