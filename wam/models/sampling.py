@@ -38,16 +38,22 @@ def sample_chunk(
     steps: int,
     shift: float = 1.0,
     generator: torch.Generator | None = None,
+    video_generator: torch.Generator | None = None,
 ) -> ChunkSample:
-    """Euler-integrate one block from noise given a prepared (cached or uncached) ``context``."""
+    """Euler-integrate one block from noise given a prepared (cached or uncached) ``context``.
+
+    Action noise comes from ``generator``, video noise from ``video_generator`` (default: the same), so
+    with two generators the actions see the same draws whether or not a video block is generated.
+    """
     lay: TokenLayout = context.layout
     cfg, dev, dt = model.config, model.device, model.compute_dtype
     b = context.clean.shape[0]
     h, w = cfg.latent_size
+    x_a = fm.sample_noise((b, 1, cfg.action_horizon, cfg.action_dim), generator, dev, dt)
     x_v = None
     if lay.has_video:
-        x_v = fm.sample_noise((b, cfg.backbone.in_channels, lay.frames_per_block, h, w), generator, dev, dt)
-    x_a = fm.sample_noise((b, 1, cfg.action_horizon, cfg.action_dim), generator, dev, dt)
+        shape = (b, cfg.backbone.in_channels, lay.frames_per_block, h, w)
+        x_v = fm.sample_noise(shape, video_generator or generator, dev, dt)
     grid = fm.time_grid(steps, shift).tolist()
     for k in range(steps):
         tau = torch.full((b, 1), grid[k], device=dev)
@@ -81,6 +87,7 @@ class ClosedLoopSession:
         self.task: str | None = None
         self.feedback: torch.Tensor | None = None
         self.generator = torch.Generator().manual_seed(seed)
+        self.video_generator = torch.Generator().manual_seed(seed + 1)
         self._text: list | None = None  # per-layer text keys/values of the episode's instruction
 
     def reset(self, task: str) -> None:
@@ -88,6 +95,7 @@ class ClosedLoopSession:
         self.task = task
         self.feedback = None
         self.generator = torch.Generator().manual_seed(self.seed)
+        self.video_generator = torch.Generator().manual_seed(self.seed + 1)
         self._text = self.model.text_keys_values(self.model.text_states([task]))
 
     @torch.no_grad()
@@ -118,7 +126,7 @@ class ClosedLoopSession:
         context = model.prepare_context(
             ctx, hist, state.to(dev, dt)[:, None], text, layout, cache=self.use_cache
         )
-        out = sample_chunk(model, context, self.steps, self.shift, self.generator)
+        out = sample_chunk(model, context, self.steps, self.shift, self.generator, self.video_generator)
         if cfg.self_feedback:
             self.feedback = out.video.to(dt)  # only the newest generated block is carried
         return out
