@@ -21,6 +21,7 @@ import argparse
 import json
 import subprocess
 import sys
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -78,8 +79,11 @@ def run_eval(out: Path, suites: Sequence[str], trials: int | None, extra: str = 
     return {"command": cmd[1:], "returncode": proc.returncode, "metrics": metrics}
 
 
-def validation_source(args: argparse.Namespace) -> dict:
-    """``run_merge`` keyword arguments for the validation set: model loader, batches, loss, info."""
+def validation_source(args: argparse.Namespace, scratch: Path) -> dict:
+    """``run_merge`` keyword arguments for the validation set: model loader, batches, loss, info.
+
+    ``scratch``: a temporary folder that must outlive the merge (validation statistics go there).
+    """
     first = Path(args.checkpoints[0])
     val_data = None if args.val_data is None else Path(args.val_data)
     if val_data is not None and not val_data.exists():
@@ -99,7 +103,8 @@ def validation_source(args: argparse.Namespace) -> dict:
                               "--no-validation")
     task = tasks.load_task(first, args.val_set)
     if val_data is not None:
-        task = tasks.load_task(first, [tasks.val_data_override(task, val_data), *args.val_set])
+        stats, info["stats"] = tasks.val_stats_override(task, args.checkpoints, scratch)
+        task = tasks.load_task(first, [tasks.val_data_override(task, val_data), *stats, *args.val_set])
     info["task"] = task.name
     return {
         "load_model": lambda folder: tasks.load_model(task, folder),
@@ -108,6 +113,10 @@ def validation_source(args: argparse.Namespace) -> dict:
         "loss_fn": tasks.task_loss(task),
         "validation_info": info,
     }
+
+
+def _log(message: str) -> None:
+    print(f"wam-merge: {message}", file=sys.stderr)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -121,13 +130,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         check_output_folder(args.out, args.overwrite, args.checkpoints)
-        validation = {} if args.no_validation else validation_source(args)
-        report = run_merge(
-            args.checkpoints, args.out, method=args.method, weights=args.weights, seed=args.seed,
-            device=args.device, iterations=args.iterations, lr=args.lr, overwrite=args.overwrite,
-            group_bytes=int(args.group_mb * 2**20), log=lambda s: print(f"wam-merge: {s}", file=sys.stderr),
-            **validation,
-        )
+        with tempfile.TemporaryDirectory(prefix="wam-merge-") as scratch:
+            validation = {} if args.no_validation else validation_source(args, Path(scratch))
+            report = run_merge(
+                args.checkpoints, args.out, method=args.method, weights=args.weights, seed=args.seed,
+                device=args.device, iterations=args.iterations, lr=args.lr, overwrite=args.overwrite,
+                group_bytes=int(args.group_mb * 2**20), log=_log, **validation,
+            )
     except (MergeInputError, FileExistsError, FileNotFoundError, ValueError) as e:
         print(f"wam-merge: error: {e}", file=sys.stderr)
         return 2

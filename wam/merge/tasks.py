@@ -6,7 +6,8 @@ Every trainer checkpoint carries its resolved recipe (``config.json``), which na
 - the model: ``Class.from_pretrained(checkpoint)`` when the ``model_type`` is registered in
   :data:`wam.merge.registry.MODEL_CLASSES`, else ``task.build_model()`` + the checkpoint's weights;
 - the held-out batches: ``task.build_datasets()`` on the recipe with ``overrides`` applied (e.g. the
-  data path pointed at the validation set). With ``use_all`` (a dedicated held-out dataset) the
+  data path pointed at the validation set, normalised with the candidates' statistics:
+  :func:`val_stats_override`). With ``use_all`` (a dedicated held-out dataset) the
   train and val splits are both used, otherwise only the recipe's own val split. ``max_batches``
   batches of evenly spaced items, each item read with Python's, NumPy's and torch's global RNGs
   seeded from ``(seed, index)`` (then restored), so any augmentation is fixed, batched by the task's
@@ -30,13 +31,21 @@ import torch
 from torch import nn
 from torch.utils.data import ConcatDataset, default_collate
 
+from data.normalize import FeatureStats, load_stats, save_stats
 from wam.merge import registry
-from wam.merge.candidates import RECIPE, MergeInputError
+from wam.merge.candidates import NORM_STATS, RECIPE, MergeInputError
 from wam.merge.objective import LossFn, compute_loss
 
 # task name -> the recipe key of its dataset location (what --val-data sets)
 VAL_DATA_KEYS: dict[str, str] = {
     "toy": "data.path",
+    "wam": "data.path",
+}
+
+# task name -> the recipe key of the normalisation statistics its dataset is normalised with. A
+# held-out dataset must be normalised like the candidates' training data, not with its own stats.
+VAL_STATS_KEYS: dict[str, str] = {
+    "wam": "data.stats",
 }
 
 
@@ -72,6 +81,31 @@ def val_data_override(task: Any, val_data: str | Path) -> str:
             f"(known: {sorted(VAL_DATA_KEYS)}); set the recipe key directly with --val-set KEY=VALUE"
         )
     return f"{key}={val_data}"
+
+
+def val_stats_override(task: Any, checkpoints: Sequence[str | Path], folder: Path) -> tuple[list[str], str]:
+    """Overrides normalising the held-out data with the candidates' statistics, and how they were chosen.
+
+    All candidates' ``norm_stats.json`` equal: the first one's. Otherwise their uniform mix, written
+    to ``folder`` (one fixed yardstick for every candidate and every weight vector).
+    """
+    key = VAL_STATS_KEYS.get(task.name)
+    files = [Path(c) / NORM_STATS for c in checkpoints]
+    if key is None or not all(f.is_file() for f in files):
+        return [], "the dataset's own"
+    raw = [json.loads(f.read_text()) for f in files]
+    if all(r == raw[0] for r in raw[1:]):
+        return [f"{key}={files[0]}"], f"{files[0]} (identical in every candidate)"
+    stats = [load_stats(f) for f in files]
+    if any(set(s) != set(stats[0]) for s in stats[1:]):
+        raise MergeInputError(f"{NORM_STATS}: the candidates' features differ ({[sorted(s) for s in stats]})")
+    mixed = {k: FeatureStats(**{f: np.mean([getattr(s[k], f) for s in stats], axis=0)
+                                for f in ("mean", "std", "min", "max", "q01", "q99")},
+                             count=int(np.mean([s[k].count for s in stats])))
+             for k in stats[0]}
+    path = folder / "validation_stats.json"
+    save_stats(mixed, path)
+    return [f"{key}={path}"], "uniform mix of the candidates' (they differ)"
 
 
 def load_model(task: Any, checkpoint: str | Path) -> nn.Module:
