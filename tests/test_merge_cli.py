@@ -2,6 +2,7 @@
 
 import json
 import sys
+from pathlib import Path
 
 import pytest
 import torch
@@ -51,8 +52,8 @@ def test_cli_writes_a_loadable_checkpoint_and_the_report(setup, tmp_path, capsys
     torch.testing.assert_close(merged.state_dict()["net.0.weight"], want, rtol=0, atol=0)
     stats = load_stats(out / "norm_stats.json")
     assert set(stats) == {"observation.state", "action"}
-    cfg = json.loads((out / "config.json").read_text())
-    assert cfg["merge"]["weights"] == w and cfg["name"].startswith("cand")
+    top = folders[max(range(3), key=lambda i: w[i])]
+    assert (out / "config.json").read_text() == (Path(top) / "config.json").read_text()  # verbatim
 
 
 def test_manual_weights_without_validation(setup, tmp_path):
@@ -104,7 +105,7 @@ def test_eval_flag_runs_wam_eval_on_the_merged_folder(setup, tmp_path, monkeypat
 
     def fake_run(cmd, check):
         calls.append(cmd)
-        out = tmp_path / "ev" / "eval"
+        out = tmp_path / "ev_eval"
         out.mkdir(parents=True)
         (out / "metrics.json").write_text(json.dumps({"success_rate": 0.5}))
         return type("P", (), {"returncode": 0})()
@@ -114,6 +115,9 @@ def test_eval_flag_runs_wam_eval_on_the_merged_folder(setup, tmp_path, monkeypat
     assert _run(["--checkpoints", *folders, "--method", "average", "--no-validation", "--out", str(out),
                  "--eval-suites", "libero_spatial", "--eval-trials", "2"]) == 0
     assert calls == [[sys.executable, "-m", "eval.cli", "--policy", str(out), "--suites", "libero_spatial",
-                      "--out", str(out / "eval"), "--trials", "2"]]
+                      "--out", str(tmp_path / "ev_eval"), "--trials", "2"]]
     report = json.loads((out / "merge_report.json").read_text())
     assert report["eval"]["metrics"] == {"success_rate": 0.5}
+    assert report["eval"]["command"][:3] == ["wam-eval", "--policy", str(out)]
+    assert sorted(p.name for p in out.iterdir()) == [  # the checkpoint folder stays a checkpoint folder
+        "config.json", "merge_report.json", "model.safetensors", "model_config.json", "norm_stats.json"]

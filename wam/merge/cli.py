@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import subprocess
 import sys
 import tempfile
@@ -57,26 +58,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
     p.add_argument("--eval-suites", nargs="+", help="after merging, evaluate OUT on these LIBERO suites")
     p.add_argument("--eval-trials", type=int, help="trials per task for --eval-suites")
+    p.add_argument("--eval-out", help="wam-eval run folder (default: OUT_eval, next to OUT)")
     p.add_argument("--eval-args", default="", help="extra arguments passed to wam-eval (one string)")
     return p
 
 
-def eval_command(out: Path, suites: Sequence[str], trials: int | None, extra: str) -> list[str]:
-    """The ``wam-eval`` command line evaluating checkpoint ``out`` (results in ``out/eval``)."""
-    cmd = [sys.executable, "-m", "eval.cli", "--policy", str(out), "--suites", *suites,
-           "--out", str(out / "eval")]
+def eval_command(policy: Path, suites: Sequence[str], trials: int | None, out: Path, extra: str) -> list[str]:
+    """The ``wam-eval`` command line evaluating checkpoint ``policy`` into run folder ``out``."""
+    cmd = [sys.executable, "-m", "eval.cli", "--policy", str(policy), "--suites", *suites, "--out", str(out)]
     if trials is not None:
         cmd += ["--trials", str(trials)]
-    return cmd + extra.split()
+    return cmd + shlex.split(extra)
 
 
-def run_eval(out: Path, suites: Sequence[str], trials: int | None, extra: str = "") -> dict:
-    """Run ``wam-eval`` on ``out``; return ``{"command", "returncode", "metrics"}`` for the report."""
-    cmd = eval_command(out, suites, trials, extra)
+def run_eval(policy: Path, suites: Sequence[str], trials: int | None, out: Path, extra: str = "") -> dict:
+    """Run ``wam-eval`` on ``policy``; return ``{command, returncode, out, metrics}`` for the report."""
+    cmd = eval_command(policy, suites, trials, out, extra)
     proc = subprocess.run(cmd, check=False)
-    metrics_file = out / "eval" / "metrics.json"
+    metrics_file = out / "metrics.json"
     metrics = json.loads(metrics_file.read_text()) if metrics_file.is_file() else None
-    return {"command": cmd[1:], "returncode": proc.returncode, "metrics": metrics}
+    return {"command": ["wam-eval", *cmd[3:]], "returncode": proc.returncode, "out": str(out),
+            "metrics": metrics}
 
 
 def validation_source(args: argparse.Namespace, scratch: Path) -> dict:
@@ -142,7 +144,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if args.eval_suites:
         out = Path(args.out)
-        report["eval"] = run_eval(out, args.eval_suites, args.eval_trials, args.eval_args)
+        eval_out = Path(args.eval_out) if args.eval_out else out.with_name(f"{out.name}_eval")
+        report["eval"] = run_eval(out, args.eval_suites, args.eval_trials, eval_out, args.eval_args)
         write_json_atomic(out / REPORT, report)
         if report["eval"]["returncode"] != 0:
             print(f"wam-merge: evaluation failed (exit {report['eval']['returncode']})", file=sys.stderr)

@@ -7,12 +7,11 @@ So a bad input raises before anything is written, and a failure mid-way leaves n
 Output folder (the candidates' layout, no ``trainer_state/``): ``model.safetensors`` (or the same
 shards + index as the first candidate), ``model_config.json`` (shared by all candidates),
 ``norm_stats.json`` (mixed with the same weights), ``config.json`` (the recipe of the
-highest-weight candidate plus a ``"merge"`` entry) and ``merge_report.json``.
+highest-weight candidate, verbatim) and ``merge_report.json`` (method, weights, losses, trace).
 """
 
 from __future__ import annotations
 
-import json
 import shutil
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -40,7 +39,7 @@ REPORT = "merge_report.json"
 NEEDS_VALIDATION = ("inverse-loss", "greedy", "gradient")
 
 
-def write_merged(candidates: Candidates, weights: Sequence[float], out: Path, extra_config: dict,
+def write_merged(candidates: Candidates, weights: Sequence[float], out: Path,
                  group_bytes: int = 256 << 20) -> None:
     """Write the merged tensors, configs and stats into the (empty, staged) folder ``out``."""
     wm = candidates.weight_maps[0]
@@ -63,9 +62,8 @@ def write_merged(candidates: Candidates, weights: Sequence[float], out: Path, ex
     if stats is not None:
         save_stats(stats, out / NORM_STATS)
     top = candidates.folders[int(np.argmax(weights))] / RECIPE
-    recipe = json.loads(top.read_text()) if top.is_file() else {}
-    recipe["merge"] = extra_config
-    write_json_atomic(out / RECIPE, recipe)
+    if top.is_file():  # verbatim: a valid recipe that recipe readers accept; provenance is in the report
+        shutil.copyfile(top, out / RECIPE)
 
 
 def run_merge(
@@ -145,8 +143,7 @@ def run_merge(
     }
     scorer = model = None  # free the resident model before writing
     with staged_folder(out, overwrite) as stage:
-        merge_entry = {k: report[k] for k in ("method", "checkpoints", "weights")}
-        write_merged(cands, result.weights, stage, merge_entry, group_bytes)
+        write_merged(cands, result.weights, stage, group_bytes)
         report["seconds"] = {"setup": t_search - t0, "search": t_write - t_search,
                              "write": time.perf_counter() - t_write}
         write_json_atomic(stage / REPORT, report)

@@ -67,7 +67,6 @@ def load_task(checkpoint: str | Path, overrides: Sequence[str] = ()) -> Any:
 
     path = Path(checkpoint) / RECIPE
     raw = json.loads(path.read_text())
-    raw.pop("merge", None)  # a merged checkpoint's provenance entry is not a recipe key
     recipe = build_recipe(apply_overrides(raw, parse_overrides(list(overrides))), str(path))
     return resolve_task(recipe.task)(recipe)
 
