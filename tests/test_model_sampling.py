@@ -69,3 +69,13 @@ def test_session_checks_its_inputs():
         s.step(torch.zeros(1, 3, 32, 32), torch.zeros(1, 8))
     with pytest.raises(ValueError, match=r"state has shape \(1, 7\); expected \(1, 8\)"):
         s.step(frame(0), torch.zeros(1, 7))
+
+
+def test_inference_condition_hook_reaches_the_state_token():
+    model = tiny_model("joint").eval()
+    plain = run(model, True, n=1)[0]
+    s = ClosedLoopSession(model, steps=3, seed=7)
+    s.reset("open the middle drawer of the cabinet")
+    s.condition = torch.randn(1, model.config.backbone.inner_dim, generator=torch.Generator().manual_seed(0))
+    conditioned = s.step(frame(0), torch.zeros(1, 8))
+    assert not torch.allclose(plain.actions, conditioned.actions)

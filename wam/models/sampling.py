@@ -69,6 +69,8 @@ class ClosedLoopSession:
 
     ``use_cache=False`` recomputes the clean prefix at every denoising step (same result, slower; kept
     for tests and benchmarks). ``seed`` makes the noise of an episode reproducible (reset re-seeds).
+    ``condition``: an optional ``(1, D)`` embedding added to the state token at every step, the inference
+    side of the model's ``extra_conditioner`` hook (e.g. the embedding of "advantage = positive").
     """
 
     def __init__(
@@ -89,6 +91,7 @@ class ClosedLoopSession:
         self.generator = torch.Generator().manual_seed(seed)
         self.video_generator = torch.Generator().manual_seed(seed + 1)
         self._text: list | None = None  # per-layer text keys/values of the episode's instruction
+        self.condition: torch.Tensor | None = None
 
     def reset(self, task: str) -> None:
         """New episode: drop the fed-back block, re-seed the noise, encode (and cache) the instruction."""
@@ -123,8 +126,9 @@ class ClosedLoopSession:
             hist = self.feedback
         layout = model.token_layout("infer", self.with_video)
         text = [(k.expand(b, -1, -1, -1), v.expand(b, -1, -1, -1)) for k, v in self._text]
+        cond = None if self.condition is None else self.condition.to(dev, dt).expand(b, -1)
         context = model.prepare_context(
-            ctx, hist, state.to(dev, dt)[:, None], text, layout, cache=self.use_cache
+            ctx, hist, state.to(dev, dt)[:, None], text, layout, cache=self.use_cache, condition=cond
         )
         out = sample_chunk(model, context, self.steps, self.shift, self.generator, self.video_generator)
         if cfg.self_feedback:
