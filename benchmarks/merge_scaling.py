@@ -7,7 +7,7 @@ RSS (``ru_maxrss``, which counts the mapped file pages it touched), also net of 
 just before the merge (Python, torch and wam.merge imported):
 
 - ``stream``: ``wam.merge`` (``run_merge`` with fixed equal weights: read, mix in float64, write),
-  with the default 256 MiB groups and with ``--small-group-mb`` groups (the large-model regime);
+  with the default 64 MiB groups and with ``--small-group-mb`` groups;
 - ``naive``: ``safetensors.torch.load_file`` of every candidate, then the float64 sum: memory grows
   with n (the reference projects' way), shown for comparison.
 
@@ -58,11 +58,14 @@ def current_rss_mb() -> float:
     raise RuntimeError("no VmRSS in /proc/self/status")
 
 
-def worker(mode: str, folders: list[str], out: str, group_mb: float) -> dict:
+def worker(mode: str, folders: list[str], out: str, group_mb: float, threads: int) -> dict:
     """One merge in this (fresh) process; returns seconds and peak RSS in MiB."""
+    import torch
     from safetensors.torch import load_file, save_file
 
     from wam.merge import run_merge
+
+    torch.set_num_threads(threads)
 
     r0 = resource.getrusage(resource.RUSAGE_SELF)
     base = current_rss_mb()
@@ -89,30 +92,33 @@ def main() -> None:
     p.add_argument("--n", type=int, nargs="+", default=[2, 4, 8])
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--small-group-mb", type=float, default=8)
+    p.add_argument("--threads", type=int, default=1, help="torch threads per merge (1: steady when shared)")
+    p.add_argument("--modes", nargs="+", choices=["stream", "naive"], default=["stream", "naive"])
     p.add_argument("--worker", nargs=4, metavar=("MODE", "FOLDERS", "OUT", "GROUP_MB"),
                    help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.worker:
         mode, folders, out, group_mb = args.worker
-        print(json.dumps(worker(mode, folders.split(","), out, float(group_mb))))
+        print(json.dumps(worker(mode, folders.split(","), out, float(group_mb), args.threads)))
         return
     root = Path(tempfile.mkdtemp(prefix="merge_bench_"))
     try:
         folders = make_candidates(root, max(args.n), args.mb, args.tensors)
         size = sum(f.stat().st_size for f in folders[0].iterdir()) / 2**20
-        print(f"candidate size {size:.1f} MiB, {args.tensors} tensors; median of {args.repeats} runs")
+        print(f"candidate size {size:.1f} MiB, {args.tensors} tensors; {args.threads} torch thread(s); "
+              f"median of {args.repeats} runs")
         print(f"{'mode':<22}{'n':>3}{'wall s':>8}{'CPU s':>8}{'CPU s/cand':>11}{'peak RSS MiB':>14}"
               f"{'over base':>11}")
-        configs = [("stream", 256.0, "stream (256 MiB group)"),
+        configs = [("stream", 64.0, "stream (64 MiB group)"),
                    ("stream", args.small_group_mb, f"stream ({args.small_group_mb:g} MiB group)"),
                    ("naive", 0.0, "naive (load all)")]
-        for mode, group_mb, label in configs:
+        for mode, group_mb, label in [c for c in configs if c[0] in args.modes]:
             for n in args.n:
                 runs = []
                 for r in range(args.repeats):
                     out = root / f"out_{mode}_{group_mb}_{n}_{r}"
-                    cmd = [sys.executable, __file__, "--worker", mode, ",".join(map(str, folders[:n])),
-                           str(out), str(group_mb)]
+                    cmd = [sys.executable, __file__, "--threads", str(args.threads), "--worker", mode,
+                           ",".join(map(str, folders[:n])), str(out), str(group_mb)]
                     res = subprocess.run(cmd, check=True, capture_output=True, text=True)
                     runs.append(json.loads(res.stdout.strip().splitlines()[-1]))
                     shutil.rmtree(out)

@@ -6,15 +6,16 @@ A candidate is a checkpoint folder (see notes/HELPERS.md): ``model.safetensors``
 walks the tensors in groups of at most ``group_bytes`` (source bytes of one candidate), and for each
 group opens one candidate at a time with ``safetensors.safe_open`` (memory mapped), adds ``alpha_i *
 theta_i`` into float64 accumulators, and closes the file again so its mapped pages leave the
-process. Peak memory is therefore about ``3 * group_bytes`` (float64 accumulators + one mapped group)
-plus whatever the caller keeps, whatever the number of candidates.
+process. Peak memory is therefore a few ``group_bytes`` (float64 accumulators, one mapped group, one
+float64 term), plus whatever the caller keeps, whatever the number of candidates.
 """
 
 from __future__ import annotations
 
+import ctypes
 import json
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +37,7 @@ DTYPE_BYTES = {
     "I64": 8, "I32": 4, "I16": 2, "I8": 1, "U8": 1, "BOOL": 1,
 }
 FLOAT_TAGS = {"F64", "F32", "F16", "BF16", "F8_E4M3", "F8_E5M2"}
+GROUP_BYTES = 64 << 20  # default group: peak memory ~5x this (float64 sums + one mapped group), whatever n
 
 
 class MergeInputError(ValueError):
@@ -204,7 +206,7 @@ class Candidates:
                     )
         return stats
 
-    def groups(self, names: Sequence[str] | None = None, group_bytes: int = 256 << 20) -> list[list[str]]:
+    def groups(self, names: Sequence[str] | None = None, group_bytes: int = GROUP_BYTES) -> list[list[str]]:
         """Consecutive runs of tensor names whose bytes (one candidate) stay under ``group_bytes``.
 
         A tensor larger than ``group_bytes`` forms a group of its own.
@@ -236,7 +238,7 @@ class Candidates:
                     yield name, f.get_tensor(name)
 
     def iter_mixed(
-        self, weights: Sequence[float], names: Sequence[str] | None = None, group_bytes: int = 256 << 20
+        self, weights: Sequence[float], names: Sequence[str] | None = None, group_bytes: int = GROUP_BYTES
     ) -> Iterator[tuple[str, torch.Tensor]]:
         """Yield ``(name, sum_i weights[i] * theta_i[name])`` in the stored dtype, group by group.
 
@@ -263,6 +265,7 @@ class Candidates:
                     yield name, acc.pop(name).to(_torch_dtype(self.infos[name].dtype))
                 else:
                     yield name, others.pop(name)
+            release_freed_memory()
 
     def mixed_norm_stats(self, weights: Sequence[float]) -> dict[str, FeatureStats] | None:
         """Every statistic mixed with the tensor weights (``count``: the weighted count, rounded)."""
@@ -295,6 +298,27 @@ def _torch_dtype(tag: str) -> torch.dtype:
 def dtype_tag(dtype: torch.dtype) -> str:
     """torch dtype -> safetensors tag (``torch.float32`` -> ``"F32"``)."""
     return _TAGS[dtype]
+
+
+def _load_malloc_trim() -> Callable[[int], int] | None:
+    try:
+        return ctypes.CDLL("libc.so.6").malloc_trim
+    except (OSError, AttributeError):  # not glibc
+        return None
+
+
+_MALLOC_TRIM = _load_malloc_trim()
+
+
+def release_freed_memory() -> None:
+    """Hand freed heap memory back to the OS (glibc ``malloc_trim``; a no-op elsewhere).
+
+    glibc raises its mmap threshold after large frees, so later tensor-sized buffers come from the
+    heap and stay resident after they are freed; trimming once per group keeps the merge's resident
+    memory at what it actually holds (measured: benchmarks/merge_scaling.py).
+    """
+    if _MALLOC_TRIM is not None:
+        _MALLOC_TRIM(0)
 
 
 def check_weights(weights: Sequence[float], n: int, tol: float = 1e-6) -> np.ndarray:

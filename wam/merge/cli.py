@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from wam.merge import registry, tasks
-from wam.merge.candidates import MergeInputError
+from wam.merge.candidates import GROUP_BYTES, MergeInputError
 from wam.merge.pipeline import NEEDS_VALIDATION, REPORT, run_merge
 from wam.merge.search import METHODS
 from wam.merge.writer import check_output_folder, write_json_atomic
@@ -52,7 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--device", default="cpu", help="device for scoring (cpu, cuda, cuda:1, ...)")
     p.add_argument("--iterations", type=int, default=50, help="gradient: Adam iterations")
     p.add_argument("--lr", type=float, default=0.05, help="gradient: initial step (cosine to 1%%)")
-    p.add_argument("--group-mb", type=float, default=256, help="tensors mixed per group, MiB per candidate")
+    p.add_argument("--group-mb", type=float, default=GROUP_BYTES / 2**20,
+                   help="tensors mixed per group, MiB per candidate (peak memory ~5x this)")
     p.add_argument("--model-class", help="module:Class (from_pretrained + compute_loss) over the registry")
     p.add_argument("--batches", help="module:function building the validation batches (with --model-class)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")

@@ -24,6 +24,7 @@ from torch import nn
 from data.normalize import save_stats
 from wam.merge import search
 from wam.merge.candidates import (
+    GROUP_BYTES,
     INDEX_FILE,
     MODEL_CONFIG,
     NORM_STATS,
@@ -40,7 +41,7 @@ NEEDS_VALIDATION = ("inverse-loss", "greedy", "gradient")
 
 
 def write_merged(candidates: Candidates, weights: Sequence[float], out: Path,
-                 group_bytes: int = 256 << 20) -> None:
+                 group_bytes: int = GROUP_BYTES) -> None:
     """Write the merged tensors, configs and stats into the (empty, staged) folder ``out``."""
     wm = candidates.weight_maps[0]
     files = list(dict.fromkeys(wm[n] for n in candidates.names))
@@ -80,7 +81,7 @@ def run_merge(
     iterations: int = 50,
     lr: float = 0.05,
     overwrite: bool = False,
-    group_bytes: int = 256 << 20,
+    group_bytes: int = GROUP_BYTES,
     validation_info: dict | None = None,
     log: Callable[[str], None] = lambda s: None,
 ) -> dict:

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from wam.merge.candidates import Candidates, MergeInputError, check_weights
+from wam.merge.candidates import GROUP_BYTES, Candidates, MergeInputError, check_weights
 from wam.merge.objective import ValidationObjective
 
 METHODS = ("average", "inverse-loss", "greedy", "gradient")
@@ -52,7 +52,7 @@ class MergeScorer:
     """
 
     def __init__(self, candidates: Candidates, model: nn.Module, objective: ValidationObjective,
-                 group_bytes: int = 256 << 20):
+                 group_bytes: int = GROUP_BYTES):
         self.candidates, self.model, self.objective = candidates, model, objective
         self.group_bytes = group_bytes
         self.state = model.state_dict(keep_vars=True)
@@ -162,7 +162,7 @@ class _Mix(torch.autograd.Function):
         return gw.to(torch.float32), None
 
 
-def varying_tensors(candidates: Candidates, group_bytes: int = 256 << 20) -> list[str]:
+def varying_tensors(candidates: Candidates, group_bytes: int = GROUP_BYTES) -> list[str]:
     """Floating tensors that are not bitwise equal across all candidates (the ones a merge changes)."""
     out = []
     floats = [n for n in candidates.names if candidates.infos[n].is_float]
