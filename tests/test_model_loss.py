@@ -5,7 +5,7 @@ import torch
 from _model_helpers import gen, tiny_config, tiny_model
 
 from wam.models import WorldActionModel, make_example_batch
-from wam.models.model import split_clip
+from wam.models.batch import split_clip
 
 
 def perturb_future(batch):

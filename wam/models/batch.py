@@ -160,3 +160,23 @@ def make_example_batch(
         batch["video_mask"] = torch.ones(b, cfg.video_frames, dtype=torch.bool)
         batch["video_mask"][-1, -VAE_TEMPORAL_FACTOR:] = False
     return {k: v.to(device) if isinstance(v, torch.Tensor) else v for k, v in batch.items()}
+
+
+def split_clip(
+    latents: torch.Tensor, latent_mask: torch.Tensor, cfg: WAMConfig
+) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
+    """Cut a clip's latents ``(B, C, F, h, w)`` into context, clean history and video targets.
+
+    Time block j is latent frames ``1 + L j .. L (j + 1)``. Returns ``ctx (B, C, 1, h, w)``; history =
+    time blocks ``0 .. n_hist - 1`` ``(B, C, n_hist L, h, w)``; targets = time blocks ``s .. s + n - 1``
+    (``s`` = 1 under self-feedback: the video target runs one block ahead of the action) with their
+    ``(B, n L)`` validity. History and targets are None for the action-only variant.
+    """
+    ctx = latents[:, :, :1]
+    if not cfg.has_video:
+        return ctx, None, None, None
+    L, n, s = cfg.latent_frames_per_block, cfg.n_blocks, cfg.video_shift
+    n_hist = n - 1 + s
+    hist = latents[:, :, 1 : 1 + n_hist * L] if n_hist else None
+    target = latents[:, :, 1 + s * L : 1 + (s + n) * L]
+    return ctx, hist, target, latent_mask[:, 1 + s * L : 1 + (s + n) * L]

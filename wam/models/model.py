@@ -91,8 +91,15 @@ class WorldActionModel(nn.Module):
         )
         self.action_decoder = ActionDecoder(dim, config.action_dim, config.action_horizon)
         # Hook for extra per-sample conditioning (e.g. a stage-advantage indicator): a module mapping the
-        # batch to a (B, D) embedding added to every state token. None: no extra conditioning.
+        # batch to a (B, D) embedding added to every state token. None: no extra conditioning. With
+        # config.advantage_condition it is wam.advantage's indicator embedding (saved with the weights).
         self.extra_conditioner: nn.Module | None = None
+        if config.advantage_condition:
+            from wam.advantage.conditioning import AdvantageConditioner
+
+            self.extra_conditioner = AdvantageConditioner(
+                dim, config.advantage_dropout, config.advantage_deploy
+            )
         self.gradient_checkpointing = False
         self.frozen = FrozenComponents(config)
         self._memo: dict[tuple, Any] = {}
@@ -316,8 +323,12 @@ class WorldActionModel(nn.Module):
         ctx: ``(B, C, 1, h, w)``; hist: ``(B, C, n_hist * L, h, w)`` or None; state: ``(B, n, state_dim)``;
         text: ``(B, text_len, text_dim)`` encoder states, or their per-layer keys/values from
         :meth:`text_keys_values`; condition: optional ``(B, D)``; layout: from :meth:`token_layout`.
+        Without ``condition`` (closed-loop inference) a conditioner offering ``inference(B)`` supplies
+        its deployment value (the advantage conditioner: "positive").
         """
         lay, mask = layout
+        if condition is None and hasattr(self.extra_conditioner, "inference"):
+            condition = self.extra_conditioner.inference(state.shape[0])
         mask, rope = self._mask_and_rope(lay, mask)
         _check_latents("context latents", ctx, self.config, 1)
         if lay.n_hist:
