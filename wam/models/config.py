@@ -151,6 +151,10 @@ class WAMConfig:
     shared_time: bool = False  # True: an action block uses its video block's tau
     inference_steps: int = 10
     inference_shift: float = 1.0
+    # --- stage-advantage conditioning (wam.advantage.conditioning); off by default
+    advantage_condition: bool = False  # learned embedding of batch["advantage"] added to every state token
+    advantage_dropout: float = 0.1  # training: P(indicator -> "unknown"), so both branches are learned
+    advantage_deploy: Literal["positive", "negative", "none"] = "positive"  # the value used at inference
 
     def __post_init__(self) -> None:
         if isinstance(self.backbone, Mapping):
@@ -191,6 +195,10 @@ class WAMConfig:
             fail(f"time_sampling={self.time_sampling!r}: expected 'uniform' or 'shifted'")
         if self.time_shift <= 0 or self.inference_shift <= 0:
             fail("time_shift and inference_shift must be > 0")
+        if not 0 <= self.advantage_dropout <= 1:
+            fail(f"advantage_dropout={self.advantage_dropout}: expected a probability in [0, 1]")
+        if self.advantage_deploy not in ("positive", "negative", "none"):
+            fail(f"advantage_deploy={self.advantage_deploy!r}: expected 'positive', 'negative' or 'none'")
         h, w = self.image_size
         _, ph, pw = self.backbone.patch_size
         sf = self.spatial_factor

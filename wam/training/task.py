@@ -28,6 +28,7 @@ if TYPE_CHECKING:
 
 # task name -> "module:ClassName"
 TASKS: dict[str, str] = {
+    "advantage": "wam.advantage.task:AdvantageTask",
     "toy": "wam.training.toy:ToyTask",
     "wam": "wam.training.wam_task:WAMTask",
 }

@@ -1,0 +1,63 @@
+"""``wam-data advantage label``: per-frame stage advantage and its indicator, written into a dataset.
+
+The work is in :mod:`wam.advantage.label` (imported only when the command runs, so ``data`` does not
+import the model code); see there for where the labels go and how an interrupted run recovers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("advantage", help="stage-advantage tools (label a dataset with an estimator)")
+    actions = p.add_subparsers(dest="advantage_command", required=True, metavar="ACTION")
+    lab = actions.add_parser(
+        "label", help="write per-frame advantage A and indicator I = 1[A > eps] (or per-stage percentile)"
+    )
+    lab.add_argument(
+        "--checkpoint", required=True, help="estimator checkpoint folder (wam-train, task advantage)"
+    )
+    lab.add_argument(
+        "--data", required=True, help="LeRobot dataset with stage annotations (labelled in place)"
+    )
+    rule = lab.add_mutually_exclusive_group()
+    rule.add_argument("--epsilon", type=float, help="I = 1[A > EPSILON] (default 0)")
+    rule.add_argument(
+        "--percentile", type=float, help="I = 1[A >= the P-th percentile of A at the frame's stage]"
+    )
+    lab.add_argument("--delta", type=int, default=24, help="frames between s and s' (default 24, one chunk)")
+    lab.add_argument("--out", help="write a labelled copy here instead of labelling --data in place")
+    lab.add_argument("--overwrite", action="store_true", help="replace existing advantage columns")
+    lab.add_argument("--stage-counts", help="K_j per goal conjunct, e.g. 4,4 (default: from the dataset)")
+    lab.add_argument("--batch-size", type=int, default=256)
+    lab.set_defaults(func=run_label)
+
+
+def run_label(args: argparse.Namespace) -> int:
+    from data.layout import DatasetError
+    from wam.advantage.label import label_dataset, summary
+
+    try:
+        counts = tuple(int(k) for k in args.stage_counts.split(",")) if args.stage_counts else None
+    except ValueError:
+        print(f"error: --stage-counts {args.stage_counts!r}: expected integers like 4,4", file=sys.stderr)
+        return 2
+    try:
+        report = label_dataset(
+            args.data,
+            args.checkpoint,
+            epsilon=args.epsilon,
+            percentile=args.percentile,
+            delta=args.delta,
+            stage_counts=counts,
+            out=args.out,
+            overwrite=args.overwrite,
+            batch_size=args.batch_size,
+        )
+    except (DatasetError, ValueError, KeyError, FileNotFoundError, FileExistsError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print(summary(report))
+    return 0
