@@ -17,33 +17,32 @@ Times: per sample and per block, video ``tau_v`` and action ``tau_a`` are drawn 
 
 from __future__ import annotations
 
-import json
 import logging
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import torch
 from diffusers import WanTransformer3DModel
-from safetensors.torch import load_file, save_file
 from torch import nn
 
 from wam import flow_matching as fm
 from wam.models import backbone as bb
-from wam.models.batch import check_batch, latent_mask_from_video_mask
+from wam.models.batch import check_batch, latent_mask_from_video_mask, split_clip
 from wam.models.components import FrozenComponents
-from wam.models.config import MODEL_TYPE, WAMConfig, WanBackboneConfig
+from wam.models.config import WAMConfig, WanBackboneConfig
 from wam.models.heads import ActionDecoder, ActionEncoder, StateEncoder
-from wam.models.layout import TokenLayout, training_layout
+from wam.models.layout import TokenLayout, inference_layout, training_layout
 from wam.models.masks import MaskRules, attention_mask, prefix_is_closed
+from wam.models.weights_io import (
+    WEIGHTS,
+    check_component_configs,
+    load_weights,
+    read_model_config,
+    write_model_folder,
+)
 
 log = logging.getLogger(__name__)
-
-WEIGHTS = "model.safetensors"
-WEIGHTS_INDEX = "model.safetensors.index.json"
-MODEL_CONFIG = "model_config.json"
 
 
 @dataclass
@@ -215,16 +214,13 @@ class WorldActionModel(nn.Module):
         latents, latent_mask = self._batch_latents(batch)
         ctx, hist, target, target_mask = split_clip(latents.to(dt), latent_mask, cfg)
         n = cfg.n_blocks
-        tau_v = (
-            fm.sample_time((b, n), cfg.time_sampling, cfg.time_shift, generator, dev)
-            if cfg.has_video
-            else None
-        )
-        tau_a = (
-            tau_v
-            if (cfg.shared_time and tau_v is not None)
-            else fm.sample_time((b, n), cfg.time_sampling, cfg.time_shift, generator, dev)
-        )
+        tau_v = tau_a = None
+        if cfg.has_video:
+            tau_v = fm.sample_time((b, n), cfg.time_sampling, cfg.time_shift, generator, dev)
+        if cfg.shared_time and tau_v is not None:
+            tau_a = tau_v
+        else:
+            tau_a = fm.sample_time((b, n), cfg.time_sampling, cfg.time_shift, generator, dev)
         actions = batch["actions"].to(dt)
         noise_v = fm.sample_noise(tuple(target.shape), generator, dev, dt) if cfg.has_video else None
         noise_a = fm.sample_noise(tuple(actions.shape), generator, dev, dt)
@@ -286,8 +282,6 @@ class WorldActionModel(nn.Module):
     # ------------------------------------------------------------------ the denoiser
     def token_layout(self, which: str, with_video: bool | None = None) -> tuple[TokenLayout, torch.Tensor]:
         """Memoised (layout, mask) for ``"train"`` or ``"infer"``."""
-        from wam.models.layout import inference_layout
-
         key = ("layout", which, with_video)
         if key not in self._memo:
             layout = (
@@ -414,16 +408,11 @@ class WorldActionModel(nn.Module):
 
     # ------------------------------------------------------------------ checkpoints
     def save_pretrained(self, folder: str | Path, state_dict: dict[str, torch.Tensor] | None = None) -> None:
-        """Write ``model.safetensors`` + ``model_config.json`` (``"model_type": "world_action_model"``)."""
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        sd = self.state_dict() if state_dict is None else state_dict
-        tensors = {k: v.detach().contiguous().cpu() for k, v in sd.items()}
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{WEIGHTS}.", suffix=".tmp")
-        os.close(fd)
-        save_file(tensors, tmp, metadata={"format": "pt", "model_type": MODEL_TYPE})
-        os.replace(tmp, folder / WEIGHTS)
-        _write_json(folder / MODEL_CONFIG, {"model_type": MODEL_TYPE, **self.config.to_dict()})
+        """Write ``model.safetensors`` + ``model_config.json`` (``"model_type": "world_action_model"``).
+
+        ``state_dict``: weights gathered by a launcher (e.g. ``accelerator.get_state_dict``); default: ours.
+        """
+        write_model_folder(folder, self.state_dict() if state_dict is None else state_dict, self.config)
 
     @classmethod
     def from_pretrained(
@@ -433,75 +422,30 @@ class WorldActionModel(nn.Module):
         dtype: torch.dtype | None = None,
         components_path: str | None = None,
     ) -> WorldActionModel:
-        """Load a folder written by :meth:`save_pretrained` (strict: every key must match)."""
+        """Load a folder written by :meth:`save_pretrained` (strict: every key must match).
+
+        Built on the meta device and filled from the file, so a 5B model is not initialised first.
+        ``components_path`` overrides where the frozen VAE / text encoder are found.
+        """
         from accelerate import init_empty_weights
 
         folder = Path(folder)
-        cfg_file = folder / MODEL_CONFIG
-        if not cfg_file.is_file():
-            raise FileNotFoundError(f"{folder} has no {MODEL_CONFIG}")
-        raw = json.loads(cfg_file.read_text())
-        if raw.get("model_type") != MODEL_TYPE:
-            raise ValueError(f"{cfg_file}: model_type {raw.get('model_type')!r}; expected {MODEL_TYPE!r}")
-        cfg = WAMConfig.from_dict(raw, where=str(cfg_file))
+        cfg = read_model_config(folder)
         if components_path is not None:
             cfg = cfg.replace(components_path=str(components_path))
         with init_empty_weights():
             model = cls(cfg)
-        sd = _load_weights(folder, device)
-        res = model.load_state_dict(sd, strict=False, assign=True)
+        res = model.load_state_dict(load_weights(folder, device), strict=False, assign=True)
         if res.missing_keys or res.unexpected_keys:
             raise KeyError(
-                f"{folder / WEIGHTS}: {len(res.missing_keys)} missing keys (e.g. "
-                f"{res.missing_keys[:3]}), {len(res.unexpected_keys)} unexpected (e.g. "
-                f"{res.unexpected_keys[:3]})"
+                f"{folder / WEIGHTS}: {len(res.missing_keys)} missing keys (e.g. {res.missing_keys[:3]}), "
+                f"{len(res.unexpected_keys)} unexpected (e.g. {res.unexpected_keys[:3]})"
             )
         model.to(device)
         if dtype is not None:
             model.to(dtype)
         model._freeze_unused()
         return model
-
-
-def split_clip(
-    latents: torch.Tensor, latent_mask: torch.Tensor, cfg: WAMConfig
-) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
-    """Cut a clip's latents ``(B, C, F, h, w)`` into context, clean history and video targets.
-
-    Time block j is latent frames ``1 + L j .. L (j + 1)``. Returns ``ctx (B, C, 1, h, w)``; history =
-    time blocks ``0 .. n_hist - 1`` ``(B, C, n_hist L, h, w)``; targets = time blocks ``s .. s + n - 1``
-    (``s`` = 1 under self-feedback: the video target runs one block ahead of the action) with their
-    ``(B, n L)`` validity. History and targets are None for the action-only variant.
-    """
-    ctx = latents[:, :, :1]
-    if not cfg.has_video:
-        return ctx, None, None, None
-    L, n, s = cfg.latent_frames_per_block, cfg.n_blocks, cfg.video_shift
-    n_hist = n - 1 + s
-    hist = latents[:, :, 1 : 1 + n_hist * L] if n_hist else None
-    target = latents[:, :, 1 + s * L : 1 + (s + n) * L]
-    return ctx, hist, target, latent_mask[:, 1 + s * L : 1 + (s + n) * L]
-
-
-def check_component_configs(cfg: WAMConfig) -> None:
-    """Read the VAE / text-encoder ``config.json`` under ``components_path`` and check their widths."""
-    if cfg.components_path is None:
-        return
-    root = Path(cfg.components_path)
-    if cfg.codec == "wan_vae" and (root / "vae" / "config.json").is_file():
-        z = json.loads((root / "vae" / "config.json").read_text()).get("z_dim")
-        if z != cfg.backbone.in_channels:
-            raise ValueError(
-                f"{root / 'vae' / 'config.json'}: z_dim={z} latent channels, but the backbone "
-                f"expects in_channels={cfg.backbone.in_channels}"
-            )
-    if cfg.text_encoder == "umt5" and (root / "text_encoder" / "config.json").is_file():
-        d = json.loads((root / "text_encoder" / "config.json").read_text()).get("d_model")
-        if d != cfg.backbone.text_dim:
-            raise ValueError(
-                f"{root / 'text_encoder' / 'config.json'}: d_model={d}, but the backbone "
-                f"expects text_dim={cfg.backbone.text_dim}"
-            )
 
 
 def _check_latents(name: str, x: torch.Tensor | None, cfg: WAMConfig, frames: int) -> None:
@@ -522,23 +466,3 @@ def _per_frame_interpolate(
 
 def _rope_slice(rope: bb.Rope, start: int, stop: int) -> bb.Rope:
     return bb.Rope(cos=rope.cos[:, start:stop], sin=rope.sin[:, start:stop])
-
-
-def _write_json(path: Path, obj: dict) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2)
-    os.replace(tmp, path)
-
-
-def _load_weights(folder: Path, device: torch.device | str) -> dict[str, torch.Tensor]:
-    if (folder / WEIGHTS).is_file():
-        return load_file(folder / WEIGHTS, device=str(device))
-    index = folder / WEIGHTS_INDEX
-    if index.is_file():
-        files = sorted(set(json.loads(index.read_text())["weight_map"].values()))
-        out: dict[str, torch.Tensor] = {}
-        for name in files:
-            out.update(load_file(folder / name, device=str(device)))
-        return out
-    raise FileNotFoundError(f"{folder} has neither {WEIGHTS} nor {WEIGHTS_INDEX}")
