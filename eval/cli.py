@@ -1,0 +1,139 @@
+"""``wam-eval``: evaluate a policy on LIBERO, print reports.
+
+Subcommands (``wam-eval --policy ...`` without one means ``run``)::
+
+    wam-eval --policy oracle --suites libero_spatial --trials 10 --workers 2 --out runs/eval/oracle
+    wam-eval report runs/eval/oracle            # Tables 1-3 + PNG bar charts
+
+More subcommands plug in through :data:`COMMANDS`: ``name -> "module:setup"``, where
+``setup(subparser)`` adds its arguments and sets ``func=handler(args) -> int`` with
+``subparser.set_defaults``; modules are imported only when their subcommand runs or ``--help`` lists.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+#: subcommand -> "module:setup"; other areas add theirs here (e.g. ``watch``, ``curve``).
+COMMANDS: dict[str, str] = {
+    "run": "eval.cli:setup_run",
+    "report": "eval.cli:setup_report",
+}
+_HELP = {
+    "run": "evaluate a policy (the default subcommand)",
+    "report": "print Tables 1-3 of a run folder and write bar charts",
+}
+
+
+def setup_run(p: argparse.ArgumentParser) -> None:
+    from eval.libero_env import DEFAULT_SEED
+    from eval.progress import APPROACH_DIST, PLACE_DIST
+    from eval.suites import MAIN_SUITES
+
+    p.add_argument("--policy", required=True, help="checkpoint folder, module:factory, oracle or zero")
+    p.add_argument("--suites", nargs="+", default=list(MAIN_SUITES), help="default: the four main suites")
+    p.add_argument(
+        "--tasks", nargs="+", type=int, default=None, help="task ids in every suite (default: all)"
+    )
+    p.add_argument("--trials", type=int, default=10, help="trials per task; trial i uses init state i")
+    p.add_argument("--seed", type=int, default=DEFAULT_SEED)
+    p.add_argument("--workers", type=int, default=1, help="episode worker processes")
+    p.add_argument("--out", default="runs/eval", help="run folder (metrics.json, videos/); a rerun resumes")
+    p.add_argument("--video", action="store_true", help="write one MP4 per episode under OUT/videos/")
+    p.add_argument("--execution", default="sync", help="execution policy: sync (whole chunk) or sync:N")
+    p.add_argument(
+        "--approach-dist", type=float, default=APPROACH_DIST, help="d_app of the progress metric (m)"
+    )
+    p.add_argument("--place-dist", type=float, default=PLACE_DIST, help="d_tgt of the progress metric (m)")
+    p.add_argument("--image-size", nargs=2, type=int, default=None, metavar=("H", "W"), help="per camera")
+    p.add_argument("--max-steps", type=int, default=None, help="override the suites' step caps (smoke tests)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_command)
+
+
+def run_command(args: argparse.Namespace) -> int:
+    from eval.report import format_tables
+    from eval.runner import EvalConfig, evaluate
+
+    cfg = EvalConfig(
+        policy=args.policy,
+        suites=tuple(args.suites),
+        tasks=tuple(args.tasks) if args.tasks is not None else None,
+        trials=args.trials,
+        seed=args.seed,
+        workers=args.workers,
+        out=args.out,
+        video=args.video,
+        execution=args.execution,
+        approach_dist=args.approach_dist,
+        place_dist=args.place_dist,
+        image_size=tuple(args.image_size) if args.image_size else None,
+        max_steps=args.max_steps,
+    )
+    doc = evaluate(cfg, show_progress=not args.quiet)
+    print(format_tables(doc))
+    if doc["n_errors"]:
+        print(
+            f"{doc['n_errors']} episode(s) ended in an error; see 'error' in {args.out}/metrics.json",
+            file=sys.stderr,
+        )
+        return 3
+    return 0
+
+
+def setup_report(p: argparse.ArgumentParser) -> None:
+    p.add_argument("runs", nargs="+", help="run folders (or metrics.json files); several = one row each")
+    p.add_argument("--names", nargs="+", default=None, help="row names (default: folder names)")
+    p.add_argument("--no-plots", action="store_true", help="do not write the PNG bar charts")
+    p.add_argument("--per-task", action="store_true", help="also print the per-task table")
+    p.set_defaults(func=report_command)
+
+
+def report_command(args: argparse.Namespace) -> int:
+    from eval.report import format_tables, load_runs, write_plots
+
+    runs = load_runs(args.runs, args.names)
+    print(format_tables(runs, per_task=args.per_task))
+    if not args.no_plots:
+        for path in write_plots(runs, out_dir=args.runs[0] if len(args.runs) == 1 else None):
+            print(f"wrote {path}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="wam-eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    sub = parser.add_subparsers(dest="command", metavar="{" + ",".join(COMMANDS) + "}")
+    for name, target in COMMANDS.items():
+        module_name, fn = target.split(":")
+        p = sub.add_parser(name, help=_HELP.get(name))
+        getattr(importlib.import_module(module_name), fn)(p)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] not in COMMANDS and argv[0] not in ("-h", "--help"):
+        argv.insert(0, "run")  # `wam-eval --policy ...` is `wam-eval run --policy ...`
+    args = build_parser().parse_args(argv)
+    if not getattr(args, "func", None):
+        build_parser().print_help()
+        return 2
+    from eval.pool import WorkerError
+
+    try:
+        return int(args.func(args) or 0)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"wam-eval: error: {e}", file=sys.stderr)
+        return 2
+    except WorkerError as e:
+        print(f"wam-eval: a worker failed: {e}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

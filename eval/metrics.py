@@ -1,0 +1,177 @@
+"""metrics.json: per-episode results aggregated with Appendix B's names, written atomically.
+
+Layout (all rates and progress in [0, 1])::
+
+    {
+      "config": {...},                       # the run's resolved EvalConfig (a resume must match it)
+      "suites": {
+        "libero_spatial": {
+          "overall_mean_progress": float,    # prog_ep pooled over all episodes of all its tasks
+          "success_rate": float,             # pooled the same way
+          "progress_std", "success_rate_std": float,   # over trial indices (ddof=1), as Table 1
+          "n_episodes", "n_errors": int,
+          "tasks": {
+            "0": {
+              "name", "language": str,
+              "mean_episode_progress": float, "success_rate": float, "n_episodes", "n_errors": int,
+              "subgoals": [{"predicate": [...], "family": str, "stages": [...],
+                            "reach_fractions": [r_j[1], ..., r_j[K_j]],   # r_j[K_j] = its success rate
+                            "success_rate": float}],
+              "episodes": [{"trial", "seed", "success", "episode_progress", "max_stages": [M_j],
+                            "steps", "n_queries", "seconds", "error"}]
+            }}}},
+      "macro_average": {"overall_mean_progress", "success_rate", "progress_std",
+                        "success_rate_std": float, "suites": [...]},
+      "n_episodes": int, "n_errors": int
+    }
+
+An episode whose ``error`` is set (the policy raised or returned a bad chunk, the env raised)
+counts as a failure with the progress it reached; a resumed run re-runs it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+
+from eval.progress import Subgoal, subgoal_family
+from eval.suites import MAIN_SUITES, SUITES, task_spec
+
+EPISODE_FIELDS = (
+    "trial",
+    "seed",
+    "success",
+    "episode_progress",
+    "max_stages",
+    "steps",
+    "n_queries",
+    "seconds",
+    "error",
+)
+
+
+@cache
+def task_subgoals(suite: str, task_id: int) -> tuple[Subgoal, ...]:
+    """The task's goal conjuncts with their stage templates, from its BDDL file (no simulator)."""
+    from libero.libero.envs.bddl_utils import robosuite_parse_problem
+
+    spec = task_spec(suite, task_id)
+    problem = robosuite_parse_problem(spec.bddl_file)
+    instruction = " ".join(problem["language_instruction"])
+    return tuple(Subgoal(tuple(c), subgoal_family(c, instruction)) for c in problem["goal_state"])
+
+
+def write_json_atomic(path: Path, obj: dict) -> None:
+    """Write ``obj`` to ``path`` through a temporary file and ``os.replace`` (never a torn file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _std_over_trials(values_by_trial: dict[int, list[float]]) -> float:
+    """Sample std (ddof=1) over trial indices of the per-trial mean; 0 with fewer than 2 trials."""
+    means = [float(np.mean(v)) for _, v in sorted(values_by_trial.items()) if v]
+    return float(np.std(means, ddof=1)) if len(means) > 1 else 0.0
+
+
+def aggregate_task(suite: str, task_id: int, episodes: list[dict]) -> dict:
+    """One task's entry: mean progress, success rate, reach fractions per sub-goal, episodes."""
+    spec = task_spec(suite, task_id)
+    subgoals = task_subgoals(suite, task_id)
+    eps = sorted(episodes, key=lambda e: e["trial"])
+    n = len(eps)
+    entries = []
+    for j, sg in enumerate(subgoals):
+        k_j = len(sg.stages)
+        reach = [
+            float(np.mean([e["max_stages"][j] >= k for e in eps])) if n else 0.0 for k in range(1, k_j + 1)
+        ]
+        entries.append({**sg.to_json(), "reach_fractions": reach, "success_rate": reach[-1]})
+    return {
+        "name": spec.name,
+        "language": spec.language,
+        "mean_episode_progress": float(np.mean([e["episode_progress"] for e in eps])) if n else 0.0,
+        "success_rate": float(np.mean([e["success"] for e in eps])) if n else 0.0,
+        "n_episodes": n,
+        "n_errors": sum(e["error"] is not None for e in eps),
+        "subgoals": entries,
+        "episodes": [{k: e[k] for k in EPISODE_FIELDS} for e in eps],
+    }
+
+
+def aggregate(config: dict, episodes: dict[tuple[str, int, int], dict]) -> dict:
+    """The whole metrics.json document from ``{(suite, task_id, trial): episode dict}``."""
+    by_task: dict[tuple[str, int], list[dict]] = {}
+    for (suite, task_id, _), ep in episodes.items():
+        by_task.setdefault((suite, task_id), []).append(ep)
+    suites: dict[str, dict] = {}
+    present = {s for s, _ in by_task}
+    for suite in [s for s in SUITES if s in present] + sorted(present - set(SUITES)):
+        task_ids = sorted(t for s, t in by_task if s == suite)
+        if not task_ids:
+            continue
+        tasks = {str(t): aggregate_task(suite, t, by_task[(suite, t)]) for t in task_ids}
+        eps = [e for t in task_ids for e in by_task[(suite, t)]]
+        prog_by_trial: dict[int, list[float]] = {}
+        succ_by_trial: dict[int, list[float]] = {}
+        for e in eps:
+            prog_by_trial.setdefault(e["trial"], []).append(e["episode_progress"])
+            succ_by_trial.setdefault(e["trial"], []).append(float(e["success"]))
+        suites[suite] = {
+            "overall_mean_progress": float(np.mean([e["episode_progress"] for e in eps])),
+            "success_rate": float(np.mean([e["success"] for e in eps])),
+            "progress_std": _std_over_trials(prog_by_trial),
+            "success_rate_std": _std_over_trials(succ_by_trial),
+            "n_episodes": len(eps),
+            "n_errors": sum(e["error"] is not None for e in eps),
+            "tasks": tasks,
+        }
+    names = list(suites)
+    macro: dict = {"suites": names}
+    if names:
+        macro["overall_mean_progress"] = float(np.mean([suites[s]["overall_mean_progress"] for s in names]))
+        macro["success_rate"] = float(np.mean([suites[s]["success_rate"] for s in names]))
+        # per trial index: the macro average over suites of each suite's mean over its tasks; std over trials
+        for key, field in (("progress_std", "episode_progress"), ("success_rate_std", "success")):
+            cells: dict[tuple[int, str], list[float]] = {}
+            for (su, _, tr), e in episodes.items():
+                if su in suites:
+                    cells.setdefault((tr, su), []).append(float(e[field]))
+            per_trial: dict[int, list[float]] = {}
+            for tr in sorted({tr for tr, _ in cells}):
+                if all((tr, su) in cells for su in names):  # only trial indices every suite has
+                    per_trial[tr] = [float(np.mean(cells[(tr, su)])) for su in names]
+            macro[key] = _std_over_trials(per_trial)
+        macro["main_suites_only"] = all(s in MAIN_SUITES for s in names)
+    return {
+        "config": config,
+        "suites": suites,
+        "macro_average": macro,
+        "n_episodes": len(episodes),
+        "n_errors": sum(e["error"] is not None for e in episodes.values()),
+    }
+
+
+def load_episodes(path: Path) -> tuple[dict, dict[tuple[str, int, int], dict]]:
+    """Read a metrics.json back into ``(config, {(suite, task_id, trial): episode})``."""
+    try:
+        doc = json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e}); move it away to start afresh") from None
+    if "suites" not in doc or "config" not in doc:
+        raise ValueError(f"{path}: not a wam-eval metrics.json (no 'suites' / 'config' key)")
+    episodes = {}
+    for suite, s in doc["suites"].items():
+        for task_id, t in s["tasks"].items():
+            for e in t["episodes"]:
+                episodes[(suite, int(task_id), int(e["trial"]))] = e
+    return doc["config"], episodes

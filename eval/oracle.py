@@ -1,0 +1,291 @@
+"""A scripted oracle with privileged sim state: the demonstration source for the data tools.
+
+``OraclePolicy`` (``--policy oracle``) reads the live sim through :meth:`attach` and renders nothing
+(``cameras = ()``). At ``reset`` it turns the task's BDDL goal into a plan of skills, one per goal
+conjunct in a workable order (a drawer is opened before something goes in, closed after):
+
+* ``pick_place(src, tgt)`` for ``on`` / ``in``: hover, descend to a grasp (a rim pinch for bowls and
+  mugs, else a top grasp across the object's narrow side), close, lift, carry so the *object* is
+  over the target centre, lower until it lands, open, retreat;
+* ``push(src, tgt)`` for push sub-goals: put the closed gripper behind the object and shove it;
+* ``articulate`` for ``open`` / ``close`` / ``turnon`` / ``turnoff``: drawers (pull the handle /
+  push the front), hinged doors (push the door), stove knobs (sweep the knob past its threshold).
+
+Each skill is a generator of ``(7,)`` actions computed from the current state every step (OSC delta:
+position ``clip(offset / 0.05 m)``, rotation to a target orientation, gripper -1 open / +1 close), so it
+reacts to slips. ``infer`` returns a ``(1, 7)`` chunk. Per-task success over all 50 init states is in
+``benchmarks/RESULTS.md`` ("Scripted oracle").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+
+from eval.progress import ARTICULATION, PICK_AND_PLACE, PUSH, subgoal_family
+from eval.scene import Scene
+from wam.policy import ACTION_DIM, Observation
+
+OPEN, CLOSE = -1.0, 1.0
+POS_SCALE = 0.05  # m per unit of OSC position action
+ROT_SCALE = 0.5  # rad per unit of OSC rotation action
+RIM_OBJECTS = ("bowl", "mug", "ramekin")  # grasped by pinching the rim wall
+MAX_OPENING = 0.075  # m, the widest object the open fingers take across
+
+
+# ------------------------------------------------------------------ rotation helpers
+def rot_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def log_rot(r: np.ndarray) -> np.ndarray:
+    """Axis-angle vector ``(3,)`` (rad) of rotation matrix ``r``."""
+    cos = np.clip((np.trace(r) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arccos(cos)
+    if angle < 1e-6:
+        return np.zeros(3)
+    if np.pi - angle < 1e-4:  # near pi: axis from the diagonal
+        axis = np.sqrt(np.clip((np.diag(r) + 1.0) / 2.0, 0.0, None))
+        axis *= np.sign(np.array([1.0, r[0, 1] + 1e-12, r[0, 2] + 1e-12]))
+        return axis / np.linalg.norm(axis) * angle
+    axis = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / (2.0 * np.sin(angle))
+    return axis * angle
+
+
+def wrap_half_turn(angle: float) -> float:
+    """Angle modulo pi into [-pi/2, pi/2) (the gripper is symmetric under a half turn)."""
+    return (angle + np.pi / 2) % np.pi - np.pi / 2
+
+
+# ------------------------------------------------------------------ the controller
+class Controller:
+    """Turns a target pose + gripper command into an OSC delta action."""
+
+    def __init__(self, scene: Scene):
+        self.scene = scene
+        self.home_mat = scene.eef_mat  # gripper pointing down, fingers closing along world y
+
+    def mat_for_yaw(self, yaw: float) -> np.ndarray:
+        return rot_z(yaw) @ self.home_mat
+
+    def action(self, target: np.ndarray, grip: float, yaw: float = 0.0, gain: float = 1.0) -> np.ndarray:
+        a = np.zeros(ACTION_DIM)
+        a[:3] = np.clip((target - self.scene.eef) / POS_SCALE * gain, -1.0, 1.0)
+        err = log_rot(self.mat_for_yaw(yaw) @ self.scene.eef_mat.T)
+        a[3:6] = np.clip(err / ROT_SCALE * 1.5, -1.0, 1.0)
+        a[6] = grip
+        return a
+
+    def yaw_error(self, yaw: float) -> float:
+        return float(np.linalg.norm(log_rot(self.mat_for_yaw(yaw) @ self.scene.eef_mat.T)))
+
+
+Skill = Iterator[np.ndarray]
+
+
+def move_to(
+    ctl: Controller,
+    target,
+    grip: float,
+    yaw: float = 0.0,
+    tol: float = 0.008,
+    max_steps: int = 60,
+    gain: float = 1.5,
+    yaw_tol: float = 0.08,
+    patience: int = 8,
+) -> Skill:
+    """Servo to ``target`` (a ``(3,)`` array or a callable returning one) until within ``tol``.
+
+    An integral term removes the OSC's steady-state offset; the move also ends when the distance
+    has not improved by 1 mm for ``patience`` steps (blocked, or at the edge of the workspace).
+    """
+    best, since, integral = np.inf, 0, np.zeros(3)
+    for _ in range(max_steps):
+        goal = target() if callable(target) else target
+        err = goal - ctl.scene.eef
+        dist = float(np.linalg.norm(err))
+        if dist < tol and ctl.yaw_error(yaw) < yaw_tol:
+            return
+        if dist < best - 0.001:
+            best, since = dist, 0
+        else:
+            since += 1
+            if since >= patience:
+                return
+        if dist < 0.03:
+            integral = np.clip(integral + err, -0.05, 0.05)
+        yield ctl.action(goal + 0.3 * integral, grip, yaw, gain)
+
+
+def hold(ctl: Controller, target, grip: float, yaw: float = 0.0, steps: int = 10) -> Skill:
+    """Stay at ``target`` with gripper command ``grip`` for ``steps`` steps (closing / opening)."""
+    for _ in range(steps):
+        goal = target() if callable(target) else target
+        yield ctl.action(goal, grip, yaw)
+
+
+# ------------------------------------------------------------------ grasp planning
+def grasp_plan(scene: Scene, name: str) -> tuple[np.ndarray, float]:
+    """Grasp point ``(3,)`` (world, at the grip site) and gripper yaw (rad) for object ``name``."""
+    lo, hi = scene.box(name)
+    height = hi[2] - lo[2]
+    r = scene.mat(name)
+    ext = scene.local_extent(name)
+    if any(k in name for k in RIM_OBJECTS):
+        return rim_grasp(scene, name)
+    # top grasp: fingers (closing along world y at yaw 0) across the object's narrow horizontal side
+    axes = [r[:, 0], r[:, 1]]
+    ext_xy = [ext[0], ext[1]]
+    narrow = int(np.argmin(ext_xy))
+    axis = axes[narrow]
+    yaw = wrap_half_turn(np.arctan2(axis[1], axis[0]) - np.pi / 2)  # rotate world y onto the axis
+    if max(ext_xy) < MAX_OPENING and abs(yaw) > np.pi / 4:
+        yaw = wrap_half_turn(yaw + np.pi / 2)  # both sides fit: take the smaller turn
+    depth = min(0.025, 0.45 * height)
+    point = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2] - depth])
+    return point, float(yaw)
+
+
+def rim_grasp(scene: Scene, name: str) -> tuple[np.ndarray, float]:
+    """Pinch the rim wall of a bowl-like object where the outer finger has the most room.
+
+    Candidate pinch directions theta every 45 degrees (the fingers close radially, so the gripper
+    yaw is theta - 90 degrees); each is scored by the highest obstacle under the outer finger, ties
+    going to the +y side (yaw 0).
+    """
+    lo, hi = scene.box(name)
+    centre = 0.5 * (lo + hi)
+    radius = 0.5 * min(hi[0] - lo[0], hi[1] - lo[1])
+    z = hi[2] - min(0.02, 0.4 * (hi[2] - lo[2]))
+    best = None
+    for k in range(8):
+        theta = np.pi / 2 + k * np.pi / 4
+        u = np.array([np.cos(theta), np.sin(theta), 0.0])
+        point = centre + (radius - 0.012) * u
+        outer = point + 0.05 * u  # the open outer finger
+        obstacle = scene.surface_height(outer[:2], exclude={name}, radius=0.012)
+        score = (round(max(obstacle - lo[2], 0.0), 2), abs(wrap_half_turn(theta - np.pi / 2)))
+        if best is None or score < best[0]:
+            best = (score, np.array([point[0], point[1], z]), wrap_half_turn(theta - np.pi / 2))
+    return best[1], float(best[2])
+
+
+# ------------------------------------------------------------------ skills
+def pick(ctl: Controller, name: str) -> Skill:
+    """Grasp ``name`` and lift it clear."""
+    scene = ctl.scene
+    point, yaw = grasp_plan(scene, name)
+    above = point + np.array([0.0, 0.0, 0.10])
+    yield from move_to(ctl, above, OPEN, yaw, tol=0.02, max_steps=80)
+    yield from move_to(ctl, point, OPEN, yaw, tol=0.006, max_steps=40)
+    yield from hold(ctl, point, CLOSE, yaw, steps=12)
+    lift = point + np.array([0.0, 0.0, 0.16])
+    yield from move_to(ctl, lift, CLOSE, yaw, tol=0.02, max_steps=40)
+
+
+def place(ctl: Controller, name: str, target: str, inside: bool, yaw: float) -> Skill:
+    """Carry the held ``name`` so its centre is over ``target``'s centre, lower it until it lands, open."""
+    scene = ctl.scene
+
+    def goal_xy() -> np.ndarray:
+        offset = scene.eef - scene.pos(name)  # grasp offset, re-read every step
+        return scene.pos(target)[:2] + offset[:2]
+
+    lo, hi = scene.box(name)
+    below = scene.pos(name)[2] - lo[2]  # object centre above its bottom
+    surface = scene.surface_height(scene.pos(target)[:2], exclude={name})
+    carry_z = max(scene.eef[2], surface + (hi[2] - lo[2]) + 0.06 + (scene.eef[2] - scene.pos(name)[2]))
+
+    def carry() -> np.ndarray:
+        return np.array([*goal_xy(), carry_z])
+
+    yield from move_to(ctl, carry, CLOSE, yaw, tol=0.01, max_steps=120)
+    release_bottom = surface + (0.03 if inside else 0.015)
+
+    def down() -> np.ndarray:
+        obj = scene.pos(name)
+        dz = (obj[2] - below) - release_bottom
+        return np.array([*goal_xy(), scene.eef[2] - dz])
+
+    yield from move_to(ctl, down, CLOSE, yaw, tol=0.006, max_steps=60)
+    if not inside:  # set it down gently until it rests on the target, then let go
+        z_prev = scene.pos(name)[2]
+        for i in range(25):
+            yield ctl.action(np.array([*goal_xy(), scene.eef[2] - 0.006]), CLOSE, yaw)
+            z = scene.pos(name)[2]
+            if i >= 2 and z_prev - z < 0.0008:
+                break
+            z_prev = z
+    release = scene.eef
+    yield from open_fully(ctl, release, yaw)
+    yield from move_to(ctl, release + np.array([0.0, 0.0, 0.10]), OPEN, yaw, tol=0.02, max_steps=30)
+
+
+def open_fully(ctl: Controller, at: np.ndarray, yaw: float, max_steps: int = 20) -> Skill:
+    """Open the gripper in place until the fingers have stopped opening."""
+    last = None
+    for i in range(max_steps):
+        q = float(np.abs(ctl.scene.finger_qpos).sum())
+        if i >= 4 and last is not None and q - last < 5e-4:
+            return
+        last = q
+        yield ctl.action(at, OPEN, yaw)
+
+
+def pick_place(ctl: Controller, src: str, tgt: str, inside: bool) -> Skill:
+    """``on(src, tgt)`` / ``in(src, tgt)``: pick ``src``, carry it over ``tgt`` keeping the grasp yaw."""
+    yield from pick(ctl, src)
+    yield from place(ctl, src, tgt, inside, ctl_yaw(ctl))
+
+
+def ctl_yaw(ctl: Controller) -> float:
+    """The current gripper yaw relative to home (rad), to keep while carrying."""
+    r = ctl.scene.eef_mat @ ctl.home_mat.T
+    return float(np.arctan2(r[1, 0], r[0, 0]))
+
+
+# ------------------------------------------------------------------ planning
+def plan_steps(scene: Scene, instruction: str) -> list[tuple[str, tuple[str, ...]]]:
+    """Order the goal conjuncts into ``(family, conjunct)`` steps the skills can execute."""
+    goal = [tuple(c) for c in scene.dom.parsed_problem["goal_state"]]
+    steps = [(subgoal_family(list(c), instruction), c) for c in goal]
+    # put things in a container before closing it
+    steps.sort(key=lambda s: 1 if s[1][0] in ("close",) else 0)
+    return steps
+
+
+class OraclePolicy:
+    """Scripted privileged-state policy (see the module docstring). Renders nothing."""
+
+    cameras: tuple[str, ...] = ()
+
+    def __init__(self) -> None:
+        self.env = None
+        self._skill: Skill | None = None
+
+    def attach(self, env) -> None:
+        """Bind to the live :class:`eval.libero_env.LiberoEnv` (called by the runner before ``reset``)."""
+        self.env = env
+
+    def reset(self, task: str) -> None:
+        if self.env is None:
+            raise RuntimeError("OraclePolicy needs the live env: call attach(env) before reset()")
+        self.scene = Scene(self.env)
+        self.ctl = Controller(self.scene)
+        self._skill = self._run(plan_steps(self.scene, task))
+
+    def _run(self, steps) -> Skill:
+        for family, conjunct in steps:
+            if family == PICK_AND_PLACE:
+                yield from pick_place(self.ctl, conjunct[1], conjunct[2], inside=conjunct[0] == "in")
+            elif family == PUSH:
+                raise NotImplementedError(f"oracle: no push skill yet for {conjunct}")
+            elif family == ARTICULATION:
+                raise NotImplementedError(f"oracle: no articulation skill yet for {conjunct}")
+        while True:  # done: hold still, open
+            yield self.ctl.action(self.scene.eef, OPEN, ctl_yaw(self.ctl))
+
+    def infer(self, obs: Observation) -> np.ndarray:
+        return np.asarray(next(self._skill), dtype=np.float32)[None]

@@ -1,0 +1,73 @@
+"""Resolve a ``--policy`` spec to a policy object.
+
+A spec is one of
+
+* ``oracle``: the scripted privileged-state policy (:class:`eval.oracle.OraclePolicy`);
+* ``zero``: holds still, gripper open (:class:`wam.policy.ZeroPolicy`);
+* a checkpoint folder (holds ``model_config.json``): :func:`wam.policy.load_checkpoint_policy`;
+* ``module:factory``: ``factory()`` (``module:factory:ARG`` passes the string ``ARG``) returns any
+  object with ``reset(task)`` and ``infer(obs) -> (H, 7)``.
+
+Specs are plain strings so that each worker process can build its own policy.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+from wam.policy import Policy, ZeroPolicy, load_checkpoint_policy
+
+BUILTINS = ("oracle", "zero")
+
+
+def _is_checkpoint(spec: str) -> bool:
+    return (Path(spec) / "model_config.json").is_file()
+
+
+def check_policy_spec(spec: str) -> str:
+    """Validate ``spec`` without building the policy; returns its canonical form.
+
+    Raises ``ValueError`` naming the spec and what is wrong with it.
+    """
+    if spec in BUILTINS:
+        return spec
+    if _is_checkpoint(spec):
+        return str(Path(spec).resolve())
+    if Path(spec).exists():
+        raise ValueError(
+            f"policy {spec!r}: folder has no model_config.json, so it is not a checkpoint folder"
+        )
+    if ":" not in spec:
+        raise ValueError(
+            f"policy {spec!r}: not a built-in ({', '.join(BUILTINS)}), a checkpoint folder nor module:factory"
+        )
+    module_name, attr, _ = (spec.split(":", 2) + [""])[:3]
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as e:
+        raise ValueError(f"policy {spec!r}: cannot import module {module_name!r}: {e}") from None
+    if not callable(getattr(module, attr, None)):
+        raise ValueError(f"policy {spec!r}: module {module_name!r} has no callable {attr!r}")
+    return spec
+
+
+def load_policy(spec: str) -> Policy:
+    """Build the policy named by ``spec`` (see the module docstring)."""
+    spec = check_policy_spec(spec)
+    if spec == "zero":
+        return ZeroPolicy()
+    if spec == "oracle":
+        from eval.oracle import OraclePolicy
+
+        return OraclePolicy()
+    if _is_checkpoint(spec):
+        return load_checkpoint_policy(spec)
+    module_name, attr, *arg = spec.split(":", 2)
+    policy = getattr(importlib.import_module(module_name), attr)(*arg)
+    for method in ("reset", "infer"):
+        if not callable(getattr(policy, method, None)):
+            raise ValueError(
+                f"policy {spec!r}: the factory returned {type(policy).__name__}, which has no {method}()"
+            )
+    return policy

@@ -1,0 +1,134 @@
+"""A small process pool for simulator work (evaluation episodes, data collection).
+
+:func:`imap_unordered` runs ``fn(item)`` for every item and yields ``(index, result)`` as results
+arrive. ``make_fn`` is called once per worker process and returns ``fn``; whatever ``fn`` closes over
+(a cached ``LiberoEnv``, a policy, a dataset writer) lives as long as the worker, so a worker builds
+a task's env once and reuses it for the following items of that task. Order the items by task.
+
+* ``workers=1`` runs everything in this process (no pickling; easy to debug and profile).
+* If ``fn`` has a ``close()`` method it is called when the worker is done (release envs, flush).
+* ``workers>1`` starts ``spawn`` processes (a fresh interpreter each: safe with EGL and MuJoCo).
+  ``make_fn`` must then be picklable: a module-level function or a ``functools.partial`` of one.
+* An exception inside ``fn`` (or ``make_fn``) stops the pool and is re-raised here as
+  :class:`WorkerError`, naming the item and carrying the worker's traceback; a worker that dies
+  (segfault, OOM kill) is reported the same way. Closing the generator early stops the workers.
+
+Used by ``eval.runner``; the data tools can call it the same way for collection, e.g.::
+
+    for i, episode in imap_unordered(items, partial(make_collector, out_dir), workers=2):
+        ...
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import queue
+import traceback
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+_POLL_S = 0.5
+
+
+class WorkerError(RuntimeError):
+    """Work failed in a pool worker; the message names the item and holds the worker traceback."""
+
+
+def _close(fn) -> None:
+    """Call ``fn.close()`` if the worker function has one (release envs, flush writers)."""
+    close = getattr(fn, "close", None)
+    if callable(close):
+        close()
+
+
+def _worker_main(make_fn, tasks, results, wid: int) -> None:
+    try:
+        fn = make_fn()
+    except BaseException:
+        results.put(("error", wid, None, f"worker {wid}: setup failed:\n{traceback.format_exc()}"))
+        return
+    while True:
+        job = tasks.get()
+        if job is None:
+            _close(fn)
+            results.put(("exit", wid, None, None))
+            return
+        index, item = job
+        results.put(("start", wid, index, None))
+        try:
+            out = fn(item)
+        except BaseException:
+            results.put(
+                ("error", wid, index, f"worker {wid}: item {item!r} failed:\n{traceback.format_exc()}")
+            )
+            return
+        results.put(("done", wid, index, out))
+
+
+def imap_unordered(
+    items: Sequence[Any],
+    make_fn: Callable[[], Callable[[Any], Any]],
+    workers: int = 1,
+) -> Iterator[tuple[int, Any]]:
+    """Yield ``(index into items, fn(item))`` for every item, in completion order."""
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if not items:
+        return
+    if workers == 1:
+        fn = make_fn()
+        try:
+            for i, item in enumerate(items):
+                try:
+                    out = fn(item)
+                except Exception as e:
+                    raise WorkerError(f"item {item!r} failed: {type(e).__name__}: {e}") from e
+                yield i, out
+        finally:
+            _close(fn)
+        return
+
+    ctx = mp.get_context("spawn")
+    tasks, results = ctx.Queue(), ctx.Queue()
+    n = min(workers, len(items))
+    for job in enumerate(items):
+        tasks.put(job)
+    for _ in range(n):
+        tasks.put(None)
+    procs = [
+        ctx.Process(target=_worker_main, args=(make_fn, tasks, results, w), daemon=True) for w in range(n)
+    ]
+    for p in procs:
+        p.start()
+    current: dict[int, int | None] = dict.fromkeys(range(n))
+    finished, exited = 0, set()
+    try:
+        while finished < len(items):
+            try:
+                kind, wid, index, payload = results.get(timeout=_POLL_S)
+            except queue.Empty:
+                for w, p in enumerate(procs):
+                    if w not in exited and p.exitcode not in (None, 0):
+                        item = items[current[w]] if current[w] is not None else None
+                        raise WorkerError(
+                            f"worker {w} died (exit code {p.exitcode}) while running item {item!r}"
+                        ) from None
+                continue
+            if kind == "start":
+                current[wid] = index
+            elif kind == "done":
+                current[wid] = None
+                finished += 1
+                yield index, payload
+            elif kind == "exit":
+                exited.add(wid)
+            else:
+                raise WorkerError(payload)
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(timeout=5)
+        tasks.close()
+        results.close()

@@ -1,0 +1,100 @@
+"""eval.metrics aggregation and eval.report tables / charts, on synthetic episodes (no simulator)."""
+
+import json
+
+import pytest
+
+from eval.metrics import aggregate, load_episodes, write_json_atomic
+from eval.report import format_tables, load_runs, reach_distribution, stage_reach, write_plots
+
+
+def ep(trial, stages, progress, success=False, error=None):
+    return dict(
+        trial=trial,
+        seed=7,
+        success=success,
+        episode_progress=progress,
+        max_stages=stages,
+        steps=10,
+        n_queries=1,
+        seconds=0.1,
+        error=error,
+        suite="",
+        task_id=0,
+        extras={},
+    )
+
+
+@pytest.fixture
+def doc():
+    # spatial task 0: on(bowl, plate), K = 4; LONG task 8: on, on, turnon, K = (4, 4, 2)
+    episodes = {
+        ("libero_spatial", 0, 0): ep(0, [4], 1.0, success=True),
+        ("libero_spatial", 0, 1): ep(1, [1], 0.25),
+        ("libero_spatial", 0, 2): ep(2, [2], 0.5),
+        ("libero_10", 8, 0): ep(0, [0, 0, 2], 1 / 3),
+        ("libero_10", 8, 1): ep(1, [3, 0, 2], 7 / 12),
+        ("libero_10", 8, 2): ep(2, [0, 0, 0], 0.0, error="bad policy output: step 0: ..."),
+    }
+    return aggregate({"policy": "x", "out": "runs/x"}, episodes)
+
+
+def test_aggregate_uses_appendix_b_names_and_values(doc):
+    spatial = doc["suites"]["libero_spatial"]
+    assert spatial["overall_mean_progress"] == pytest.approx((1.0 + 0.25 + 0.5) / 3)
+    assert spatial["success_rate"] == pytest.approx(1 / 3)
+    task = spatial["tasks"]["0"]
+    assert task["mean_episode_progress"] == pytest.approx(1.75 / 3)
+    sub = task["subgoals"][0]
+    assert sub["predicate"] == ["on", "akita_black_bowl_1", "plate_1"] and sub["family"] == "pick_and_place"
+    assert sub["reach_fractions"] == pytest.approx([1.0, 2 / 3, 1 / 3, 1 / 3])
+    assert sub["success_rate"] == sub["reach_fractions"][-1]
+    long8 = doc["suites"]["libero_10"]["tasks"]["8"]
+    assert [s["family"] for s in long8["subgoals"]] == ["pick_and_place", "pick_and_place", "articulation"]
+    assert long8["n_errors"] == 1 and doc["n_errors"] == 1
+    # macro average over the suites present, std over trial indices (ddof=1) as in Table 1
+    assert doc["macro_average"]["success_rate"] == pytest.approx((1 / 3 + 0.0) / 2)
+    per_trial_sr = [(1.0 + 0.0) / 2, 0.0, 0.0]
+    mean = sum(per_trial_sr) / 3
+    std = (sum((v - mean) ** 2 for v in per_trial_sr) / 2) ** 0.5
+    assert doc["macro_average"]["success_rate_std"] == pytest.approx(std)
+    assert spatial["success_rate_std"] == pytest.approx((((1 - 1 / 3) ** 2 + 2 * (1 / 3) ** 2) / 2) ** 0.5)
+
+
+def test_metrics_round_trip(doc, tmp_path):
+    path = tmp_path / "metrics.json"
+    write_json_atomic(path, doc)
+    config, episodes = load_episodes(path)
+    assert config == {"policy": "x", "out": "runs/x"}
+    assert episodes[("libero_10", 8, 1)]["max_stages"] == [3, 0, 2]
+    path.write_text("{broken")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        load_episodes(path)
+
+
+def test_table_2_and_3_values(doc):
+    n, pct = reach_distribution(doc)
+    # progress values: 1, .25, .5, 1/3, 7/12, 0
+    assert n == 6
+    assert pct == pytest.approx([500 / 6, 500 / 6, 300 / 6, 100 / 6, 100 / 6])
+    n, pct = stage_reach(doc)
+    # pick-and-place instances: spatial 4, 1, 2; long 0, 0 | 3, 0 | 0, 0
+    assert n == 9
+    assert pct == pytest.approx([400 / 9, 300 / 9, 200 / 9, 100 / 9])
+
+
+def test_format_and_plots(doc, tmp_path):
+    text = format_tables([("a", doc), ("b", doc)], per_task=True)
+    assert "| a | 33.3 ± 57.7 | 58.3 ± " in text  # spatial SR: per-trial (1, 0, 0)
+    assert text.count("| b |") >= 3 and "put both moka pots on the stove" in text
+    paths = write_plots([("a", doc)], tmp_path)
+    assert [p.name for p in paths] == ["table1.png", "table2.png", "table3.png"]
+    assert all(p.stat().st_size > 1000 for p in paths)
+
+
+def test_load_runs_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no metrics.json"):
+        load_runs([str(tmp_path)])
+    (tmp_path / "metrics.json").write_text(json.dumps({"x": 1}))
+    with pytest.raises(ValueError, match="not a wam-eval metrics.json"):
+        load_runs([str(tmp_path)])

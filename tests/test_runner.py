@@ -1,0 +1,162 @@
+"""The runner, metrics.json, resume, bad input and the wam-eval CLI on the real simulator."""
+
+import json
+
+import numpy as np
+import pytest
+
+from eval.cli import main
+from eval.runner import EvalConfig, evaluate
+
+pytestmark = pytest.mark.sim
+
+# ---------------------------------------------------------------- policies for module:factory specs
+STATE = {"resets": 0, "interrupt_at": None}
+
+
+class Counting:
+    """Zero actions; counts resets; raises KeyboardInterrupt (a user's Ctrl-C) at reset number N."""
+
+    cameras = ()
+
+    def reset(self, task):
+        STATE["resets"] += 1
+        if STATE["interrupt_at"] is not None and STATE["resets"] >= STATE["interrupt_at"]:
+            raise KeyboardInterrupt
+
+    def infer(self, obs):
+        chunk = np.zeros((4, 7), dtype=np.float32)
+        chunk[:, -1] = -1
+        return chunk
+
+
+def counting():
+    return Counting()
+
+
+class Misbehaving:
+    """Episode k (in order): 0 fine, 1 wrong shape, 2 NaN, 3 out of range, 4 raises, 5 fine."""
+
+    cameras = ()
+
+    def __init__(self):
+        self.episode = -1
+
+    def reset(self, task):
+        self.episode += 1
+
+    def infer(self, obs):
+        good = np.zeros((2, 7), dtype=np.float32)
+        if self.episode == 1:
+            return np.zeros(7, dtype=np.float32)
+        if self.episode == 2 and obs.step >= 3:
+            good[1, 2] = np.nan
+        if self.episode == 3:
+            good[0, 4] = 1.5
+        if self.episode == 4 and obs.step >= 5:
+            raise RuntimeError("model exploded")
+        return good
+
+
+def misbehaving():
+    return Misbehaving()
+
+
+def cfg(tmp_path, **kw) -> EvalConfig:
+    base = dict(
+        policy="zero", suites=("libero_spatial",), tasks=(0,), trials=1, out=str(tmp_path), max_steps=10
+    )
+    base.update(kw)
+    return EvalConfig(**base)
+
+
+def test_interrupted_run_resumes_without_redoing_episodes(tmp_path):
+    STATE.update(resets=0, interrupt_at=2)
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(cfg(tmp_path, policy="test_runner:counting", trials=3), show_progress=False)
+    first = json.loads((tmp_path / "metrics.json").read_text())
+    assert first["n_episodes"] == 1
+    STATE.update(resets=0, interrupt_at=None)
+    doc = evaluate(cfg(tmp_path, policy="test_runner:counting", trials=3), show_progress=False)
+    assert STATE["resets"] == 2  # only trials 1 and 2 ran
+    eps = doc["suites"]["libero_spatial"]["tasks"]["0"]["episodes"]
+    assert [e["trial"] for e in eps] == [0, 1, 2]
+    assert eps[0] == first["suites"]["libero_spatial"]["tasks"]["0"]["episodes"][0]  # untouched
+    STATE.update(resets=0)
+    evaluate(cfg(tmp_path, policy="test_runner:counting", trials=3), show_progress=False)
+    assert STATE["resets"] == 0  # a finished run does nothing
+    assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]  # atomic writes leave no temp files
+
+
+def test_a_different_run_in_the_same_folder_is_refused(tmp_path):
+    evaluate(cfg(tmp_path), show_progress=False)
+    with pytest.raises(ValueError, match=r"seed: 7 there vs 8 now"):
+        evaluate(cfg(tmp_path, seed=8), show_progress=False)
+
+
+def test_bad_policy_output_is_recorded_per_episode_and_others_kept(tmp_path):
+    doc = evaluate(cfg(tmp_path, policy="test_runner:misbehaving", trials=6), show_progress=False)
+    task = doc["suites"]["libero_spatial"]["tasks"]["0"]
+    errors = [e["error"] for e in task["episodes"]]
+    assert errors[0] is None and errors[5] is None
+    assert "step 0: policy returned shape (7,), expected (H, 7)" in errors[1]
+    assert "step 4: policy returned NaN/inf in chunk rows [1]" in errors[2]  # queried at steps 0, 2, 4
+    assert "out of range [-1, 1]: chunk[0, 4] = 1.5" in errors[3]
+    assert "policy.infer at step 6 raised RuntimeError: model exploded" in errors[4]
+    assert task["n_errors"] == 4 and doc["n_errors"] == 4
+    assert all(not e["success"] for e in task["episodes"])
+    assert task["episodes"][2]["steps"] == 4  # steps executed before the bad chunk are counted
+
+
+def test_two_workers_give_the_same_episodes_as_one(tmp_path):
+    one = evaluate(cfg(tmp_path / "w1", policy="oracle", trials=2, max_steps=70), show_progress=False)
+    two = evaluate(
+        cfg(tmp_path / "w2", policy="oracle", trials=2, max_steps=70, workers=2), show_progress=False
+    )
+
+    def key(doc):
+        return [
+            (e["trial"], e["max_stages"], e["episode_progress"], e["steps"], e["success"])
+            for e in doc["suites"]["libero_spatial"]["tasks"]["0"]["episodes"]
+        ]
+
+    assert key(one) == key(two)
+    assert any(e[1][0] >= 2 for e in key(one))  # the oracle had grasped within 70 steps: non-trivial
+
+
+def test_config_validation_names_the_bad_field(tmp_path):
+    with pytest.raises(ValueError, match="unknown LIBERO suite 'libero_100'"):
+        cfg(tmp_path, suites=("libero_100",)).validated()
+    with pytest.raises(ValueError, match="unknown task id 12"):
+        cfg(tmp_path, tasks=(12,)).validated()
+    with pytest.raises(ValueError, match=r"trials must be in 1\.\.50"):
+        cfg(tmp_path, trials=51).validated()
+    with pytest.raises(ValueError, match="policy 'nope'"):
+        cfg(tmp_path, policy="nope").validated()
+    with pytest.raises(ValueError, match="cannot import module 'no_such_module'"):
+        cfg(tmp_path, policy="no_such_module:make").validated()
+    with pytest.raises(ValueError, match="no model_config.json"):
+        cfg(tmp_path, policy=str(tmp_path)).validated()
+
+
+def test_cli_runs_then_reports(tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = ["--policy", "zero", "--suites", "libero_spatial", "--tasks", "0", "--trials", "2"]
+    assert main([*argv, "--max-steps", "5", "--out", str(out), "--quiet"]) == 0
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["n_episodes"] == 2 and doc["config"]["versions"]["mujoco"]
+    spatial = doc["suites"]["libero_spatial"]
+    assert set(spatial) >= {"overall_mean_progress", "success_rate", "tasks", "n_episodes"}
+    sub = spatial["tasks"]["0"]["subgoals"][0]
+    assert (
+        sub["stages"] == ["approach_src", "grasp_src", "approach_tgt", "done"]
+        and len(sub["reach_fractions"]) == 4
+    )
+    assert set(doc["macro_average"]) >= {"overall_mean_progress", "success_rate"}
+    capsys.readouterr()
+    assert main(["report", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| run | SPATIAL SR | SPATIAL Pr |" in text and "`grasp_src`" in text
+    assert all((out / f"table{i}.png").stat().st_size > 1000 for i in (1, 2, 3))
+    assert main(["--policy", "zero", "--suites", "libero_foo", "--out", str(tmp_path / "x")]) == 2
+    assert "unknown LIBERO suite 'libero_foo'" in capsys.readouterr().err
