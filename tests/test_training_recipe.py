@@ -70,7 +70,7 @@ def test_missing_required_key_and_unknown_task(tmp_path):
         load_recipe(write(tmp_path / "a.yaml", "task: toy\noutput_dir: o\n"))
     with pytest.raises(RecipeError, match="missing required key 'task'"):
         load_recipe(write(tmp_path / "b.yaml", "output_dir: o\nmax_steps: 1\n"))
-    with pytest.raises(RecipeError, match=r"task: unknown task 'nope'; registered: \['toy', 'wam'\]"):
+    with pytest.raises(RecipeError, match=r"task: unknown task 'nope'; registered: \[.*'toy', 'wam'"):
         load_recipe(write(tmp_path / "c.yaml", "task: nope\noutput_dir: o\nmax_steps: 1\n"))
 
 

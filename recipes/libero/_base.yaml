@@ -11,7 +11,7 @@ max_steps: 40000
 batch_size: 1  # per device; 7 ranks -> a global batch of 7
 grad_accum: 1
 mixed_precision: bf16
-gradient_checkpointing: false  # ~550 tokens per clip: activations are small next to the 5B weights
+gradient_checkpointing: false  # ~850 tokens per clip: activations are small next to the 5B weights
 seed: 42
 save_every: 1000
 keep_last: 2  # full checkpoints (with optimizer state) to resume from

@@ -15,6 +15,8 @@ Datasets that keep a private ``np.random.Generator`` of their own are outside th
 
 from __future__ import annotations
 
+import atexit
+import os
 import random
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -107,6 +109,12 @@ class ShardedSampler(Sampler):
         return (self.batches_per_epoch - self.start_batch) * self.batch_size
 
 
+def _worker_init(_: int) -> None:
+    """Leave a spawned worker with ``os._exit`` once its loop ends: interpreter teardown there can run
+    native destructors (e.g. of open video decoders) that abort the process and fail the shutdown."""
+    atexit.register(os._exit, 0)
+
+
 def make_loader(
     dataset: Dataset,
     *,
@@ -131,7 +139,12 @@ def make_loader(
         pin_memory=pin_memory,
         # an explicit generator keeps worker start-up from drawing on the global RNG
         generator=torch.Generator().manual_seed(seed + rank),
-        persistent_workers=False,
+        # Workers are spawned, not forked: a fork inherits a parent whose decoder / OpenMP thread pools
+        # were in use (e.g. after a validation pass in the main process) and can hang on their locks.
+        # Persistent, so the start-up (imports, unpickling the dataset) is paid once per run.
+        multiprocessing_context="spawn" if num_workers > 0 else None,
+        persistent_workers=num_workers > 0,
+        worker_init_fn=_worker_init if num_workers > 0 else None,
         prefetch_factor=2 if num_workers > 0 else None,
     )
     return loader, sampler
