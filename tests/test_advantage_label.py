@@ -1,0 +1,165 @@
+"""Labelling round trip (wam-data advantage label) and consumption of the labels by the WAM trainer."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+import torch
+from _advantage_helpers import annotated_episode, stage_rows, write_dataset
+
+from data.cli import main as wam_data
+from data.layout import DatasetError
+from data.normalize import save_stats
+from data.reader import LeRobotDataset
+from wam.advantage.label import INDICATOR, VALUE, label_dataset, predict_dataset
+from wam.advantage.model import AdvantageEstimator, EstimatorConfig
+from wam.advantage.progress import load_episode_stages
+from wam.advantage.synthetic import write_toy_dataset
+
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    root = tmp_path_factory.mktemp("label")
+    data = write_toy_dataset(root / "toy", 3, 1, size=(16, 16))
+    torch.manual_seed(0)
+    ckpt = root / "ckpt"
+    AdvantageEstimator(EstimatorConfig(image_size=(16, 16), channels=(8, 8), dim=32)).save_pretrained(ckpt)
+    save_stats(
+        {"observation.state": LeRobotDataset(data).stats["observation.state"]}, ckpt / "norm_stats.json"
+    )
+    return data, ckpt
+
+
+def test_label_in_place_round_trip(toy, tmp_path):
+    data = shutil.copytree(toy[0], tmp_path / "ds")
+    ds = LeRobotDataset(data)
+    want, objective = predict_dataset(toy[1], ds, load_episode_stages(ds), delta=8)
+    eps = float(np.median(np.concatenate(list(want.values()))))
+    rep = label_dataset(data, toy[1], epsilon=eps, delta=8)
+    ds = LeRobotDataset(data)  # the labelled dataset still passes every reader check
+    assert {INDICATOR, VALUE} <= set(ds.schema.features)
+    assert objective == "direct" and rep.frames == sum(len(v) for v in want.values())
+    for e in ds.episode_ids:
+        a = ds.column(VALUE, e)[:, 0]
+        np.testing.assert_allclose(a, want[e], atol=1e-6)
+        np.testing.assert_array_equal(ds.column(INDICATOR, e)[:, 0], (a > eps).astype(np.float32))
+    info = json.loads((data / "meta/info.json").read_text())["advantage"]
+    assert info["delta"] == 8 and info["rule"] == "epsilon" and info["checkpoint"] == str(toy[1].resolve())
+    assert 0.4 < rep.positive_fraction < 0.6
+    assert {INDICATOR, VALUE} <= set(json.loads((data / "meta/stats.json").read_text()))
+    with pytest.raises(DatasetError, match="already labelled"):
+        label_dataset(data, toy[1])
+
+
+def test_per_stage_percentile(toy, tmp_path):
+    data = shutil.copytree(toy[0], tmp_path / "ds")
+    rep = label_dataset(data, toy[1], percentile=30.0, delta=8)
+    ds = LeRobotDataset(data)
+    st = load_episode_stages(ds)
+    for k in range(8):
+        flags = np.concatenate([ds.column(INDICATOR, e)[:, 0][np.minimum(st[e].stage, 7) == k] for e in st])
+        values = np.concatenate([ds.column(VALUE, e)[:, 0][np.minimum(st[e].stage, 7) == k] for e in st])
+        thr = rep.thresholds[f"{st[0].task} | stage {k}"]
+        np.testing.assert_array_equal(flags, (values >= thr).astype(np.float32))
+        assert 0.6 <= flags.mean() <= 0.8  # ~70% of each stage's frames are at or above its 30th percentile
+
+
+def test_cli_copy_leaves_the_source_alone(toy, tmp_path):
+    out = tmp_path / "labelled"
+    rc = wam_data(
+        [
+            "advantage",
+            "label",
+            "--checkpoint",
+            str(toy[1]),
+            "--data",
+            str(toy[0]),
+            "--out",
+            str(out),
+            "--delta",
+            "8",
+            "--epsilon",
+            "0.01",
+        ]
+    )
+    assert rc == 0
+    assert INDICATOR not in LeRobotDataset(toy[0]).schema.features
+    labelled = LeRobotDataset(out)
+    assert (
+        labelled.info["advantage"]["source"] == str(toy[0]) and labelled.info["advantage"]["epsilon"] == 0.01
+    )
+    assert not list(tmp_path.glob(".labelled*"))  # the temporary copy is gone
+
+
+def test_cli_bad_input_names_the_episode(toy, tmp_path, capsys):
+    short = write_dataset(
+        tmp_path / "short",
+        [
+            annotated_episode(stage_rows([0] * 30 + [1] * 10), meta={"stage_counts": [1]}),
+            annotated_episode(stage_rows([0, 0, 1, 1]), meta={"stage_counts": [1]}, seed=1),
+        ],
+    )
+    args = ["advantage", "label", "--checkpoint", str(toy[1]), "--data", str(short), "--delta", "24"]
+    assert wam_data(args) == 1
+    assert "episode 1: 4 frames, shorter than delta + 1 = 25" in capsys.readouterr().err
+    bare = write_dataset(tmp_path / "bare", [annotated_episode(None, length=30)], with_stages=False)
+    assert wam_data(["advantage", "label", "--checkpoint", str(toy[1]), "--data", str(bare)]) == 1
+    assert (
+        "no stage annotations" in capsys.readouterr().err
+        and INDICATOR not in LeRobotDataset(bare).schema.features
+    )
+
+
+def test_labels_reach_the_world_action_model(toy, tmp_path):
+    """A labelled dataset trains an advantage-conditioned WAM through the trainer; the clip batch carries
+    the label at the clip start, and the checkpoint deploys "positive"."""
+    from data.clips import ClipConfig, WAMClipDataset, collate_clips
+    from wam.models.model import WorldActionModel
+    from wam.training.recipe import load_recipe
+    from wam.training.trainer import Trainer
+
+    data = shutil.copytree(toy[0], tmp_path / "ds")
+    label_dataset(data, toy[1], epsilon=0.0, delta=8)
+    ds = LeRobotDataset(data)
+    clips = WAMClipDataset(
+        ds,
+        ClipConfig(
+            n_blocks=1,
+            frames_per_block=4,
+            action_horizon=4,
+            frame_stride=1,
+            height=16,
+            width=32,
+            advantage_key=INDICATOR,
+        ),
+    )
+    batch = collate_clips([clips[i] for i in (0, 7, 40)])
+    want = [ds.column(INDICATOR, int(e))[int(t), 0] for e, t in clips.starts[[0, 7, 40]]]
+    assert batch["advantage"].tolist() == want and batch["advantage_mask"].all()
+
+    recipe = load_recipe(
+        "recipes/tiny/joint.yaml",
+        [
+            f"data.path={data}",
+            f"output_dir={tmp_path / 'run'}",
+            "max_steps=2",
+            "save_every=2",
+            "num_workers=0",
+            "batch_size=2",
+            "data.advantage_key=advantage",
+            "model.advantage_condition=true",
+            "model.n_blocks=1",
+            "model.action_horizon=8",
+            "logging.tensorboard=false",
+        ],
+    )
+    result = Trainer(recipe).fit()
+    model = WorldActionModel.from_pretrained(result.checkpoint)
+    assert model.config.advantage_condition and model.extra_conditioner.deploy == "positive"
+    # the trained embedding moved away from its initial value: the indicator got gradients
+    torch.manual_seed(recipe.seed)
+    init = WorldActionModel(model.config).extra_conditioner.table.weight
+    assert not torch.allclose(init, model.extra_conditioner.table.weight)
