@@ -21,10 +21,14 @@ from collections.abc import Sequence
 COMMANDS: dict[str, str] = {
     "run": "eval.cli:setup_run",
     "report": "eval.cli:setup_report",
+    "watch": "eval.watch:setup",
+    "curve": "eval.curve:setup",
 }
 _HELP = {
     "run": "evaluate a policy (the default subcommand)",
     "report": "print Tables 1-3 of a run folder and write bar charts",
+    "watch": "evaluate each checkpoint of a training run as soon as it is saved",
+    "curve": "plot success rate and progress against training step",
 }
 
 
