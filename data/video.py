@@ -211,7 +211,8 @@ class VideoReader:
                         f"{self.path}: no frame at t={times[order[k]]:.4f}s (next decoded frame at {t:.4f}s)"
                     )
                 if abs(times[order[k]] - t) <= tol:
-                    img = frame.to_ndarray(format="rgb24", width=w, height=h)
+                    # threads=1: swscale worker threads would deadlock readers inherited through fork
+                    img = frame.reformat(width=w, height=h, format="rgb24", threads=1).to_ndarray()
                     while k < times.size and abs(times[order[k]] - t) <= tol:
                         out[order[k]] = img
                         k += 1
