@@ -6,6 +6,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -217,3 +218,10 @@ def test_metrics_file_drops_a_torn_last_line_on_resume(tmp_path):
     train(out, "resume_from=latest")
     assert [r[0] for r in losses(out)] == list(range(1, 13))
     shutil.rmtree(out)
+
+
+def test_bf16_autocast_and_gradient_checkpointing_errors(tmp_path):
+    _, result = train(tmp_path / "bf16", "mixed_precision=bf16", "max_steps=4")
+    assert result.step == 4 and all(np.isfinite(r[1]) for r in losses(tmp_path / "bf16"))
+    with pytest.raises(ValueError, match="gradient_checkpointing: task 'toy': model ToyMLP offers neither"):
+        train(tmp_path / "gc", "gradient_checkpointing=true")

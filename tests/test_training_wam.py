@@ -135,3 +135,15 @@ def test_train_script_writes_checkpoints_wam_eval_loads(dataset, tmp_path):
     from eval.policies import check_policy_spec
 
     assert check_policy_spec(str(ckpt)) == str(ckpt.resolve())
+
+
+def test_gradient_checkpointing_changes_memory_not_maths(dataset, tmp_path):
+    runs = {}
+    for flag in ("false", "true"):
+        out = tmp_path / flag
+        trainer = Trainer(tiny("joint", dataset, out, "max_steps=2", "save_every=2", "num_workers=0",
+                               f"gradient_checkpointing={flag}"))
+        trainer.fit()
+        assert trainer.model.gradient_checkpointing == (flag == "true")
+        runs[flag] = [r["loss"] for r in read_metrics(out / layout.METRICS)]
+    assert runs["true"] == pytest.approx(runs["false"], rel=1e-6)

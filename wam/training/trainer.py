@@ -20,6 +20,7 @@ from typing import Any
 
 import torch
 from accelerate import Accelerator
+from accelerate.state import AcceleratorState, GradientState
 from accelerate.utils import DistributedType, InitProcessGroupKwargs, set_seed
 from tqdm.auto import tqdm
 
@@ -51,8 +52,15 @@ def make_accelerator(recipe: Recipe) -> Accelerator:
     on_cpu = force_cpu or not torch.cuda.is_available()
     distributed = int(env.get("WORLD_SIZE", "1")) > 1 or deepspeed
     handlers = [InitProcessGroupKwargs(backend="gloo")] if on_cpu and distributed else []
+    precision = "no" if recipe.mixed_precision == "fp32" else recipe.mixed_precision
+    state = AcceleratorState._shared_state
+    if state and state.get("_mixed_precision") not in (None, precision) and not distributed:
+        # one process training several recipes in turn (tests, notebooks, merging): the accelerate
+        # singleton refuses a second precision, so start it afresh (the process group is untouched)
+        AcceleratorState._reset_state()
+        GradientState._reset_state()
     return Accelerator(
-        mixed_precision="no" if recipe.mixed_precision == "fp32" else recipe.mixed_precision,
+        mixed_precision=precision,
         gradient_accumulation_steps=recipe.grad_accum,
         cpu=force_cpu,
         kwargs_handlers=handlers,
