@@ -1,0 +1,280 @@
+"""Demonstrations from the LIBERO simulator, written as a LeRobot v3 dataset.
+
+Reuses the evaluation stack: :class:`eval.libero_env.LiberoEnv` (protocol: seed, init state ``trial``,
+10 settle steps, upright images, 8-D state), :func:`eval.episode.run_episode` (its ``on_step`` hook
+gives each executed ``(observation, action)`` pair with the :class:`eval.progress.ProgressTracker`
+stages) and :func:`eval.pool.imap_unordered` (spawned workers, one cached env per task). Workers
+return finished episodes; the main process is the only writer (atomic per episode, see
+:mod:`data.writer`), so an interrupted collection keeps every episode it completed and a rerun
+skips the ``(suite, task_id, trial)`` items already in the output.
+
+Per frame: both views, state, action, ``stage_index`` (instantaneous stage sigma_j per goal conjunct,
+``-1`` padded to :data:`~data.features.MAX_CONJUNCTS`), ``stage_max`` (latched M_j), ``episode_success``,
+``intervention`` (False here; True on DAgger corrections) and ``failure_type``. Per episode
+(``meta/episodes``): ``success``, ``suite``, ``task_id``, ``trial``, ``seed``, ``policy``,
+``stage_counts`` (K_j), ``conjuncts``, ``episode_progress``, ``failure_type``, ``error``.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from functools import partial
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from data.features import (
+    AGENTVIEW,
+    MAX_CONJUNCTS,
+    WRIST,
+    FeatureSpec,
+    Schema,
+    dagger_features,
+    episode_success_feature,
+    libero_features,
+    stage_feature,
+)
+from data.writer import DatasetWriter, Episode
+
+log = logging.getLogger(__name__)
+
+CAMERA_FEATURE = {"agentview": AGENTVIEW, "wrist": WRIST}
+
+
+def collection_schema(image_size: tuple[int, int] = (256, 256)) -> Schema:
+    """The schema of collected and DAgger datasets (one schema, so the two can be mixed)."""
+    feats = libero_features(image_size)
+    feats["episode_success"] = episode_success_feature()
+    feats["stage_index"] = stage_feature()
+    feats["stage_max"] = FeatureSpec(
+        "stage_max", "int64", (MAX_CONJUNCTS,), [f"conjunct_{j}" for j in range(MAX_CONJUNCTS)]
+    )
+    feats.update(dagger_features())
+    return Schema(feats, fps=20, robot_type="panda", extras={"source": "LIBERO simulator (wam-data)"})
+
+
+@dataclass(frozen=True)
+class CollectItem:
+    """One episode to record: LIBERO task and init state ``trial``."""
+
+    suite: str
+    task_id: int
+    trial: int
+    failure: str = "none"  # heuristic DAgger failure type (data.dagger), "none" for nominal episodes
+
+    @property
+    def key(self) -> tuple[str, int, int, str]:
+        return (self.suite, self.task_id, self.trial, self.failure)
+
+
+@dataclass
+class EpisodeRecorder:
+    """``on_step`` hook collecting one episode's frames; ``intervention(t)`` flags corrective steps."""
+
+    intervention: Callable[[int], bool] = lambda t: False
+    images: dict[str, list[np.ndarray]] = field(default_factory=lambda: {k: [] for k in CAMERA_FEATURE})
+    states: list[np.ndarray] = field(default_factory=list)
+    actions: list[np.ndarray] = field(default_factory=list)
+    stages: list[list[int]] = field(default_factory=list)
+    maxima: list[list[int]] = field(default_factory=list)
+    flags: list[bool] = field(default_factory=list)
+
+    def __call__(self, rec) -> None:
+        for cam in CAMERA_FEATURE:
+            self.images[cam].append(rec.obs.images[cam])
+        self.states.append(np.asarray(rec.obs.state, np.float32))
+        self.actions.append(np.asarray(rec.action, np.float32))
+        self.stages.append(list(rec.stages))
+        self.maxima.append(list(rec.maxima))
+        self.flags.append(bool(self.intervention(rec.step)))
+
+    def episode(self, task: str, success: bool, failure: str, meta: dict) -> Episode:
+        n = len(self.actions)
+        if n == 0:
+            raise ValueError(f"no steps were recorded for {meta}")
+
+        def pad(rows: list[list[int]]) -> np.ndarray:
+            out = np.full((n, MAX_CONJUNCTS), -1, np.int64)
+            for t, r in enumerate(rows):
+                if len(r) > MAX_CONJUNCTS:
+                    raise ValueError(f"{len(r)} goal conjuncts > MAX_CONJUNCTS={MAX_CONJUNCTS}")
+                out[t, : len(r)] = r
+            return out
+
+        return Episode(
+            task=task,
+            frames={CAMERA_FEATURE[c]: np.stack(v) for c, v in self.images.items()},
+            columns={
+                "observation.state": np.stack(self.states),
+                "action": np.stack(self.actions),
+                "episode_success": np.full(n, success),
+                "stage_index": pad(self.stages),
+                "stage_max": pad(self.maxima),
+                "intervention": np.asarray(self.flags),
+                "failure_type": np.full(n, failure, dtype=object),
+            },
+            meta=meta,
+        )
+
+
+class Collector:
+    """Worker-side: records items with a cached env per task (``close()`` releases them)."""
+
+    def __init__(
+        self,
+        policy: str = "oracle",
+        image_size: tuple[int, int] = (256, 256),
+        seed: int = 7,
+        max_steps: int | None = None,
+    ):
+        self.policy_spec, self.image_size, self.seed, self.max_steps = (
+            policy,
+            tuple(image_size),
+            seed,
+            max_steps,
+        )
+        self._envs: dict[tuple[str, int], object] = {}
+        self._policy = None
+
+    def env(self, suite: str, task_id: int):
+        from eval.libero_env import LiberoEnv
+
+        key = (suite, task_id)
+        if key not in self._envs:
+            for other in list(self._envs):  # one env per worker at a time: items come ordered by task
+                self._envs.pop(other).close()
+            self._envs[key] = LiberoEnv(
+                suite, task_id, cameras=("agentview", "wrist"), image_size=self.image_size
+            )
+        return self._envs[key]
+
+    def policy(self):
+        if self._policy is None:
+            from eval.policies import load_policy
+
+            self._policy = load_policy(self.policy_spec)
+        return self._policy
+
+    def __call__(self, item: CollectItem) -> Episode:
+        from eval.episode import run_episode
+        from eval.progress import ProgressTracker
+        from wam.execution import Sync
+
+        env = self.env(item.suite, item.task_id)
+        tracker = ProgressTracker(env)
+        rec, modify, meta = self.prepare(item, env)
+        t0 = time.perf_counter()
+        result = run_episode(
+            env,
+            self.policy(),
+            Sync(),
+            item.trial,
+            self.seed,
+            tracker=tracker,
+            on_step=rec,
+            modify_state=modify,
+            max_steps=self.max_steps,
+        )
+        meta.update(
+            {
+                "success": bool(result.success),
+                "suite": item.suite,
+                "task_id": item.task_id,
+                "trial": item.trial,
+                "seed": self.seed,
+                "policy": self.policy_spec,
+                "stage_counts": list(tracker.stage_counts),
+                "conjuncts": [" ".join(c["predicate"]) for c in tracker.conjuncts],
+                "episode_progress": float(result.episode_progress),
+                "failure_type": item.failure,
+                "error": result.error or "",
+                "collect_seconds": time.perf_counter() - t0,
+            }
+        )
+        return rec.episode(env.language, bool(result.success), item.failure, meta)
+
+    def prepare(self, item: CollectItem, env) -> tuple[EpisodeRecorder, Callable | None, dict]:
+        """Recorder, ``modify_state`` hook and extra metadata of an item (DAgger overrides this)."""
+        if item.failure != "none":
+            raise ValueError(f"{item}: use data.dagger for failure starts")
+        return EpisodeRecorder(), None, {}
+
+    def close(self) -> None:
+        for env in self._envs.values():
+            env.close()
+        self._envs.clear()
+
+
+def make_collector(cls: type = Collector, **kwargs) -> Collector:
+    """Pool ``make_fn``: builds the worker's collector (module level, so spawn can pickle it)."""
+    return cls(**kwargs)
+
+
+def expand_items(
+    suites: Iterable[str], tasks: list[int] | None, trials: Iterable[int], failures: Iterable[str] = ("none",)
+) -> list[CollectItem]:
+    """All ``(suite, task, trial, failure)`` items, ordered by task (so a worker reuses its env)."""
+    from eval.suites import n_tasks
+
+    out = []
+    for suite in suites:
+        for task_id in tasks if tasks is not None else range(n_tasks(suite)):
+            for failure in failures:
+                out.extend(CollectItem(suite, int(task_id), int(t), failure) for t in trials)
+    return out
+
+
+def collect(
+    items: list[CollectItem],
+    out: str | Path,
+    *,
+    workers: int = 1,
+    policy: str = "oracle",
+    image_size: tuple[int, int] = (256, 256),
+    seed: int = 7,
+    only_success: bool = False,
+    collector: type = Collector,
+    max_steps: int | None = None,
+    progress: bool = True,
+) -> dict:
+    """Record ``items`` into the dataset at ``out`` (created or resumed); returns a summary."""
+    from eval.pool import imap_unordered
+
+    writer = DatasetWriter(out, collection_schema(image_size))
+    done = {
+        (r.get("suite"), r.get("task_id"), r.get("trial"), r.get("failure_type", "none"))
+        for r in writer.staged_meta()
+    }
+    todo = [it for it in items if it.key not in done]
+    summary = {
+        "requested": len(items),
+        "already_done": len(items) - len(todo),
+        "written": 0,
+        "failed": 0,
+        "dropped": 0,
+        "seconds": 0.0,
+    }
+    t0 = time.perf_counter()
+    make = partial(
+        make_collector, collector, policy=policy, image_size=image_size, seed=seed, max_steps=max_steps
+    )
+    try:
+        bar = tqdm(total=len(todo), desc=f"collect -> {Path(out).name}", disable=not progress)
+        for _, ep in imap_unordered(todo, make, workers=workers):
+            bar.update()
+            ok = bool(ep.meta["success"])
+            summary["failed"] += not ok
+            if only_success and not ok:
+                summary["dropped"] += 1
+                continue
+            writer.add(ep)
+            summary["written"] += 1
+        bar.close()
+    finally:
+        writer.close()
+    summary["seconds"] = time.perf_counter() - t0
+    return summary

@@ -1,0 +1,46 @@
+"""``wam-data collect``: record policy rollouts (the scripted oracle by default) in LIBERO."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def add_common(p: argparse.ArgumentParser) -> None:
+    """Arguments shared by ``collect`` and ``dagger``."""
+    p.add_argument("--suites", nargs="+", default=["libero_spatial"], help="LIBERO suites")
+    p.add_argument("--tasks", type=int, nargs="+", default=None, help="task ids (default: all)")
+    p.add_argument("--episodes", type=int, default=1, help="episodes per task (init states 0..N-1)")
+    p.add_argument("--first-trial", type=int, default=0, help="first init state index")
+    p.add_argument("--out", required=True, help="dataset folder (resumed if it exists)")
+    p.add_argument("--workers", type=int, default=1, help="simulator worker processes")
+    p.add_argument("--image-size", type=int, nargs=2, default=[256, 256], metavar=("H", "W"))
+    p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--max-steps", type=int, default=None, help="override the suite's step cap")
+    p.add_argument("--only-success", action="store_true", help="drop episodes that did not succeed")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("collect", help="roll a policy in LIBERO and write a LeRobot v3 dataset")
+    p.add_argument("--policy", default="oracle", help="oracle | zero | checkpoint folder | module:factory")
+    add_common(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from data.collect import collect, expand_items
+
+    trials = range(args.first_trial, args.first_trial + args.episodes)
+    items = expand_items(args.suites, args.tasks, trials)
+    summary = collect(
+        items,
+        args.out,
+        workers=args.workers,
+        policy=args.policy,
+        image_size=tuple(args.image_size),
+        seed=args.seed,
+        only_success=args.only_success,
+        max_steps=args.max_steps,
+    )
+    print(json.dumps(summary, indent=2))
+    return 0
