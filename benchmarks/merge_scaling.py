@@ -3,8 +3,8 @@
 Builds ``max(--n)`` random candidates of one architecture (``--mb`` MiB of float32 tensors each,
 ``--tensors`` tensors), then, for each n and repeat, runs one merge in a fresh subprocess and
 reports its wall time, CPU time (user + system: steadier than wall time on shared cores) and peak
-RSS (``ru_maxrss``, which counts the mapped file pages it touched), also net of the process's RSS
-just before the merge (Python, torch and wam.merge imported):
+RSS (``VmHWM``, which counts the mapped file pages it touched), also net of the process's RSS just
+before the merge (Python, torch and wam.merge imported):
 
 - ``stream``: ``wam.merge`` (``run_merge`` with fixed equal weights: read, mix in float64, write),
   with the default 64 MiB groups and with ``--small-group-mb`` groups;
@@ -50,12 +50,25 @@ def make_candidates(root: Path, n: int, mb: float, tensors: int) -> list[Path]:
     return folders
 
 
+def _status_mb(key: str) -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith(f"{key}:"):
+            return int(line.split()[1]) / 1024
+    raise RuntimeError(f"no {key} in /proc/self/status")
+
+
 def current_rss_mb() -> float:
     """This process's resident set size now (VmRSS), MiB."""
-    for line in Path("/proc/self/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    raise RuntimeError("no VmRSS in /proc/self/status")
+    return _status_mb("VmRSS")
+
+
+def peak_rss_mb() -> float:
+    """This process's peak resident set size (VmHWM), MiB.
+
+    Not ``ru_maxrss``: Linux carries that across ``execve``, so a child started from a big parent
+    would report at least the parent's size at fork time.
+    """
+    return _status_mb("VmHWM")
 
 
 def worker(mode: str, folders: list[str], out: str, group_mb: float, threads: int) -> dict:
@@ -81,8 +94,7 @@ def worker(mode: str, folders: list[str], out: str, group_mb: float, threads: in
     seconds = time.perf_counter() - t0
     r1 = resource.getrusage(resource.RUSAGE_SELF)
     cpu = (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
-    return {"seconds": seconds, "cpu_seconds": cpu, "peak_rss_mb": r1.ru_maxrss / 1024,
-            "baseline_rss_mb": base}
+    return {"seconds": seconds, "cpu_seconds": cpu, "peak_rss_mb": peak_rss_mb(), "baseline_rss_mb": base}
 
 
 def main() -> None:
@@ -93,6 +105,7 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--small-group-mb", type=float, default=8)
     p.add_argument("--threads", type=int, default=1, help="torch threads per merge (1: steady when shared)")
+    p.add_argument("--verbose", action="store_true", help="print every run")
     p.add_argument("--modes", nargs="+", choices=["stream", "naive"], default=["stream", "naive"])
     p.add_argument("--worker", nargs=4, metavar=("MODE", "FOLDERS", "OUT", "GROUP_MB"),
                    help=argparse.SUPPRESS)
@@ -121,6 +134,8 @@ def main() -> None:
                            ",".join(map(str, folders[:n])), str(out), str(group_mb)]
                     res = subprocess.run(cmd, check=True, capture_output=True, text=True)
                     runs.append(json.loads(res.stdout.strip().splitlines()[-1]))
+                    if args.verbose:
+                        print("   ", label, n, r, runs[-1], flush=True)
                     shutil.rmtree(out)
                 sec = statistics.median(x["seconds"] for x in runs)
                 cpu = statistics.median(x["cpu_seconds"] for x in runs)

@@ -252,13 +252,18 @@ class Candidates:
         for group in self.groups(names, group_bytes):
             acc: dict[str, torch.Tensor] = {}
             floats = [n for n in group if self.infos[n].is_float]
+            # one float64 scratch buffer per group: no allocation per candidate and tensor
+            scratch = torch.empty(max((math.prod(self.infos[n].shape) for n in floats), default=0),
+                                  dtype=torch.float64)
             for i in active:
                 for name, t in self.read(i, floats):
-                    term = t.to(torch.float64).mul_(float(w[i]))  # then one rounding per addition
                     if name in acc:
-                        acc[name].add_(term)
+                        term = scratch[: t.numel()].view(t.shape)
+                        acc[name].add_(term.copy_(t).mul_(float(w[i])))  # one rounding per operation
                     else:
-                        acc[name] = term
+                        acc[name] = t.to(torch.float64).mul_(float(w[i]))
+                    del t  # drop the view into the memory map before its file closes
+            del scratch
             others = {n: t.clone() for n, t in self.read(top, [n for n in group if n not in acc])}
             for name in group:
                 if name in acc:
