@@ -1,0 +1,188 @@
+"""Direct stage advantage vs value difference on the same held-out data (χ0's stability claim, measured).
+
+Every variant is trained by the common trainer from ``recipes/tiny/advantage.yaml`` with the same
+encoder, data, steps, learning rate and seed; only the objective / stage input differ:
+
+* ``direct``: A = f(s, s' | g) (Stage Advantage, Eq. 3);
+* ``direct_nostage``: A = f(s, s') (no stage label);
+* ``value``: A = V(s') - V(s), V without stage label (the paper's value-difference baseline);
+* ``value_stage``: A = V(s' | g') - V(s | g).
+
+Measured on held-out episodes (never trained on), identical for every variant:
+
+* **pairs**: 1024 fixed random pairs of the nominal episodes (any Δ, both signs): MAE, RMSE and Pearson r
+  of A against the true ``clip(p(s') - p(s), -1, 1)``;
+* **curves**: per frame, ``A_t = f(s_t, s_{t+Δ})`` with the labeller's fixed Δ over every held-out frame
+  (failure episodes included): MAE to the true curve, **jitter** = mean ``|A_{t+1} - A_t|`` against the true
+  curve's own, and the excess jitter ``mean |e_{t+1} - e_t|`` of the error ``e = A - A_true``;
+* **failure ranking**: AUROC of the pairs (span >= ``--gap``) inside failure segments (negatives) against
+  those inside recovery segments (positives), and how many whole failure segments get A < 0.
+
+Medians and ranges over ``--seeds``. Data: ``toy`` (the procedural world of
+:mod:`wam.advantage.synthetic`, written here) or a folder with ``train/`` and ``eval/`` datasets
+(``benchmarks/advantage_libero_data.py``). Usage::
+
+    nice -n 10 .venv/bin/python benchmarks/advantage_compare.py --data toy --steps 600 --delta 8
+    nice -n 10 .venv/bin/python benchmarks/advantage_compare.py --data runs/advantage/libero_spatial_0 \\
+        --steps 1500 --delta 24 --gap 24
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+VARIANTS = {
+    "direct": ["model.objective=direct", "model.use_stage=true"],
+    "direct_nostage": ["model.objective=direct", "model.use_stage=false"],
+    "value": ["model.objective=value", "model.use_stage=false"],
+    "value_stage": ["model.objective=value", "model.use_stage=true"],
+}
+
+
+def train(variant: str, data: Path, out: Path, steps: int, seed: int, extra: list[str]) -> Path:
+    from wam.training.recipe import load_recipe
+    from wam.training.trainer import Trainer
+
+    run = out / f"{variant}_s{seed}"
+    if (run / f"checkpoint-{steps}").is_dir():
+        return run / f"checkpoint-{steps}"
+    shutil.rmtree(run, ignore_errors=True)
+    recipe = load_recipe(
+        "recipes/tiny/advantage.yaml",
+        [
+            f"data.path={data}",
+            f"output_dir={run}",
+            f"max_steps={steps}",
+            f"save_every={steps}",
+            f"seed={seed}",
+            "eval_every=0",
+            "data.val_episodes=0",
+            *VARIANTS[variant],
+            *extra,
+        ],
+    )
+    return Trainer(recipe).fit().checkpoint
+
+
+def evaluate(ckpt: Path, eval_dir: Path, delta: int, gap: int, n_pairs: int = 1024) -> dict:
+    from data.normalize import load_stats
+    from data.reader import LeRobotDataset
+    from wam.advantage import evaluate as ev
+    from wam.advantage.data import FixedPairs, PairSource
+    from wam.advantage.model import AdvantageEstimator
+    from wam.advantage.progress import load_episode_stages
+
+    model = AdvantageEstimator.from_pretrained(ckpt)
+    stats = load_stats(ckpt / "norm_stats.json")["observation.state"]
+    ds = LeRobotDataset(eval_dir)
+    stages = load_episode_stages(ds)
+    source = PairSource(ds, stages, stats, model.config.image_size)
+    nominal = {e: s for e, s in stages.items() if ds.row(e).get("failure_start", -1) < 0}
+    pairs = ev.predict_pairs(
+        model, FixedPairs(PairSource(ds, nominal, stats, model.config.image_size), n_pairs, seed=123)
+    )
+    err = pairs["pred"] - pairs["target"]
+    out = {
+        "pair_mae": float(np.abs(err).mean()),
+        "pair_rmse": float(np.sqrt((err**2).mean())),
+        "pair_pearson": ev.pearson(pairs["pred"], pairs["target"]),
+    }
+    mae, jit, jit_true, jit_err = [], [], [], []
+    for e in stages:
+        a = ev.episode_advantage(model, source, e, delta)
+        t = ev.true_episode_advantage(source, e, delta)
+        mae.append(np.abs(a - t).mean())
+        jit.append(ev.jitter(a))
+        jit_true.append(ev.jitter(t))
+        jit_err.append(ev.jitter(a - t))
+    out.update(
+        curve_mae=float(np.mean(mae)),
+        jitter=float(np.mean(jit)),
+        jitter_true=float(np.mean(jit_true)),
+        jitter_excess=float(np.mean(jit_err)),
+    )
+    scores, labels, seg = [], [], []
+    for e in stages:
+        r = ds.row(e)
+        fs, fe, re = r.get("failure_start", -1), r.get("failure_end", -1), r.get("recovery_end", -1)
+        if fs is None or fs < 0:
+            continue
+        fail = [(a, b) for a in range(fs, fe + 1) for b in range(a + gap, fe + 1)]
+        rec = [(a, b) for a in range(fe, re + 1) for b in range(a + gap, re + 1)]
+        batch = torch.utils.data.default_collate([source.item(e, a, b) for a, b in [*fail, *rec, (fs, fe)]])
+        with torch.no_grad():
+            s = model.predict(batch).numpy()
+        scores += list(s[:-1])
+        labels += [False] * len(fail) + [True] * len(rec)
+        seg.append(float(s[-1]))
+    if seg and any(labels) and not all(labels):
+        out.update(
+            auroc=ev.auroc(scores, labels), failure_segments_negative=f"{sum(v < 0 for v in seg)}/{len(seg)}"
+        )
+    return out
+
+
+def toy_data(out: Path) -> Path:
+    from wam.advantage.synthetic import write_toy_dataset
+
+    root = out / "toy_data"
+    if not (root / "eval" / "meta" / "info.json").is_file():
+        shutil.rmtree(root, ignore_errors=True)
+        write_toy_dataset(root / "train", n_nominal=16, n_recovery=8, seed=0)
+        write_toy_dataset(root / "eval", n_nominal=4, n_failure=8, seed=1)
+    return root
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", default="toy", help="'toy' or a folder holding train/ and eval/ datasets")
+    p.add_argument("--out", type=Path, default=Path("runs/advantage/compare"))
+    p.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--steps", type=int, default=600)
+    p.add_argument("--delta", type=int, default=8, help="fixed Δ of the per-frame curves (frames)")
+    p.add_argument("--gap", type=int, default=8, help="shortest span of the failure / recovery pairs")
+    p.add_argument("--delta-max", type=int, default=12, help="training pairs: largest |Δ| (0 = any)")
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="more recipe overrides")
+    a = p.parse_args()
+    torch.set_num_threads(1)  # 2 shared cores: one thread per process is fastest (see RESULTS.md)
+    out = a.out if a.data == "toy" else a.out / Path(a.data).name
+    out.mkdir(parents=True, exist_ok=True)
+    root = toy_data(out) if a.data == "toy" else Path(a.data)
+    extra = [f"data.delta_max={a.delta_max}", *a.set]
+    results: dict[str, list[dict]] = {}
+    for seed in a.seeds:
+        for v in a.variants:
+            t0 = time.perf_counter()
+            ckpt = train(v, root / "train", out, a.steps, seed, extra)
+            t1 = time.perf_counter()
+            r = {"seed": seed, "train_s": round(t1 - t0, 1), **evaluate(ckpt, root / "eval", a.delta, a.gap)}
+            results.setdefault(v, []).append(r)
+            print(v, json.dumps(r), flush=True)
+    (out / "results.json").write_text(
+        json.dumps({"args": vars(a) | {"out": str(a.out)}, "results": results}, indent=1, default=str)
+    )
+    keys = ["pair_mae", "pair_pearson", "curve_mae", "jitter", "jitter_excess", "auroc"]
+    print(f"\n| variant | {' | '.join(keys)} | failure segments A<0 |")
+    print("|---" * (len(keys) + 2) + "|")
+    for v, rs in results.items():
+        cells = []
+        for k in keys:
+            vals = [r[k] for r in rs if k in r]
+            cells.append(f"{statistics.median(vals):.3f} ({min(vals):.3f}–{max(vals):.3f})" if vals else "–")
+        neg = ", ".join(str(r.get("failure_segments_negative", "–")) for r in rs)
+        print(f"| {v} | {' | '.join(cells)} | {neg} |")
+    true_j = statistics.median(r["jitter_true"] for rs in results.values() for r in rs)
+    print(f"\ntrue curve jitter: {true_j:.4f}")
+
+
+if __name__ == "__main__":
+    main()
