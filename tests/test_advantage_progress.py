@@ -8,7 +8,7 @@ from _advantage_helpers import annotated_episode, stage_rows, write_dataset
 
 from data.layout import DatasetError
 from data.reader import LeRobotDataset
-from wam.advantage.progress import load_episode_stages, scalar_stage, stage_progress
+from wam.advantage.progress import load_episode_stages, merge_short_runs, scalar_stage, stage_progress
 
 
 def test_progress_formula_runs_and_terminal_stage():
@@ -106,3 +106,15 @@ def test_annotation_and_counts_disagree_or_are_unknowable(tmp_path):
     ds = LeRobotDataset(write_dataset(tmp_path / "b", [annotated_episode(two, meta={"success": False})]))
     with pytest.raises(DatasetError, match="episode 0 .*no successful episode .*--stage-counts"):
         load_episode_stages(ds)
+
+
+def test_one_frame_flicker_merges_into_the_run_before(tmp_path):
+    k = np.array([0, 0, 0, 1, 1, 1, 2, 1, 3, 3, 0, 2, 2, 2, 4])
+    assert merge_short_runs(k, 1).tolist() == k.tolist()
+    # the spike (2) and the dip (1, 0) go; the held stages and the final terminal frame stay
+    assert merge_short_runs(k, 2).tolist() == [0, 0, 0, 1, 1, 1, 1, 1, 3, 3, 3, 2, 2, 2, 4]
+    rows = stage_rows([0, 0, 1, 0, 1, 1, 2, 2, 3, 4])
+    ds = LeRobotDataset(write_dataset(tmp_path / "f", [annotated_episode(rows, meta={"stage_counts": [4]})]))
+    assert load_episode_stages(ds, min_run=2)[0].stage.tolist() == [0, 0, 0, 0, 1, 1, 2, 2, 2, 4]
+    with pytest.raises(DatasetError, match="no 'stage_max' column"):
+        load_episode_stages(ds, stage_key="stage_max")

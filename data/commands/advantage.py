@@ -31,6 +31,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     lab.add_argument("--out", help="write a labelled copy here instead of labelling --data in place")
     lab.add_argument("--overwrite", action="store_true", help="replace existing advantage columns")
     lab.add_argument("--stage-counts", help="K_j per goal conjunct, e.g. 4,4 (default: from the dataset)")
+    lab.add_argument(
+        "--stage-key",
+        default="stage_index",
+        help="per-frame stage column: stage_index (instantaneous, default) or stage_max (latched)",
+    )
+    lab.add_argument(
+        "--min-stage-frames",
+        type=int,
+        default=1,
+        help="merge stage runs shorter than this many frames into the one before (flicker)",
+    )
     lab.add_argument("--batch-size", type=int, default=256)
     lab.set_defaults(func=run_label)
 
@@ -55,6 +66,8 @@ def run_label(args: argparse.Namespace) -> int:
             out=args.out,
             overwrite=args.overwrite,
             batch_size=args.batch_size,
+            stage_key=args.stage_key,
+            min_stage_frames=args.min_stage_frames,
         )
     except (DatasetError, ValueError, KeyError, FileNotFoundError, FileExistsError) as e:
         print(f"error: {e}", file=sys.stderr)

@@ -57,6 +57,8 @@ class LabelReport:
     frames: int
     positive_fraction: float
     thresholds: dict[str, float] = field(default_factory=dict)  # "task | stage k" -> threshold
+    stage_key: str = "stage_index"
+    min_stage_frames: int = 1
     columns: tuple[str, str] = (INDICATOR, VALUE)
     time: str = ""
 
@@ -129,6 +131,8 @@ def label_dataset(
     out: str | Path | None = None,
     overwrite: bool = False,
     batch_size: int = 256,
+    stage_key: str = "stage_index",
+    min_stage_frames: int = 1,
 ) -> LabelReport:
     """Write ``advantage`` and ``advantage_value`` into ``data`` (or a labelled copy at ``out``)."""
     from wam.advantage.progress import load_episode_stages
@@ -137,14 +141,25 @@ def label_dataset(
         epsilon = 0.0
     src = Path(data)
     if out is not None:
-        return _label_copy(src, Path(out), checkpoint, epsilon, percentile, delta, stage_counts, batch_size)
+        return _label_copy(
+            src,
+            Path(out),
+            checkpoint,
+            epsilon,
+            percentile,
+            delta,
+            stage_counts,
+            batch_size,
+            stage_key,
+            min_stage_frames,
+        )
     ds = LeRobotDataset(src)
     present = [c for c in (INDICATOR, VALUE) if c in ds.schema.features]
     if present and not overwrite:
         raise DatasetError(f"{src}: already labelled (columns {present}); pass overwrite=True (--overwrite)")
     if len(ds.episode_ids) != len(ds.meta):
         raise DatasetError(f"{src}: some episodes are unreadable; label a dataset whose episodes all read")
-    stages = load_episode_stages(ds, stage_counts=stage_counts)
+    stages = load_episode_stages(ds, stage_counts=stage_counts, stage_key=stage_key, min_run=min_stage_frames)
     values, objective = predict_dataset(checkpoint, ds, stages, delta, batch_size)
     flags, thresholds = indicators(values, stages, epsilon, percentile)
     _write_columns(ds, {INDICATOR: flags, VALUE: values})
@@ -161,6 +176,8 @@ def label_dataset(
         frames=n,
         positive_fraction=float(sum(v.sum() for v in flags.values()) / max(n, 1)),
         thresholds=thresholds,
+        stage_key=stage_key,
+        min_stage_frames=min_stage_frames,
         time=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     )
     info = layout.read_info(src)
@@ -203,7 +220,7 @@ def _write_columns(ds: LeRobotDataset, columns: dict[str, dict[int, np.ndarray]]
 
 
 def _label_copy(
-    src: Path, out: Path, checkpoint, epsilon, percentile, delta, stage_counts, batch_size
+    src: Path, out: Path, checkpoint, epsilon, percentile, delta, stage_counts, batch_size, stage_key, min_run
 ) -> LabelReport:
     if out.exists():
         raise FileExistsError(f"{out} exists; choose a new folder for the labelled copy")
@@ -213,7 +230,16 @@ def _label_copy(
     shutil.copytree(src, tmp, ignore=shutil.ignore_patterns(layout.STAGING))
     try:
         report = label_dataset(
-            tmp, checkpoint, epsilon, percentile, delta, stage_counts, overwrite=True, batch_size=batch_size
+            tmp,
+            checkpoint,
+            epsilon,
+            percentile,
+            delta,
+            stage_counts,
+            overwrite=True,
+            batch_size=batch_size,
+            stage_key=stage_key,
+            min_stage_frames=min_run,
         )
         report.dataset = str(out)
         info = layout.read_info(tmp)

@@ -1,9 +1,12 @@
 """Per-frame stage progress from a dataset's stage annotations (χ0's Stage Advantage targets).
 
-Input: the per-frame ``stage_index`` column (:func:`data.features.stage_feature`), written by
-``wam-data collect`` from :class:`eval.progress.ProgressTracker`: ``(MAX_CONJUNCTS,)`` int64 per frame,
-the stage of each goal conjunct ``j`` (``0 .. K_j``, ``K_j`` = its terminal stage), ``-1`` in the columns
-past the task's conjuncts.
+Input: a per-frame stage column (:func:`data.features.stage_feature`), written by ``wam-data collect``
+from :class:`eval.progress.ProgressTracker`: ``(MAX_CONJUNCTS,)`` int64 per frame, the stage of each goal
+conjunct ``j`` (``0 .. K_j``, ``K_j`` = its terminal stage), ``-1`` in the columns past the task's
+conjuncts. ``stage_key="stage_index"`` (default) is the tracker's instantaneous stage sigma_j — it falls
+back after a failure, which is what an advantage should see; ``"stage_max"`` is the latched M_j, which never
+falls. sigma_j flickers for a frame at some transitions (the grasp test); ``min_run = m`` merges runs of
+fewer than m frames into the run before them.
 
 **Scalar stage of a multi-conjunct goal.** Every sub-stage of every conjunct is one stage of the task:
 ``S = sum_j K_j`` and the frame's stage is ``k = sum_j stage_j`` in ``0 .. S``. The oracle completes
@@ -97,14 +100,13 @@ def stage_progress(stage: np.ndarray, n_stages: int) -> np.ndarray:
     return out.astype(np.float32)
 
 
-def scalar_stage(rows: np.ndarray, counts: Sequence[int], episode: int) -> np.ndarray:
+def scalar_stage(rows: np.ndarray, counts: Sequence[int], episode: int, key: str = STAGE_KEY) -> np.ndarray:
     """``(T, M)`` per-conjunct stages -> ``(T,)`` k = sum_j stage_j, checked against ``counts`` (K_j)."""
     rows = np.asarray(rows, dtype=np.int64).reshape(len(rows), -1)
     n = len(counts)
     if n > rows.shape[1]:
         raise DatasetError(
-            f"episode {episode}: {n} stage counts {tuple(counts)}, but {STAGE_KEY} holds "
-            f"{rows.shape[1]} conjuncts",
+            f"episode {episode}: {n} stage counts {tuple(counts)}, but {key} holds {rows.shape[1]} conjuncts",
             episode,
         )
     used = rows[:, :n]
@@ -112,7 +114,7 @@ def scalar_stage(rows: np.ndarray, counts: Sequence[int], episode: int) -> np.nd
     if missing.size:
         raise DatasetError(
             f"episode {episode}: {missing.size} of {len(rows)} frames have no stage annotation for its "
-            f"{n} goal conjuncts ({STAGE_KEY} = -1), e.g. frames {missing[:8].tolist()}",
+            f"{n} goal conjuncts ({key} = -1), e.g. frames {missing[:8].tolist()}",
             episode,
         )
     extra = np.flatnonzero((rows[:, n:] >= 0).any(axis=1))
@@ -131,6 +133,21 @@ def scalar_stage(rows: np.ndarray, counts: Sequence[int], episode: int) -> np.nd
             episode,
         )
     return used.sum(axis=1)
+
+
+def merge_short_runs(stage: np.ndarray, min_run: int) -> np.ndarray:
+    """``(T,)`` stages with every run shorter than ``min_run`` frames (but the first and the last) set to
+    the stage before it: a one-frame dip or spike at a transition disappears, a held stage change stays,
+    and so does an episode's final frame at its terminal stage."""
+    k = np.asarray(stage, dtype=np.int64).copy()
+    if min_run <= 1 or not k.size:
+        return k
+    starts = np.flatnonzero(np.diff(k, prepend=k[0] - 1) != 0)
+    ends = np.append(starts[1:], k.size)
+    for a, b in zip(starts[1:-1], ends[1:-1], strict=True):
+        if b - a < min_run:
+            k[a:b] = k[a - 1]
+    return k
 
 
 def _n_conjuncts(rows: np.ndarray) -> int:
@@ -152,17 +169,19 @@ def load_episode_stages(
     ds: LeRobotDataset,
     episodes: Sequence[int] | None = None,
     stage_counts: Sequence[int] | None = None,
+    stage_key: str = STAGE_KEY,
+    min_run: int = 1,
 ) -> dict[int, EpisodeStages]:
     """Stage and progress of every episode of ``ds`` (or ``episodes``), checked (module docstring)."""
     episodes = list(ds.episode_ids if episodes is None else episodes)
-    if STAGE_KEY not in ds.columns:
+    if stage_key not in ds.columns:
         first = episodes[0] if episodes else None
         raise DatasetError(
-            f"{ds.root}: frames have no stage annotations (no {STAGE_KEY!r} column; episode {first} "
+            f"{ds.root}: frames have no stage annotations (no {stage_key!r} column; episode {first} "
             "and all others); datasets written by `wam-data collect` carry them",
             first,
         )
-    rows = {e: np.asarray(ds.column(STAGE_KEY, e), dtype=np.int64) for e in episodes}
+    rows = {e: np.asarray(ds.column(stage_key, e), dtype=np.int64) for e in episodes}
     tasks = {e: ds.task(e) for e in episodes}
     counts: dict[int, tuple[int, ...]] = {}
     source: dict[int, str] = {}
@@ -183,7 +202,7 @@ def load_episode_stages(
         seen = _n_conjuncts(rows[e])
         if seen and seen != len(c):
             raise DatasetError(
-                f"episode {e}: {STAGE_KEY} annotates {seen} conjuncts but its stage counts {c} "
+                f"episode {e}: {stage_key} annotates {seen} conjuncts but its stage counts {c} "
                 f"({source[e]}) have {len(c)}",
                 e,
             )
@@ -194,7 +213,7 @@ def load_episode_stages(
                 f"same task has {counts[ref]}, S = {sum(counts[ref])}; S must agree across a task's episodes",
                 e,
             )
-        k = scalar_stage(rows[e], c, e)
+        k = merge_short_runs(scalar_stage(rows[e], c, e, stage_key), min_run)
         out[e] = EpisodeStages(e, tasks[e], c, k, stage_progress(k, sum(c)), source[e])
     return out
 

@@ -33,6 +33,10 @@ class AdvantageDataConfig:
     delta_min: int = 1  # smallest |Δ| between the two frames of a pair (frames)
     delta_max: int = 0  # largest |Δ| (0: any frame of the episode, as in the χ0 code)
     stage_counts: tuple[int, ...] | None = None  # K_j per conjunct (default: from the dataset)
+    stage_key: str = (
+        "stage_index"  # per-frame stage column: instantaneous (stage_index) or latched (stage_max)
+    )
+    min_stage_frames: int = 1  # stage runs shorter than this are merged into the one before (flicker)
     cache_frames: bool = True  # decode each episode once and keep it in memory (small images)
     stats: str = input_path("", "file")  # statistics file instead of the dataset's meta/stats.json
     check_videos: bool = True  # probe every video file when opening the dataset
@@ -41,6 +45,8 @@ class AdvantageDataConfig:
     def __post_init__(self):
         if not self.path:
             raise ValueError("path is required: the LeRobot dataset to train on (data.path=DIR)")
+        if self.min_stage_frames < 1:
+            raise ValueError("min_stage_frames must be >= 1 (1: keep every run)")
         if self.val_episodes < 0 or self.val_pairs < 1:
             raise ValueError("val_episodes must be >= 0 and val_pairs >= 1")
         if self.delta_min < 1 or self.delta_max < 0 or (self.delta_max and self.delta_max < self.delta_min):
@@ -80,7 +86,7 @@ class AdvantageTask(Task):
         if STATE_KEY not in stats:
             raise KeyError(f"data: no normalisation statistics for {STATE_KEY!r} in {d.stats or d.path}")
         self._stats = {STATE_KEY: stats[STATE_KEY]}
-        stages = load_episode_stages(ds, episodes, d.stage_counts)
+        stages = load_episode_stages(ds, episodes, d.stage_counts, d.stage_key, d.min_stage_frames)
         cut = len(episodes) - d.val_episodes
 
         def source(eps: list[int]) -> PairSource:
