@@ -1,8 +1,10 @@
 """Stage-annotated LIBERO datasets with injected failures, for the Stage Advantage measurements.
 
-Real simulator, scripted oracle (``eval.oracle``), stage annotations from ``eval.progress.ProgressTracker``
-(per frame: the latched stage of each goal conjunct, as ``wam-data collect`` records them; ``stage_counts``
-and ``success`` in the episode metadata). Three kinds of episode of one task:
+Real simulator, scripted oracle (``eval.oracle``), stage annotations from ``eval.progress.ProgressTracker``:
+the ``stage_index`` column holds the *latched* stage of each goal conjunct (what ``wam-data collect``
+writes as ``stage_max``; collect's ``stage_index`` is the instantaneous one), latched from each
+episode's first frame; ``stage_counts`` and ``success`` are in the episode metadata. Three kinds of
+episode of one task:
 
 * **nominal**: the oracle from LIBERO init state ``trial``;
 * **failure**: the oracle until it has held the object for ``--drop-after`` steps, then a *partial drop*:
