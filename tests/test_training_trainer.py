@@ -225,3 +225,13 @@ def test_bf16_autocast_and_gradient_checkpointing_errors(tmp_path):
     assert result.step == 4 and all(np.isfinite(r[1]) for r in losses(tmp_path / "bf16"))
     with pytest.raises(ValueError, match="gradient_checkpointing: task 'toy': model ToyMLP offers neither"):
         train(tmp_path / "gc", "gradient_checkpointing=true")
+
+
+def test_resume_auto_starts_fresh_or_continues(tmp_path):
+    out = tmp_path / "run"
+    _, first = train(out, "resume_from=auto", until=5)  # nothing to resume: a fresh start
+    assert first.step == 5
+    _, second = train(out, "resume_from=auto")  # continues from checkpoint-4
+    assert second.step == 12 and [r[0] for r in losses(out)] == list(range(1, 13))
+    with pytest.raises(RecipeError, match="resume_from=latest: no checkpoint"):
+        train(tmp_path / "empty", "resume_from=latest")
