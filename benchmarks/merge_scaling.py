@@ -29,6 +29,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 
 def make_candidates(root: Path, n: int, mb: float, tensors: int) -> list[Path]:
     """``n`` checkpoint folders with ``tensors`` float32 tensors summing to ``mb`` MiB each."""
@@ -126,6 +128,7 @@ def main() -> None:
                    ("stream", args.small_group_mb, f"stream ({args.small_group_mb:g} MiB group)"),
                    ("naive", 0.0, "naive (load all)")]
         for mode, group_mb, label in [c for c in configs if c[0] in args.modes]:
+            cpus = []
             for n in args.n:
                 runs = []
                 for r in range(args.repeats):
@@ -143,6 +146,10 @@ def main() -> None:
                 over = statistics.median(x["peak_rss_mb"] - x["baseline_rss_mb"] for x in runs)
                 print(f"{label:<22}{n:>3}{sec:>8.2f}{cpu:>8.2f}{cpu / n:>11.3f}{peak:>14.0f}{over:>11.0f}",
                       flush=True)
+                cpus.append(cpu)
+            if len(args.n) > 1:
+                slope, intercept = np.polyfit(args.n, cpus, 1)
+                print(f"{'':<4}least squares: CPU s = {intercept:.3f} + {slope:.4f} n", flush=True)
     finally:
         shutil.rmtree(root, ignore_errors=True)
 
