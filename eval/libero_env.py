@@ -137,7 +137,10 @@ class LiberoEnv:
 
     @property
     def language(self) -> str:
-        return self.control_env.language_instruction
+        """The instruction policies get: LIBERO's task language (``Task.language``, from the BDDL file
+        name), the string the public LIBERO datasets and evaluations use. The BDDL's own
+        ``language_instruction`` (read by the progress tracker) words some tasks differently."""
+        return self.spec.language
 
     @property
     def max_steps(self) -> int:

@@ -1,15 +1,17 @@
 """A scripted oracle with privileged sim state: the demonstration source for the data tools.
 
 ``OraclePolicy`` (``--policy oracle``) reads the live sim through :meth:`attach` and renders nothing
-(``cameras = ()``). At ``reset`` it turns the task's BDDL goal into a plan of skills, one per goal
-conjunct in a workable order (a drawer is opened before something goes in, closed after):
+(``cameras = ()``). At ``reset`` it turns the task's BDDL goal into a plan, one skill per goal
+conjunct (things go into a container before it is closed):
 
 * ``pick_place(src, tgt)`` for ``on`` / ``in``: hover, descend to a grasp (a rim pinch for bowls and
-  mugs, else a top grasp across the object's narrow side), close, lift, carry so the *object* is
-  over the target centre, lower until it lands, open, retreat;
-* ``push(src, tgt)`` for push sub-goals: put the closed gripper behind the object and shove it;
-* ``articulate`` for ``open`` / ``close`` / ``turnon`` / ``turnoff``: drawers (pull the handle /
-  push the front), hinged doors (push the door), stove knobs (sweep the knob past its threshold).
+  mugs on the side with the most room, else a top grasp across the object's narrow side), close,
+  lift, carry so the *object* is over the target centre, lower until it lands, open, retreat (and
+  shake off an object that sticks to a finger).
+
+Push and articulation sub-goals (``main_table_`` pushes, drawers, the stove knob, the microwave
+door) have no skill yet: the oracle skips them and does the pick-and-place part of such tasks.
+After every attempt the exact predicate is checked (privileged) and the attempt is retried.
 
 Each skill is a generator of ``(7,)`` actions computed from the current state every step (OSC delta:
 position ``clip(offset / 0.05 m)``, rotation to a target orientation, gripper -1 open / +1 close), so it
@@ -23,7 +25,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from eval.progress import ARTICULATION, PICK_AND_PLACE, PUSH, subgoal_family
+from eval.progress import PICK_AND_PLACE, subgoal_family
 from eval.scene import Scene
 from wam.policy import ACTION_DIM, Observation
 
@@ -173,35 +175,64 @@ def rim_grasp(scene: Scene, name: str) -> tuple[np.ndarray, float]:
 
 
 # ------------------------------------------------------------------ skills
+def nearest_equivalent(yaw: float, current: float) -> float:
+    """The half-turn equivalent of ``yaw`` (the gripper is symmetric) closest to ``current``, in [-pi, pi]."""
+    options = [y for y in (yaw - np.pi, yaw, yaw + np.pi) if -np.pi <= y <= np.pi]
+    return min(options, key=lambda y: abs(y - current))
+
+
+def held(scene: Scene, name: str) -> bool:
+    """Whether ``name`` hangs in the closed gripper: near the eef and clear of the surface below it."""
+    lo, _ = scene.box(name)
+    near = np.linalg.norm(scene.pos(name) - scene.eef) < 0.12
+    below = scene.surface_height(scene.pos(name)[:2], exclude={name}, radius=0.0, z_from=lo[2] - 1e-3)
+    return bool(near and lo[2] - below > 0.01 and scene.finger_qpos[0] > 0.002)
+
+
 def pick(ctl: Controller, name: str) -> Skill:
-    """Grasp ``name`` and lift it clear."""
+    """Grasp ``name`` and lift it clear; returns whether it is held afterwards."""
     scene = ctl.scene
     point, yaw = grasp_plan(scene, name)
+    yaw = nearest_equivalent(yaw, ctl_yaw(ctl))
     above = point + np.array([0.0, 0.0, 0.10])
     yield from move_to(ctl, above, OPEN, yaw, tol=0.02, max_steps=80)
     yield from move_to(ctl, point, OPEN, yaw, tol=0.006, max_steps=40)
     yield from hold(ctl, point, CLOSE, yaw, steps=12)
     lift = point + np.array([0.0, 0.0, 0.16])
     yield from move_to(ctl, lift, CLOSE, yaw, tol=0.02, max_steps=40)
+    return held(scene, name)
 
 
 def place(ctl: Controller, name: str, target: str, inside: bool, yaw: float) -> Skill:
-    """Carry the held ``name`` so its centre is over ``target``'s centre, lower it until it lands, open."""
+    """Carry the held ``name`` so its centre is over ``target``'s centre, lower it until it lands, open.
+
+    Returns False (after opening) when the object is lost on the way.
+    """
     scene = ctl.scene
+    offset0 = scene.eef - scene.pos(name)
+
+    def offset() -> np.ndarray:  # the grasp offset, re-read every step (the object may slip)
+        off = scene.eef - scene.pos(name)
+        return off if np.linalg.norm(off - offset0) < 0.05 else offset0
 
     def goal_xy() -> np.ndarray:
-        offset = scene.eef - scene.pos(name)  # grasp offset, re-read every step
-        return scene.pos(target)[:2] + offset[:2]
+        return scene.pos(target)[:2] + offset()[:2]
 
     lo, hi = scene.box(name)
     below = scene.pos(name)[2] - lo[2]  # object centre above its bottom
     surface = scene.surface_height(scene.pos(target)[:2], exclude={name})
-    carry_z = max(scene.eef[2], surface + (hi[2] - lo[2]) + 0.06 + (scene.eef[2] - scene.pos(name)[2]))
+    carry_z = max(scene.eef[2], surface + (hi[2] - lo[2]) + 0.06 + offset0[2])
 
     def carry() -> np.ndarray:
         return np.array([*goal_xy(), carry_z])
 
-    yield from move_to(ctl, carry, CLOSE, yaw, tol=0.01, max_steps=120)
+    lost = 0
+    for action in move_to(ctl, carry, CLOSE, yaw, tol=0.01, max_steps=120):
+        lost = 0 if held(scene, name) else lost + 1
+        if lost >= 3:
+            yield from open_fully(ctl, scene.eef, yaw)
+            return False
+        yield action
     release_bottom = surface + (0.03 if inside else 0.015)
 
     def down() -> np.ndarray:
@@ -220,7 +251,26 @@ def place(ctl: Controller, name: str, target: str, inside: bool, yaw: float) -> 
             z_prev = z
     release = scene.eef
     yield from open_fully(ctl, release, yaw)
-    yield from move_to(ctl, release + np.array([0.0, 0.0, 0.10]), OPEN, yaw, tol=0.02, max_steps=30)
+    yield from retreat(ctl, name, release, yaw)
+    return True
+
+
+def retreat(ctl: Controller, name: str, release: np.ndarray, yaw: float) -> Skill:
+    """Rise 10 cm from ``release``; an object that comes along (stuck to a finger) is put back, shaken off."""
+    scene = ctl.scene
+    z0 = scene.pos(name)[2]
+    for attempt in range(2):
+        for action in move_to(ctl, release + np.array([0.0, 0.0, 0.10]), OPEN, yaw, tol=0.02, max_steps=30):
+            yield action
+            if scene.pos(name)[2] > z0 + 0.02:
+                break
+        else:
+            return
+        if scene.pos(name)[2] <= z0 + 0.02:
+            return
+        yield from move_to(ctl, release, OPEN, yaw, tol=0.01, max_steps=15)
+        wiggle = np.array([0.0, 0.02 if attempt == 0 else -0.02, 0.0])
+        yield from move_to(ctl, release + wiggle, OPEN, yaw + 0.3, tol=0.01, max_steps=10)
 
 
 def open_fully(ctl: Controller, at: np.ndarray, yaw: float, max_steps: int = 20) -> Skill:
@@ -234,10 +284,34 @@ def open_fully(ctl: Controller, at: np.ndarray, yaw: float, max_steps: int = 20)
         yield ctl.action(at, OPEN, yaw)
 
 
-def pick_place(ctl: Controller, src: str, tgt: str, inside: bool) -> Skill:
-    """``on(src, tgt)`` / ``in(src, tgt)``: pick ``src``, carry it over ``tgt`` keeping the grasp yaw."""
-    yield from pick(ctl, src)
-    yield from place(ctl, src, tgt, inside, ctl_yaw(ctl))
+def settle(ctl: Controller, steps: int = 5) -> Skill:
+    """Hold still (open) so that released objects come to rest before a predicate is judged."""
+    at = ctl.scene.eef
+    for _ in range(steps):
+        yield ctl.action(at, OPEN, ctl_yaw(ctl))
+
+
+def pick_place(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 3) -> Skill:
+    """``on(src, tgt)`` / ``in(src, tgt)``: pick, carry over ``tgt`` keeping the grasp yaw, place; retry.
+
+    After each attempt the exact predicate is checked (privileged), and the attempt repeated if it
+    does not hold, up to ``attempts`` times.
+    """
+    _, src, tgt = conjunct
+    dom = ctl.scene.dom
+    for _ in range(attempts):
+        if (yield from pick(ctl, src)) and (
+            yield from place(ctl, src, tgt, conjunct[0] == "in", ctl_yaw(ctl))
+        ):
+            yield from settle(ctl)
+            if dom._eval_predicate(list(conjunct)):
+                return True
+        else:
+            yield from open_fully(ctl, ctl.scene.eef, ctl_yaw(ctl))
+            yield from move_to(
+                ctl, ctl.scene.eef + np.array([0.0, 0.0, 0.08]), OPEN, ctl_yaw(ctl), max_steps=15
+            )
+    return False
 
 
 def ctl_yaw(ctl: Controller) -> float:
@@ -248,11 +322,10 @@ def ctl_yaw(ctl: Controller) -> float:
 
 # ------------------------------------------------------------------ planning
 def plan_steps(scene: Scene, instruction: str) -> list[tuple[str, tuple[str, ...]]]:
-    """Order the goal conjuncts into ``(family, conjunct)`` steps the skills can execute."""
+    """Order the goal conjuncts into ``(family, conjunct)`` steps; things go in before a lid closes."""
     goal = [tuple(c) for c in scene.dom.parsed_problem["goal_state"]]
     steps = [(subgoal_family(list(c), instruction), c) for c in goal]
-    # put things in a container before closing it
-    steps.sort(key=lambda s: 1 if s[1][0] in ("close",) else 0)
+    steps.sort(key=lambda s: 1 if s[1][0] == "close" else 0)
     return steps
 
 
@@ -277,14 +350,15 @@ class OraclePolicy:
         self._skill = self._run(plan_steps(self.scene, task))
 
     def _run(self, steps) -> Skill:
-        for family, conjunct in steps:
-            if family == PICK_AND_PLACE:
-                yield from pick_place(self.ctl, conjunct[1], conjunct[2], inside=conjunct[0] == "in")
-            elif family == PUSH:
-                raise NotImplementedError(f"oracle: no push skill yet for {conjunct}")
-            elif family == ARTICULATION:
-                raise NotImplementedError(f"oracle: no articulation skill yet for {conjunct}")
-        while True:  # done: hold still, open
+        dom = self.scene.dom
+        for _ in range(2):  # a later skill may undo an earlier sub-goal: go round again
+            for family, conjunct in steps:
+                if family == PICK_AND_PLACE and not dom._eval_predicate(list(conjunct)):
+                    yield from pick_place(self.ctl, conjunct)
+                # push and articulation sub-goals have no skill yet (see SUPPORTED): skipped
+            if dom._check_success():
+                break
+        while True:  # done (or out of ideas): hold still, open
             yield self.ctl.action(self.scene.eef, OPEN, ctl_yaw(self.ctl))
 
     def infer(self, obs: Observation) -> np.ndarray:

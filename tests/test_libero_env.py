@@ -87,6 +87,13 @@ def test_no_camera_env_builds_no_renderer_and_gives_the_8d_state(long8):
     np.testing.assert_allclose(obs.state[:3], eef, atol=2e-3)  # robosuite samples 2 substeps early
     assert 0.0 < obs.state[6] < 0.05 and -0.05 < obs.state[7] < 0.0  # open fingers
     assert obs.task == "put both moka pots on the stove" and obs.step == 0
+    spatial = task_spec(
+        "libero_spatial", 0
+    )  # the dataset wording, not the BDDL's "pick the akita black bowl..."
+    assert (
+        spatial.language
+        == "pick up the black bowl between the plate and the ramekin and place it on the plate"
+    )
 
 
 def test_modify_state_runs_after_settling_and_the_observation_follows(long8):
