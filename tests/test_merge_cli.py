@@ -114,10 +114,10 @@ def test_eval_flag_runs_wam_eval_on_the_merged_folder(setup, tmp_path, monkeypat
     out = tmp_path / "ev"
     assert _run(["--checkpoints", *folders, "--method", "average", "--no-validation", "--out", str(out),
                  "--eval-suites", "libero_spatial", "--eval-trials", "2"]) == 0
-    assert calls == [[sys.executable, "-m", "eval.cli", "--policy", str(out), "--suites", "libero_spatial",
-                      "--out", str(tmp_path / "ev_eval"), "--trials", "2"]]
+    assert calls == [[sys.executable, "-m", "eval.cli", "run", "--policy", str(out),
+                      "--suites", "libero_spatial", "--out", str(tmp_path / "ev_eval"), "--trials", "2"]]
     report = json.loads((out / "merge_report.json").read_text())
     assert report["eval"]["metrics"] == {"success_rate": 0.5}
-    assert report["eval"]["command"][:3] == ["wam-eval", "--policy", str(out)]
+    assert report["eval"]["command"][:4] == ["wam-eval", "run", "--policy", str(out)]
     assert sorted(p.name for p in out.iterdir()) == [  # the checkpoint folder stays a checkpoint folder
         "config.json", "merge_report.json", "model.safetensors", "model_config.json", "norm_stats.json"]

@@ -102,3 +102,18 @@ def test_fine_tuned_subset_models_merge_into_a_better_held_out_model(experiment,
     name = next(k for k in merged if merged[k].is_floating_point() and not torch.equal(src[0][k], src[1][k]))
     want = sum(wi * s[name].double() for wi, s in zip(report["weights"], src, strict=True))
     assert torch.equal(merged[name], want.to(merged[name].dtype))
+
+
+@pytest.mark.slow
+@pytest.mark.sim
+def test_eval_flag_runs_wam_eval_on_the_merge_in_libero(experiment, tmp_path):
+    """The real glue: wam-merge starts wam-eval (a subprocess) on the merged folder, one short episode."""
+    candidates, _ = experiment
+    out = tmp_path / "merged"
+    rc = cli.main(["--checkpoints", *map(str, candidates), "--method", "average", "--no-validation",
+                   "--out", str(out), "--eval-suites", "libero_spatial", "--eval-trials", "1",
+                   "--eval-args", "--tasks 0 --max-steps 4 --quiet"])
+    report = json.loads((out / "merge_report.json").read_text())
+    assert report["eval"]["out"] == str(tmp_path / "merged_eval")
+    assert report["eval"]["metrics"]["n_episodes"] == 1  # the episode ran on the merged policy
+    assert rc == (0 if report["eval"]["returncode"] == 0 else 1)

@@ -66,7 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def eval_command(policy: Path, suites: Sequence[str], trials: int | None, out: Path, extra: str) -> list[str]:
     """The ``wam-eval`` command line evaluating checkpoint ``policy`` into run folder ``out``."""
-    cmd = [sys.executable, "-m", "eval.cli", "--policy", str(policy), "--suites", *suites, "--out", str(out)]
+    cmd = [sys.executable, "-m", "eval.cli", "run", "--policy", str(policy), "--suites", *suites,
+           "--out", str(out)]
     if trials is not None:
         cmd += ["--trials", str(trials)]
     return cmd + shlex.split(extra)
