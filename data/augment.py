@@ -31,6 +31,7 @@ def augment_dataset(
     *,
     mirror: bool = False,
     time_scale: int = 1,
+    uniform: bool = False,
     spec: MirrorSpec = LIBERO,
     skip_bad: bool = False,
     names: FeatureNames | None = None,
@@ -58,7 +59,7 @@ def augment_dataset(
             if mirror:
                 ep = mirror_episode(ep, spec)
             if time_scale > 1:
-                ep, rep = timescale_episode(ep, time_scale, spec.action_key)
+                ep, rep = timescale_episode(ep, time_scale, spec.action_key, partial=not uniform)
                 report["clipped_steps"] += rep.clipped_steps
             ep.meta["source_episode"] = e
             report["episodes"].append({"source": e, "output": w.add(ep), "length": ep.length})

@@ -85,7 +85,8 @@ class EpisodeRecorder:
 
     def __call__(self, rec) -> None:
         for cam in CAMERA_FEATURE:
-            self.images[cam].append(rec.obs.images[cam])
+            if cam in rec.obs.images:  # (a Collector without cameras records no frames: tests, replays)
+                self.images[cam].append(rec.obs.images[cam])
         self.states.append(np.asarray(rec.obs.state, np.float32))
         self.actions.append(np.asarray(rec.action, np.float32))
         self.stages.append(list(rec.stages))
@@ -107,7 +108,7 @@ class EpisodeRecorder:
 
         return Episode(
             task=task,
-            frames={CAMERA_FEATURE[c]: np.stack(v) for c, v in self.images.items()},
+            frames={CAMERA_FEATURE[c]: np.stack(v) for c, v in self.images.items() if v},
             columns={
                 "observation.state": np.stack(self.states),
                 "action": np.stack(self.actions),
@@ -130,7 +131,9 @@ class Collector:
         image_size: tuple[int, int] = (256, 256),
         seed: int = 7,
         max_steps: int | None = None,
+        cameras: tuple[str, ...] = ("agentview", "wrist"),
     ):
+        self.cameras = tuple(cameras)
         self.policy_spec, self.image_size, self.seed, self.max_steps = (
             policy,
             tuple(image_size),
@@ -147,9 +150,7 @@ class Collector:
         if key not in self._envs:
             for other in list(self._envs):  # one env per worker at a time: items come ordered by task
                 self._envs.pop(other).close()
-            self._envs[key] = LiberoEnv(
-                suite, task_id, cameras=("agentview", "wrist"), image_size=self.image_size
-            )
+            self._envs[key] = LiberoEnv(suite, task_id, cameras=self.cameras, image_size=self.image_size)
         return self._envs[key]
 
     def policy(self):
@@ -159,7 +160,8 @@ class Collector:
             self._policy = load_policy(self.policy_spec)
         return self._policy
 
-    def __call__(self, item: CollectItem) -> Episode:
+    def __call__(self, item: CollectItem) -> Episode | str:
+        """The recorded episode, or an error message when nothing could run (e.g. a failed reset)."""
         from eval.episode import run_episode
         from eval.progress import ProgressTracker
         from wam.execution import Sync
@@ -195,6 +197,8 @@ class Collector:
                 "collect_seconds": time.perf_counter() - t0,
             }
         )
+        if result.steps == 0:
+            return f"{item}: no step ran: {result.error}"
         return rec.episode(env.language, bool(result.success), item.failure, meta)
 
     def prepare(self, item: CollectItem, env) -> tuple[EpisodeRecorder, Callable | None, dict]:
@@ -266,6 +270,10 @@ def collect(
         bar = tqdm(total=len(todo), desc=f"collect -> {Path(out).name}", disable=not progress)
         for _, ep in imap_unordered(todo, make, workers=workers):
             bar.update()
+            if isinstance(ep, str):
+                log.warning("%s", ep)
+                summary.setdefault("errors", []).append(ep)
+                continue
             ok = bool(ep.meta["success"])
             summary["failed"] += not ok
             if only_success and not ok:

@@ -12,8 +12,14 @@ steps ``t .. t+k-1`` by one step therefore needs
 The composed command is divided back by the controller scale and clipped to the controller bounds
 ``[-1, 1]``; whatever clipping removes (position remainder, residual rotation) is carried into the
 next composed step, so the total motion is kept and no command leaves the bounds. Observations,
-state and per-frame labels are those of the kept frames ``0, k, 2k, ...``; the last group may be
-shorter.
+state and per-frame labels are those of each group's first frame.
+
+Two groupings: fixed groups of ``k`` (every k-th frame; fast segments get clipped and carry their
+remainder), and *partial* frame skipping (the default for datasets, after chi0's "partial
+frame-skipping"): a group grows to at most ``k`` steps while its composed command stays in bounds
+and the gripper command is unchanged, so commands are exact and grasp timing is kept; the speed-up
+then comes from the slow segments (fine approach, descent, release) — the oracle's transport moves
+are already at the controller's limit.
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from data.features import ACTION
+from data.features import ACTION, STATE
 from data.writer import Episode
 
 POS_SCALE = 0.05  # m per unit action (robosuite OSC_POSE output_max for position)
@@ -72,6 +78,62 @@ class TimeScaleReport:
     groups: list[tuple[int, int]] = field(default_factory=list)
 
 
+def _compose(a: np.ndarray, pos_scale: float, rot_scale: float, pos0=None, rot0=None):
+    """Composed (pos m, rot matrix) of the rows of ``a``, after an initial carry."""
+    pos = a[:, :3].sum(0) * pos_scale + (0 if pos0 is None else pos0)
+    rot = np.eye(3) if rot0 is None else rot0
+    for w in a[:, 3:6] * rot_scale:  # later deltas multiply on the left
+        rot = rotvec_to_matrix(w) @ rot
+    return pos, rot
+
+
+def plan_groups(
+    actions: np.ndarray,
+    k: int,
+    partial: bool = True,
+    pos_scale: float = POS_SCALE,
+    rot_scale: float = ROT_SCALE,
+    fingers: np.ndarray | None = None,
+    gripper_settle: int = 15,
+    finger_tol: float = 0.001,
+) -> list[tuple[int, int]]:
+    """Step groups ``[start, end)`` that become one step each.
+
+    ``partial=False``: fixed groups of ``k``. ``partial=True`` (frame skipping where the motion
+    allows it): a group grows up to ``k`` steps while its composed command stays inside [-1, 1],
+    the gripper command does not change and the fingers are not moving — the gripper closes at a
+    fixed speed per control step, so merging steps while it moves would lift before the grasp
+    closes. Finger motion comes from ``fingers`` ``(L, 2)`` (the state's finger positions, m; a
+    step moves them by more than ``finger_tol``) or, without it, is assumed for ``gripper_settle``
+    steps after every gripper command change.
+    """
+    a = np.asarray(actions, dtype=np.float64)
+    n = len(a)
+    if not partial:
+        return [(s, min(s + k, n)) for s in range(0, n, k)]
+    moving = np.zeros(n, bool)
+    if fingers is not None:
+        f = np.asarray(fingers, dtype=np.float64).reshape(n, -1)
+        step = np.abs(np.diff(f, axis=0)).max(1)
+        moving[:-1] |= step > finger_tol
+        moving[1:] |= step > finger_tol
+    else:
+        for t in np.flatnonzero(np.diff(a[:, 6]) != 0) + 1:
+            moving[t : t + gripper_settle] = True
+    groups, s = [], 0
+    while s < n:
+        e = s + 1
+        while e < min(s + k, n) and a[e, 6] == a[s, 6] and not moving[s] and not moving[e]:
+            pos, rot = _compose(a[s : e + 1], pos_scale, rot_scale)
+            cmd = np.concatenate([pos / pos_scale, matrix_to_rotvec(rot) / rot_scale])
+            if np.abs(cmd).max() > 1.0:
+                break
+            e += 1
+        groups.append((s, e))
+        s = e
+    return groups
+
+
 def compose_actions(
     actions: np.ndarray,
     k: int,
@@ -79,23 +141,23 @@ def compose_actions(
     pos_scale: float = POS_SCALE,
     rot_scale: float = ROT_SCALE,
     carry: bool = True,
+    partial: bool = False,
+    groups: list[tuple[int, int]] | None = None,
 ) -> tuple[np.ndarray, TimeScaleReport]:
-    """``(L, 7)`` OSC delta actions -> ``(ceil(L / k), 7)`` composed actions in [-1, 1] and a report."""
+    """``(L, 7)`` OSC delta actions -> one composed action in [-1, 1] per group (``plan_groups``; fixed
+    groups of ``k`` give ``ceil(L / k)`` steps), and a report."""
     a = np.asarray(actions, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 7:
         raise ValueError(f"actions must be (L, 7), got {a.shape}")
     if k < 1:
         raise ValueError(f"time-scale factor must be >= 1, got {k}")
     n = len(a)
-    groups = [(s, min(s + k, n)) for s in range(0, n, k)]
+    groups = groups if groups is not None else plan_groups(a, k, partial, pos_scale, rot_scale)
     out = np.zeros((len(groups), 7))
     rep = TimeScaleReport(k, n, len(groups), groups=groups)
     pos_carry, rot_carry = np.zeros(3), np.eye(3)
     for g, (s, e) in enumerate(groups):
-        pos = a[s:e, :3].sum(0) * pos_scale + pos_carry
-        rot = rot_carry
-        for w in a[s:e, 3:6] * rot_scale:  # later deltas multiply on the left
-            rot = rotvec_to_matrix(w) @ rot
+        pos, rot = _compose(a[s:e], pos_scale, rot_scale, pos_carry, rot_carry)
         want = np.concatenate([pos / pos_scale, matrix_to_rotvec(rot) / rot_scale])
         got = np.clip(want, -1.0, 1.0)
         if np.any(got != want):
@@ -111,13 +173,29 @@ def compose_actions(
     return out.astype(np.float32), rep
 
 
-def timescale_episode(ep: Episode, k: int, action_key: str = ACTION) -> tuple[Episode, TimeScaleReport]:
-    """Keep frames ``0, k, 2k, ...`` of every feature and compose the actions in between."""
-    actions, rep = compose_actions(ep.columns[action_key], k)
-    keep = np.arange(0, ep.length, k)
+def timescale_episode(
+    ep: Episode,
+    k: int,
+    action_key: str = ACTION,
+    partial: bool = True,
+    state_key: str = STATE,
+    finger_dims: tuple[int, int] = (6, 7),
+) -> tuple[Episode, TimeScaleReport]:
+    """Keep the first frame of every step group and compose the actions of the group.
+
+    ``partial=True`` (default): groups from :func:`plan_groups` (up to ``k`` steps, never clipped);
+    ``partial=False``: every ``k``-th frame, clipped commands carrying their remainder forward.
+    """
+    state = ep.columns.get(state_key)
+    fingers = None if state is None else np.asarray(state)[:, list(finger_dims)]
+    groups = plan_groups(ep.columns[action_key], k, partial, fingers=fingers)
+    actions, rep = compose_actions(ep.columns[action_key], k, groups=groups)
+    keep = np.array([s for s, _ in groups])
     frames = {key: np.ascontiguousarray(v[keep]) for key, v in ep.frames.items()}
     cols = {key: np.asarray(v)[keep] for key, v in ep.columns.items()}
     cols[action_key] = actions
     meta = dict(ep.meta)
     meta["time_scale"] = int(meta.get("time_scale", 1)) * k
+    meta["time_scale_partial"] = bool(partial)
+    meta["time_scale_steps"] = [int(e - s) for s, e in groups]
     return replace(ep, frames=frames, columns=cols, meta=meta), rep

@@ -9,7 +9,14 @@ from data.features import AGENTVIEW, STATE, WRIST
 from data.mirror import LIBERO, ArmLayout, mirror_episode, mirror_text, mirror_vectors
 from data.reader import LeRobotDataset
 from data.synthetic import decode_code, synthetic_episode, write_synthetic_dataset
-from data.timescale import POS_SCALE, ROT_SCALE, compose_actions, matrix_to_rotvec, rotvec_to_matrix
+from data.timescale import (
+    POS_SCALE,
+    ROT_SCALE,
+    compose_actions,
+    matrix_to_rotvec,
+    plan_groups,
+    rotvec_to_matrix,
+)
 
 M = np.diag([1.0, -1.0, 1.0])
 
@@ -105,11 +112,29 @@ def test_time_scaling_respects_bounds_and_carries_the_rest():
     np.testing.assert_allclose(matrix_to_rotvec(rotvec_to_matrix([0, 0, 3.0])), [0, 0, 3.0])
 
 
+def test_partial_frame_skipping_keeps_bounds_and_gripper_timing():
+    a = np.zeros((40, 7))
+    a[:, 0] = 0.2  # slow: merges up to k steps
+    a[10:20, 0] = 0.9  # fast: cannot merge
+    a[:25, 6], a[25:, 6] = -1.0, 1.0  # gripper closes at step 25
+    groups = plan_groups(a, 3, partial=True)
+    assert [s for s, _ in groups][:4] == [0, 3, 6, 9] and all(e - s == 1 for s, e in groups if 10 <= s < 20)
+    assert all(e - s == 1 for s, e in groups if 25 <= s < 40)  # fingers moving after the command change
+    c, rep = compose_actions(a, 3, groups=groups)
+    assert rep.clipped_steps == 0 and np.abs(c).max() <= 1.0
+    np.testing.assert_allclose(c[:, 0].sum(), a[:, 0].sum(), rtol=1e-6)
+    fingers = np.zeros((40, 2))  # measured fingers at rest everywhere: merging allowed after step 25 too
+    assert any(e - s > 1 for s, e in plan_groups(a, 3, partial=True, fingers=fingers) if s >= 25)
+
+
 def test_augment_command_end_to_end(tmp_path, capsys):
     src = tmp_path / "src"
     eps = write_synthetic_dataset(src, [30, 21, 40])
     out = tmp_path / "mirrored_x2"
-    assert main(["augment", "--in", str(src), "--out", str(out), "--mirror", "--time-scale", "2"]) == 0
+    assert (
+        main(["augment", "--in", str(src), "--out", str(out), "--mirror", "--time-scale", "2", "--uniform"])
+        == 0
+    )
     ds = LeRobotDataset(out)
     assert [ds.length(e) for e in ds.episode_ids] == [15, 11, 20]
     for e, ep in enumerate(eps):
@@ -122,7 +147,10 @@ def test_augment_command_end_to_end(tmp_path, capsys):
         wrist = ds.frames(e, WRIST, [0])[0]
         assert decode_code(wrist[:, ::-1], view=1) == (0, e)
     # rerunning resumes: nothing is added twice
-    assert main(["augment", "--in", str(src), "--out", str(out), "--mirror", "--time-scale", "2"]) == 0
+    assert (
+        main(["augment", "--in", str(src), "--out", str(out), "--mirror", "--time-scale", "2", "--uniform"])
+        == 0
+    )
     assert len(LeRobotDataset(out)) == 3
     assert "wrote 0 episodes" in capsys.readouterr().out
 

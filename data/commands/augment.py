@@ -17,6 +17,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="new dataset folder (resumed if it exists)")
     p.add_argument("--mirror", action="store_true", help="flip views, mirror state/action laterally")
     p.add_argument("--time-scale", type=int, default=1, metavar="K", help="keep every K-th frame")
+    p.add_argument(
+        "--uniform",
+        action="store_true",
+        help="time scaling: every K-th frame with clipping + carry (default: partial frame skipping "
+        "where the composed command stays in bounds and the gripper is at rest)",
+    )
     p.add_argument("--skip-bad", action="store_true", help="skip unreadable episodes (listed in the report)")
     p.set_defaults(func=run)
 
@@ -24,7 +30,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         rep = augment_dataset(
-            args.src, args.out, mirror=args.mirror, time_scale=args.time_scale, skip_bad=args.skip_bad
+            args.src,
+            args.out,
+            mirror=args.mirror,
+            time_scale=args.time_scale,
+            uniform=args.uniform,
+            skip_bad=args.skip_bad,
         )
     except (DatasetError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)

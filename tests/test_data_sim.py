@@ -1,0 +1,157 @@
+"""Simulator tests of the data tools: collection round trip, time-scaled replay, heuristic DAgger.
+
+Cheap ones run without rendering (the checks are about physics and the sim state); the collection
+round trip renders both cameras at 64 x 64.
+"""
+
+import json
+
+import numpy as np
+import pytest
+
+from data.collect import CollectItem, Collector, collect
+from data.dagger import DaggerCollector, is_grasped
+from data.features import AGENTVIEW, WRIST
+from data.reader import LeRobotDataset
+from data.timescale import compose_actions, plan_groups
+from data.writer import DatasetWriter
+
+pytestmark = pytest.mark.sim
+
+SUITE, TASK = "libero_spatial", 0
+
+
+@pytest.fixture(scope="module")
+def env():
+    from eval.libero_env import LiberoEnv
+
+    e = LiberoEnv(SUITE, TASK, cameras=())
+    yield e
+    e.close()
+
+
+def test_collected_episode_round_trips(tmp_path):
+    col = Collector(image_size=(64, 64))
+    try:
+        ep = col(CollectItem(SUITE, TASK, 0))
+    finally:
+        col.close()
+    assert ep.meta["success"] and ep.meta["stage_counts"] == [4]
+    assert ep.columns["stage_index"][-1].tolist() == [4, -1, -1, -1]
+    from data.collect import collection_schema
+
+    with DatasetWriter(tmp_path / "ds", collection_schema((64, 64))) as w:
+        w.add(ep)
+    ds = LeRobotDataset(tmp_path / "ds")
+    n = ds.length(0)
+    assert n == len(ep.columns["action"]) and ds.task(0) == ep.task
+    for k in ("observation.state", "action", "stage_index", "stage_max", "intervention", "episode_success"):
+        np.testing.assert_array_equal(ds.column(k, 0).reshape(n, -1), ep.columns[k].reshape(n, -1))
+    for key in (AGENTVIEW, WRIST):
+        got = ds.frames(0, key, np.arange(n)).astype(np.int16)
+        err = np.abs(got - ep.frames[key].astype(np.int16))
+        assert err.mean() < 4.0 and np.percentile(err, 99) < 40, (key, err.mean())
+    assert ds.row(0)["trial"] == 0 and ds.row(0)["conjuncts"] == ["on akita_black_bowl_1 plate_1"]
+
+
+def _oracle_demo(env, trial):
+    from eval.episode import run_episode
+    from eval.oracle import OraclePolicy
+    from wam.execution import Sync
+
+    actions, states = [], []
+    res = run_episode(
+        env,
+        OraclePolicy(),
+        Sync(),
+        trial,
+        on_step=lambda r: (actions.append(r.action), states.append(r.obs.state)),
+    )
+    assert res.success
+    return np.stack(actions), np.stack(states)
+
+
+def _replay(env, trial, actions) -> bool:
+    env.reset(trial)
+    done = False
+    for a in actions:
+        _, done = env.step(a)
+        if done:
+            return True
+    return done
+
+
+@pytest.mark.parametrize("trial", [0, pytest.param(3, marks=pytest.mark.slow)])
+def test_time_scaled_oracle_demo_replayed_open_loop_reaches_the_goal(env, trial):
+    actions, states = _oracle_demo(env, trial)
+    assert _replay(env, trial, actions)  # the simulator is deterministic: the raw demo replays
+    groups = plan_groups(actions, 3, partial=True, fingers=states[:, 6:8])
+    scaled, rep = compose_actions(actions, 3, groups=groups)
+    assert len(scaled) < len(actions) and rep.clipped_steps == 0 and np.abs(scaled).max() <= 1.0
+    assert _replay(env, trial, scaled)
+    # fixed every-3rd-frame skipping of the same demo (transport already at the controller's limit)
+    # clips almost every step and loses the grasp: the reason partial skipping is the default
+    uniform, rep_u = compose_actions(actions, 3)
+    assert rep_u.clipped_steps > len(uniform) // 2
+
+
+def _check_failure_state(env, kind, src, start_state, init_pos):
+    """Independent look at the sim at the episode's first frame."""
+    from eval.scene import Scene
+
+    env.set_sim_state(np.asarray(start_state))
+    sc = Scene(env)
+    obj, opening = sc.pos(src), float(np.abs(sc.finger_qpos).sum())
+    moved = float(np.linalg.norm((obj - init_pos)[:2]))
+    assert not is_grasped(env, src)
+    if kind == "misaligned_grasp":
+        assert opening < 0.02  # closed on nothing
+        assert abs(obj[2] - init_pos[2]) < 0.02 and moved < 0.03  # the object stayed down
+        assert float(np.linalg.norm(sc.eef[:2] - obj[:2])) > 0.03  # the gripper is beside it
+    elif kind == "partial_drop":
+        assert opening > 0.05 and moved > 0.02 and obj[2] < init_pos[2] + 0.03
+    else:
+        assert moved > 0.04 and abs(obj[2] - init_pos[2]) < 0.02
+
+
+KINDS = [
+    "misaligned_grasp",
+    pytest.param("partial_drop", marks=pytest.mark.slow),
+    pytest.param("knocked_object", marks=pytest.mark.slow),
+]
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_dagger_episode_starts_in_the_failure_state_and_recovers(env, kind):
+    from eval.scene import Scene
+
+    env.reset(0)
+    init_pos = Scene(env).pos("akita_black_bowl_1")
+    col = DaggerCollector(cameras=())
+    try:
+        ep = col(CollectItem(SUITE, TASK, 0, kind))
+    finally:
+        col.close()
+    assert not isinstance(ep, str), ep
+    meta = ep.meta
+    assert meta["failure_type"] == kind and meta["failure_state"]["kind"] == kind
+    assert all(v for k, v in meta["failure_state"].items() if k.startswith("ok_"))
+    assert ep.columns["intervention"].all() and set(ep.columns["failure_type"]) == {kind}
+    _check_failure_state(env, kind, "akita_black_bowl_1", meta["start_state"], init_pos)
+    assert meta["success"], f"{kind}: the oracle did not recover ({meta['episode_progress']})"
+    assert ep.columns["stage_index"][-1][0] == 4
+
+
+@pytest.mark.slow
+def test_collect_cli_two_workers_and_resume(tmp_path):
+    out = tmp_path / "col"
+    items = [CollectItem(SUITE, TASK, t) for t in range(2)]
+    s = collect(items, out, workers=2, image_size=(64, 64), progress=False)
+    assert s["written"] == 2
+    again = collect(
+        items + [CollectItem(SUITE, TASK, 2)], out, workers=1, image_size=(64, 64), progress=False
+    )
+    assert again["already_done"] == 2 and again["written"] == 1
+    ds = LeRobotDataset(out)
+    assert sorted(ds.row(e)["trial"] for e in ds.episode_ids) == [0, 1, 2]
+    assert json.loads((out / "meta/info.json").read_text())["total_episodes"] == 3
