@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import textwrap
@@ -15,6 +16,15 @@ from wam.training.data import BatchStream, DataPosition, ShardedSampler, make_lo
 from wam.training.toy import ToyDataset, make_toy_tensors
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny models on the shared 2-core machine train several times faster on one thread."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
 
 
 def test_shards_are_disjoint_equal_and_cover_whole_global_batches():
@@ -99,6 +109,7 @@ def test_video_workers_start_after_the_main_process_decoded(tmp_path):
             print("same batches")
     """)
     (tmp_path / "check.py").write_text(script)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run([sys.executable, str(tmp_path / "check.py")], cwd=ROOT, capture_output=True,
-                          text=True, timeout=180)
+                          text=True, timeout=180, env=env)
     assert proc.returncode == 0 and "same batches" in proc.stdout, proc.stderr[-3000:]

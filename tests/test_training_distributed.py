@@ -55,12 +55,16 @@ def ddp_run(tmp_path_factory) -> Path:
     return out
 
 
-def test_two_process_gloo_ranks_identical_and_resume_exact(ddp_run, tmp_path):
+def test_two_process_gloo_ranks_identical(ddp_run):
     state = json.loads((ddp_run / "checkpoint-8" / layout.TRAINER_STATE / "state.json").read_text())
     assert state["world_size"] == 2
     assert (ddp_run / "checkpoint-8" / layout.TRAINER_STATE / "rng" / "rank_1.pt").is_file()
     # the global batch is 2 x 8: one epoch of 256 samples is 16 steps
     assert read_metrics(ddp_run / layout.METRICS)[-1]["epoch"] == pytest.approx(0.5)
+
+
+@pytest.mark.slow
+def test_two_process_resume_exact(ddp_run, tmp_path):
     out = tmp_path / "resumed"
     launch(out, until=6)
     ranks = launch(out, "resume_from=latest")

@@ -21,6 +21,15 @@ from wam.training.trainer import Trainer
 TOY = Path(__file__).resolve().parents[1] / "recipes" / "tiny" / "toy.yaml"
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny models on the shared 2-core machine train several times faster on one thread."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 def train(out: Path, *overrides: str, until: int | None = None, task=None):
     base = [f"output_dir={out}", "max_steps=12", "save_every=4", "log_every=1", "batch_size=8",
             "logging.tensorboard=false"]
@@ -235,3 +244,32 @@ def test_resume_auto_starts_fresh_or_continues(tmp_path):
     assert second.step == 12 and [r[0] for r in losses(out)] == list(range(1, 13))
     with pytest.raises(RecipeError, match="resume_from=latest: no checkpoint"):
         train(tmp_path / "empty", "resume_from=latest")
+
+
+def test_sigterm_saves_the_current_step_and_resume_matches(tmp_path):
+    """A pre-emption notice mid-run: checkpoint of that very step, exit 143, then an exact resume."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "run"
+    args = [f"output_dir={out}", "max_steps=400", "save_every=1000", "log_every=1", "batch_size=8",
+            "logging.tensorboard=false"]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ACCELERATE_")} | {"OMP_NUM_THREADS": "1"}
+    proc = subprocess.Popen([sys.executable, str(root / "scripts" / "train.py"), str(TOY), *args], cwd=root,
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    metrics = out / layout.METRICS
+    deadline = time.monotonic() + 120
+    while not (metrics.is_file() and metrics.read_text().count("\n") >= 3) and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err[-2000:]
+    [(step, _)] = layout.list_checkpoints(out)
+    assert 3 <= step < 400
+    train(out, *args[1:], "resume_from=latest")
+    train(tmp_path / "ref", *args[1:])
+    assert losses(out) == losses(tmp_path / "ref")

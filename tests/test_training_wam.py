@@ -23,6 +23,15 @@ ROOT = Path(__file__).resolve().parents[1]
 RECIPES = ROOT / "recipes"
 
 
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny models on the shared 2-core machine train several times faster on one thread."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
     from data.synthetic import write_synthetic_dataset
@@ -122,7 +131,7 @@ def test_validation_split_and_stats_in_checkpoint(dataset, tmp_path):
 def test_train_script_writes_checkpoints_wam_eval_loads(dataset, tmp_path):
     """The real entry point in a fresh process; the checkpoint passes wam-eval's policy-spec check."""
     out = tmp_path / "run"
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ACCELERATE_")}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ACCELERATE_")} | {"OMP_NUM_THREADS": "1"}
     proc = subprocess.run(
         [sys.executable, str(ROOT / "scripts" / "train.py"), str(RECIPES / "tiny" / "joint.yaml"),
          f"data.path={dataset}", f"output_dir={out}", "max_steps=3", "save_every=3"],

@@ -11,6 +11,7 @@ import threading
 from pathlib import Path
 
 import pytest
+import torch
 
 from eval.curve import collect, curve, variant_of
 from eval.metrics import aggregate, write_json_atomic
@@ -20,6 +21,15 @@ from wam import checkpoint as layout
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = EvalConfig(policy="zero", suites=("libero_spatial",), tasks=(0,), trials=2, max_steps=5)
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Tiny models on the shared 2-core machine train several times faster on one thread."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
 
 
 def scorer(seen: list):
@@ -43,7 +53,7 @@ def scorer(seen: list):
 
 
 def train_toy(out: Path, *overrides: str) -> subprocess.Popen:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ACCELERATE_")}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ACCELERATE_")} | {"OMP_NUM_THREADS": "1"}
     return subprocess.Popen(
         [sys.executable, str(ROOT / "scripts" / "train.py"), str(ROOT / "recipes" / "tiny" / "toy.yaml"),
          f"output_dir={out}", "logging.tensorboard=false", *overrides],
@@ -100,7 +110,7 @@ def test_real_watch_and_curve_on_tiny_wam_checkpoints(tmp_path):
 
     write_synthetic_dataset(tmp_path / "ds", [60, 70], size=(64, 64))
     run = tmp_path / "joint"
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ACCELERATE_")}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ACCELERATE_")} | {"OMP_NUM_THREADS": "1"}
     train = [sys.executable, str(ROOT / "scripts" / "train.py"), str(ROOT / "recipes/tiny/joint.yaml"),
              f"data.path={tmp_path / 'ds'}", f"output_dir={run}", "max_steps=4", "save_every=2"]
     assert subprocess.run(train, cwd=ROOT, env=env, capture_output=True, timeout=300).returncode == 0

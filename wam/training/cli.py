@@ -1,7 +1,8 @@
 """``wam-train RECIPE.yaml [key=value ...]`` (also ``scripts/train.py`` under ``accelerate launch``).
 
 Every recipe key can be overridden with a dotted ``key=value`` (YAML value). ``--dry-run`` validates
-the recipe and prints it resolved, without building anything. Exit status 2 on an invalid recipe.
+the recipe and prints it resolved, without building anything. Exit status 2 on an invalid recipe,
+143 after a SIGTERM / SIGUSR1 stop (a checkpoint of the last step was written; resume_from=latest).
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ import yaml
 
 from wam.training.recipe import load_recipe
 from wam.training.schema import RecipeError
+
+EXIT_INTERRUPTED = 143  # 128 + SIGTERM, as a terminated process reports
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,7 +52,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if result.checkpoint is not None and os.environ.get("RANK", "0") == "0":
         print(f"wam-train: step {result.step}, last checkpoint {result.checkpoint}")
-    return 0
+    return EXIT_INTERRUPTED if result.interrupted else 0
 
 
 if __name__ == "__main__":

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import math
 import os
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +44,38 @@ class FitResult:
     step: int
     checkpoint: Path | None  # the last checkpoint written by this call
     last_record: dict[str, Any] = field(default_factory=dict)
+    interrupted: bool = False  # stopped early by SIGTERM / SIGUSR1 (after a checkpoint of that step)
+
+
+class StopSignal:
+    """SIGTERM / SIGUSR1 (a scheduler's pre-emption notice) ask for a checkpoint and a clean stop.
+
+    The flag is agreed on by all ranks after every step (one tiny all-reduce when distributed), so they
+    stop at the same step and save together. Handlers are installed from the main thread only and
+    restored by :meth:`restore`.
+    """
+
+    SIGNALS = (signal.SIGTERM, signal.SIGUSR1)
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._old: dict = {}
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._old[sig] = signal.signal(sig, self._handle)
+
+    def _handle(self, signum, frame) -> None:
+        self.requested = True
+
+    def agreed(self, accelerator: Accelerator) -> bool:
+        if accelerator.num_processes == 1:
+            return self.requested
+        flag = torch.tensor([1.0 if self.requested else 0.0], device=accelerator.device)
+        return bool(accelerator.reduce(flag, reduction="sum").item() > 0)
+
+    def restore(self) -> None:
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
 
 
 def make_accelerator(recipe: Recipe) -> Accelerator:
@@ -175,6 +209,7 @@ class Trainer:
         global_batch = r.batch_size * r.grad_accum * acc.num_processes
         last_ckpt, record = None, {}
         t_window, steps_window = time.perf_counter(), 0
+        stop_signal, interrupted = StopSignal(), False
         try:
             while step < stop:
                 lr = scheduler.get_last_lr()[0]  # the rate this update uses
@@ -198,17 +233,24 @@ class Trainer:
                         bar.set_postfix(loss=f"{record['loss']:.4g}", lr=f"{record['lr']:.2e}",
                                         samples_s=f"{record['samples_per_s']:.1f}")
                     t_window, steps_window = time.perf_counter(), 0
-                if step % r.save_every == 0 or step == r.max_steps:
+                due = step % r.save_every == 0 or step == r.max_steps
+                interrupted = stop_signal.agreed(acc)
+                if due or interrupted:
                     last_ckpt = self._save(step, stream.position, engine, optimizer, scheduler, ema, model,
                                            window, writers)
                 bar.update(1)
+                if interrupted:
+                    bar.write(f"stopped by signal after step {step}: saved {last_ckpt}; "
+                              "continue with resume_from=latest")
+                    break
         finally:
+            stop_signal.restore()
             bar.close()
             stream.close()
             if writers is not None:
                 writers.close()
         acc.wait_for_everyone()
-        return FitResult(step, last_ckpt, record)
+        return FitResult(step, last_ckpt, record, interrupted)
 
     def _train_step(self, engine, optimizer, stream: BatchStream, window: LossWindow, step: int) -> Any:
         """``grad_accum`` micro-batches and one optimizer update; returns the global grad norm."""
