@@ -60,7 +60,7 @@ def experiment(tmp_path_factory):
     def train(name, data, steps, lr, init=None):
         over = [f"data.path={data}", f"output_dir={root / name}", "logging.tensorboard=false",
                 f"max_steps={steps}", f"save_every={steps}", "num_workers=0", f"data.stats={stats}",
-                "batch_size=4", f"optim.lr={lr}", *([f"model.init_from={init}"] if init else [])]
+                "batch_size=2", f"optim.lr={lr}", *([f"model.init_from={init}"] if init else [])]
         Trainer(load_recipe(ROOT / "recipes" / "tiny" / "action_only.yaml", over)).fit()
         return root / name / f"checkpoint-{steps}"
 
