@@ -203,7 +203,9 @@ def pick(ctl: Controller, name: str) -> Skill:
     return held(scene, name)
 
 
-def place(ctl: Controller, name: str, target: str, inside: bool, yaw: float) -> Skill:
+def place(
+    ctl: Controller, name: str, target: str, inside: bool, yaw: float, slot: np.ndarray | None = None
+) -> Skill:
     """Carry the held ``name`` so its centre is over ``target``'s centre, lower it until it lands, open.
 
     Returns False (after opening) when the object is lost on the way.
@@ -216,11 +218,14 @@ def place(ctl: Controller, name: str, target: str, inside: bool, yaw: float) -> 
         return off if np.linalg.norm(off - offset0) < 0.05 else offset0
 
     def goal_xy() -> np.ndarray:
-        return scene.pos(target)[:2] + offset()[:2]
+        return target_xy() + offset()[:2]
+
+    def target_xy() -> np.ndarray:  # the target's centre, or a slot of a region shared by several objects
+        return scene.pos(target)[:2] + (slot if slot is not None else 0.0)
 
     lo, hi = scene.box(name)
     below = scene.pos(name)[2] - lo[2]  # object centre above its bottom
-    surface = scene.surface_height(scene.pos(target)[:2], exclude={name})
+    surface = scene.surface_height(target_xy(), exclude={name})
     carry_z = max(scene.eef[2], surface + (hi[2] - lo[2]) + 0.06 + offset0[2])
 
     def carry() -> np.ndarray:
@@ -291,17 +296,19 @@ def settle(ctl: Controller, steps: int = 5) -> Skill:
         yield ctl.action(at, OPEN, ctl_yaw(ctl))
 
 
-def pick_place(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 3) -> Skill:
+def pick_place(
+    ctl: Controller, conjunct: tuple[str, ...], attempts: int = 3, slot: np.ndarray | None = None
+) -> Skill:
     """``on(src, tgt)`` / ``in(src, tgt)``: pick, carry over ``tgt`` keeping the grasp yaw, place; retry.
 
     After each attempt the exact predicate is checked (privileged), and the attempt repeated if it
-    does not hold, up to ``attempts`` times.
+    does not hold, up to ``attempts`` times. ``slot`` offsets the target point (m, world xy).
     """
     _, src, tgt = conjunct
     dom = ctl.scene.dom
     for _ in range(attempts):
         if (yield from pick(ctl, src)) and (
-            yield from place(ctl, src, tgt, conjunct[0] == "in", ctl_yaw(ctl))
+            yield from place(ctl, src, tgt, conjunct[0] == "in", ctl_yaw(ctl), slot)
         ):
             yield from settle(ctl)
             if dom._eval_predicate(list(conjunct)):
@@ -312,6 +319,30 @@ def pick_place(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 3) ->
                 ctl, ctl.scene.eef + np.array([0.0, 0.0, 0.08]), OPEN, ctl_yaw(ctl), max_steps=15
             )
     return False
+
+
+def region_slots(scene: Scene, steps: list[tuple[str, tuple[str, ...]]]) -> dict[tuple[str, ...], np.ndarray]:
+    """Side-by-side target offsets for objects put ``on`` the same region (two moka pots on one stove).
+
+    The objects are lined up along the world axis they are narrower in, 70 % of the region apart.
+    """
+    by_target: dict[str, list[tuple[str, ...]]] = {}
+    for family, c in steps:
+        if family == PICK_AND_PLACE and c[0] == "on" and c[2] in scene.dom.object_sites_dict:
+            by_target.setdefault(c[2], []).append(c)
+    slots = {}
+    for region, conjuncts in by_target.items():
+        if len(conjuncts) < 2:
+            continue
+        half = np.asarray(scene.dom.object_sites_dict[region].size[:2], dtype=float)
+        lo, hi = scene.box(conjuncts[0][1])
+        axis = 0 if (hi[0] - lo[0]) <= (hi[1] - lo[1]) else 1
+        offsets = np.linspace(-0.6, 0.6, len(conjuncts)) * half[axis]
+        for c, off in zip(conjuncts, offsets, strict=True):
+            slot = np.zeros(2)
+            slot[axis] = off
+            slots[c] = slot
+    return slots
 
 
 def ctl_yaw(ctl: Controller) -> float:
@@ -351,10 +382,11 @@ class OraclePolicy:
 
     def _run(self, steps) -> Skill:
         dom = self.scene.dom
+        slots = region_slots(self.scene, steps)
         for _ in range(2):  # a later skill may undo an earlier sub-goal: go round again
             for family, conjunct in steps:
                 if family == PICK_AND_PLACE and not dom._eval_predicate(list(conjunct)):
-                    yield from pick_place(self.ctl, conjunct)
+                    yield from pick_place(self.ctl, conjunct, slot=slots.get(conjunct))
                 # push and articulation sub-goals have no skill yet (see SUPPORTED): skipped
             if dom._check_success():
                 break
