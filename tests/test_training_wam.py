@@ -156,3 +156,20 @@ def test_gradient_checkpointing_changes_memory_not_maths(dataset, tmp_path):
         assert trainer.model.gradient_checkpointing == (flag == "true")
         runs[flag] = [r["loss"] for r in read_metrics(out / layout.METRICS)]
     assert runs["true"] == pytest.approx(runs["false"], rel=1e-6)
+
+
+@pytest.mark.slow
+@pytest.mark.sim
+def test_tiny_recipe_on_a_collected_dataset(tmp_path):
+    """``wam-data collect`` (oracle, one LIBERO episode) then a few training steps of every tiny variant."""
+    import time
+
+    from data.cli import main as wam_data
+
+    data = tmp_path / "collected"
+    assert wam_data(["collect", "--policy", "oracle", "--suites", "libero_spatial", "--tasks", "0",
+                     "--episodes", "1", "--image-size", "128", "128", "--out", str(data)]) == 0
+    for variant in sorted(VARIANTS):
+        t = time.monotonic()
+        result = Trainer(tiny(variant, data, tmp_path / variant, "max_steps=3", "save_every=3")).fit()
+        assert result.step == 3 and time.monotonic() - t < 60, variant
