@@ -27,7 +27,7 @@ from accelerate.utils import DistributedType, InitProcessGroupKwargs, set_seed
 from tqdm.auto import tqdm
 
 from wam import checkpoint as layout
-from wam.training import state as st
+from wam.training import checkpointing as ck
 from wam.training.data import BatchStream, DataPosition, make_loader, to_device
 from wam.training.ema import EMA
 from wam.training.metrics import LossWindow, RunWriters
@@ -162,10 +162,10 @@ class Trainer:
         r, acc = self.recipe, self.accelerator
         if acc.is_main_process:
             self.out.mkdir(parents=True, exist_ok=True)
-            st.clean_stale_tmp(self.out)
+            ck.clean_stale_tmp(self.out)
         acc.wait_for_everyone()
         resume = self._resolve_resume()
-        resume_state = layout_state(resume) if resume else None
+        resume_state = ck.read_state(resume) if resume else None
         if resume_state and resume_state["world_size"] != acc.num_processes:
             raise RecipeError(
                 f"resume_from={resume}: written by {resume_state['world_size']} processes, now "
@@ -191,8 +191,9 @@ class Trainer:
         ema = EMA(model, r.ema.decay, r.ema.warmup) if r.ema.enabled else None
 
         step, position, window = 0, DataPosition(), LossWindow()
+        parts = ck.TrainingState(engine, model, optimizer, scheduler, ema, window, self.is_deepspeed)
         if resume is not None:
-            step = self._load_state(resume, resume_state, engine, optimizer, scheduler, ema, window)
+            step = ck.load_checkpoint(acc, resume, resume_state, parts)
             position = DataPosition(resume_state["epoch"], resume_state["batch"])
         else:
             set_seed(r.seed + acc.process_index)  # training randomness differs per rank
@@ -236,12 +237,12 @@ class Trainer:
                 due = step % r.save_every == 0 or step == r.max_steps
                 interrupted = stop_signal.agreed(acc)
                 if due or interrupted:
-                    last_ckpt = self._save(step, stream.position, engine, optimizer, scheduler, ema, model,
-                                           window, writers)
+                    last_ckpt = ck.save_checkpoint(acc, self.task, r, step, stream.position, parts, writers)
                 bar.update(1)
                 if interrupted:
-                    bar.write(f"stopped by signal after step {step}: saved {last_ckpt}; "
-                              "continue with resume_from=latest")
+                    if acc.is_main_process:
+                        bar.write(f"stopped by signal after step {step}: saved {last_ckpt}; "
+                                  "continue with resume_from=latest")
                     break
         finally:
             stop_signal.restore()
@@ -287,7 +288,7 @@ class Trainer:
     def _evaluate(self, engine, datasets: Datasets) -> dict[str, float]:
         """Mean validation losses over ``eval_batches`` batches per rank, with a fixed noise seed."""
         acc, r = self.accelerator, self.recipe
-        saved = st.capture_rng()
+        saved = ck.capture_rng()
         set_seed(r.seed + EVAL_SEED_OFFSET + acc.process_index)
         loader, _ = make_loader(datasets.val, batch_size=r.batch_size, rank=acc.process_index,
                                 world=acc.num_processes, seed=r.seed, num_workers=0,
@@ -302,7 +303,7 @@ class Trainer:
                 window.count += 1
         finally:
             engine.train()
-            st.restore_rng(saved)
+            ck.restore_rng(saved)
         return {f"val/{k}": v for k, v in window.reduce(acc).items()}
 
     def _writers(self, step: int) -> RunWriters:
@@ -310,109 +311,6 @@ class Trainer:
         return RunWriters(self.out, step, tensorboard=lg.tensorboard, wandb=lg.wandb,
                           wandb_project=lg.wandb_project, run_name=lg.run_name or self.out.name,
                           config=self.recipe.to_dict())
-
-    # ------------------------------------------------------------------ checkpoints
-    def _save(self, step: int, position: DataPosition, engine, optimizer, scheduler, ema: EMA | None,
-              model: torch.nn.Module, window: LossWindow, writers: RunWriters | None) -> Path:
-        acc, r = self.accelerator, self.recipe
-        tmp, final = st.tmp_checkpoint_dir(self.out, step), self.out / layout.checkpoint_name(step)
-        ts = tmp / layout.TRAINER_STATE
-        if acc.is_main_process:
-            if tmp.exists():
-                import shutil
-
-                shutil.rmtree(tmp)
-            (ts / "rng").mkdir(parents=True)
-        acc.wait_for_everyone()
-        st.save_torch(st.capture_rng(), st.rng_file(tmp, acc.process_index))
-        if self.is_deepspeed:
-            engine.save_checkpoint(str(ts / "deepspeed"), tag=st.DS_TAG)
-        if acc.is_main_process:
-            self._write_model_folder(model, tmp)
-            if ema is not None:
-                (tmp / layout.EMA).mkdir()
-                st.swap_weights_and_save(model, ema.shadow,
-                                         lambda m: self._write_model_folder(m, tmp / layout.EMA))
-                from safetensors.torch import save_file
-
-                shadow = {k: v.contiguous().cpu() for k, v in ema.shadow.items()}
-                save_file(shadow, str(ts / "ema.safetensors"))
-            if not self.is_deepspeed:
-                st.save_torch(optimizer.state_dict(), ts / "optimizer.pt")
-            st.save_torch(scheduler.state_dict(), ts / "scheduler.pt")
-            if acc.scaler is not None:
-                st.save_torch(acc.scaler.state_dict(), ts / "grad_scaler.pt")
-            layout.write_json_atomic(ts / st.STATE_FILE, {
-                "step": step, "epoch": position.epoch, "batch": position.batch,
-                "world_size": acc.num_processes, "deepspeed": self.is_deepspeed,
-                "window": window.state_dict(), "ema": ema.state_dict() if ema is not None else None,
-                "time": time.time(),
-            })
-            if writers is not None:
-                writers.sync()
-        acc.wait_for_everyone()
-        if acc.is_main_process:
-            layout.publish_dir(tmp, final)
-            st.rotate(self.out, r.keep_last, r.keep_old_weights)
-        acc.wait_for_everyone()
-        return final
-
-    def _write_model_folder(self, model: torch.nn.Module, folder: Path) -> None:
-        """Weights + model_config.json (the task), config.json (recipe), norm_stats.json."""
-        self.task.save_model(model, folder)
-        if not layout.has_weights(folder) or not (folder / layout.MODEL_CONFIG).is_file():
-            raise RuntimeError(
-                f"task {self.task.name!r}: save_model wrote no {layout.WEIGHTS} / {layout.MODEL_CONFIG} "
-                f"in {folder}"
-            )
-        layout.write_json_atomic(folder / layout.RECIPE, self.recipe.to_dict())
-        stats = self.task.norm_stats()
-        if stats:
-            from data.normalize import save_stats
-
-            save_stats(stats, folder / layout.NORM_STATS)
-
-    def _load_state(self, ckpt: Path, state: dict, engine, optimizer, scheduler, ema: EMA | None,
-                    window: LossWindow) -> int:
-        acc = self.accelerator
-        ts = ckpt / layout.TRAINER_STATE
-        if state["deepspeed"] != self.is_deepspeed:
-            raise RecipeError(
-                f"resume_from={ckpt}: saved {'with' if state['deepspeed'] else 'without'} DeepSpeed, "
-                f"now {'with' if self.is_deepspeed else 'without'}; launch with the same accelerate config"
-            )
-        if self.is_deepspeed:
-            path, _ = engine.load_checkpoint(str(ts / "deepspeed"), tag=st.DS_TAG, load_optimizer_states=True,
-                                             load_lr_scheduler_states=False)
-            if path is None:
-                raise FileNotFoundError(f"{ts / 'deepspeed'}: DeepSpeed found no checkpoint to load")
-        else:
-            optimizer.load_state_dict(st.load_torch(ts / "optimizer.pt"))
-        scheduler.load_state_dict(st.load_torch(ts / "scheduler.pt"))
-        if acc.scaler is not None and (ts / "grad_scaler.pt").is_file():
-            acc.scaler.load_state_dict(st.load_torch(ts / "grad_scaler.pt"))
-        if ema is not None:
-            ema_file = ts / "ema.safetensors"
-            if not ema_file.is_file() or state.get("ema") is None:
-                raise FileNotFoundError(f"ema.enabled=true but {ckpt} was saved without EMA ({ema_file})")
-            from safetensors.torch import load_file
-
-            shadow = {k: v.to(acc.device) for k, v in load_file(str(ema_file)).items()}
-            ema.load_state_dict(state["ema"], shadow)
-        window.load_state_dict(state["window"], acc.device)
-        st.restore_rng(st.load_torch(st.rng_file(ckpt, acc.process_index)))
-        return int(state["step"])
-
-
-def layout_state(ckpt: Path) -> dict:
-    """``trainer_state/state.json`` of a checkpoint folder."""
-    import json
-
-    f = ckpt / layout.TRAINER_STATE / st.STATE_FILE
-    if not f.is_file():
-        raise FileNotFoundError(f"{ckpt} cannot be resumed: {f} is missing")
-    return json.loads(f.read_text())
-
 
 def _check_losses(losses: Any, task: str, step: int) -> None:
     if not isinstance(losses, dict) or "loss" not in losses:
