@@ -43,8 +43,9 @@ def test_loads_through_the_checkpoint_dispatch(checkpoint):
     np.testing.assert_allclose(policy.infer(observation()), chunk, rtol=1e-5, atol=1e-5)  # reset re-seeds
 
 
-def test_normalises_the_state_and_unnormalises_the_actions(checkpoint):
-    policy = WAMPolicy.from_checkpoint(checkpoint, device="cpu")
+@pytest.mark.parametrize("bounds", [None, (-1.0, 1.0)])
+def test_normalises_the_state_and_unnormalises_the_actions(checkpoint, bounds):
+    policy = WAMPolicy.from_checkpoint(checkpoint, device="cpu", action_bounds=bounds)
     policy.reset("t")
     seen = {}
     normalized = torch.linspace(-1, 1, 6 * 7).view(1, 6, 7)
@@ -57,8 +58,13 @@ def test_normalises_the_state_and_unnormalises_the_actions(checkpoint):
     obs = observation(3)
     chunk = policy.infer(obs)
     np.testing.assert_allclose(seen["state"][0].numpy(), normalize(obs.state, policy.state_stats), rtol=1e-6)
-    np.testing.assert_allclose(chunk, unnormalize(normalized[0].numpy(), policy.action_stats), rtol=1e-6)
-    assert chunk.min() == pytest.approx(-2.0) and chunk.max() == pytest.approx(4.0)
+    raw = unnormalize(normalized[0].numpy(), policy.action_stats)
+    if bounds is None:
+        np.testing.assert_allclose(chunk, raw, rtol=1e-6)
+        assert chunk.min() == pytest.approx(-2.0) and chunk.max() == pytest.approx(4.0)
+    else:  # clipped to the controller's bounds; values inside them untouched
+        np.testing.assert_allclose(chunk, np.clip(raw, -1.0, 1.0), rtol=1e-6)
+        assert chunk.min() == -1.0 and chunk.max() == 1.0 and (np.abs(raw) < 1).any()
     frame = seen["frame"][0]  # (3, 64, 128) in [-1, 1]: agentview left, wrist right
     left = ((frame[:, :, :64] + 1) * 127.5).round().byte().permute(1, 2, 0).numpy()
     right = ((frame[:, :, 64:] + 1) * 127.5).round().byte().permute(1, 2, 0).numpy()

@@ -4,6 +4,11 @@ Per control step it puts the two views side by side (agentview left, wrist right
 ``image_size`` if the renderer gave another size), normalises the 8-D state and unnormalises the action
 chunk with the checkpoint's ``norm_stats.json`` through :mod:`data.normalize` (features
 ``observation.state`` and ``action``), and runs one :class:`~wam.models.sampling.ClosedLoopSession` step.
+
+The unnormalised chunk is clipped to the controller's bounds ``action_bounds`` (LIBERO's OSC delta and
+gripper commands live in [-1, 1]): a flow-matching sample may overshoot the q01..q99 range that the
+normalisation maps to [-1, 1], and the environment would clip it anyway. Pass ``action_bounds=None``
+to see the raw samples.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ class WAMPolicy:
         steps: int | None = None,
         seed: int = 0,
         use_cache: bool = True,
+        action_bounds: tuple[float, float] | None = (-1.0, 1.0),
     ):
         for key in (STATE_KEY, ACTION_KEY):
             if key not in stats:
@@ -45,6 +51,7 @@ class WAMPolicy:
         self.session = ClosedLoopSession(model, steps=steps, seed=seed, use_cache=use_cache)
         h, w = model.config.image_size
         self.image_size: tuple[int, int] = (h, w // 2)  # per camera; the runner renders at this size
+        self.action_bounds = action_bounds
         self.last_sample: ChunkSample | None = None
 
     @classmethod
@@ -56,6 +63,7 @@ class WAMPolicy:
         steps: int | None = None,
         seed: int = 0,
         components_path: str | None = None,
+        action_bounds: tuple[float, float] | None = (-1.0, 1.0),
     ) -> WAMPolicy:
         """Load ``model.safetensors`` + ``model_config.json`` + ``norm_stats.json`` from ``path``."""
         path = Path(path)
@@ -63,7 +71,8 @@ class WAMPolicy:
         model = WorldActionModel.from_pretrained(
             path, device=device, dtype=dtype, components_path=components_path
         )
-        return cls(model, load_stats(path / NORM_STATS), steps=steps, seed=seed)
+        stats = load_stats(path / NORM_STATS)
+        return cls(model, stats, steps=steps, seed=seed, action_bounds=action_bounds)
 
     def reset(self, task: str) -> None:
         self.session.reset(task)
@@ -87,7 +96,7 @@ class WAMPolicy:
         return np.concatenate(views, axis=1)
 
     def infer(self, obs: Observation) -> np.ndarray:
-        """``(action_horizon, 7) float32`` unnormalised actions for ``obs``."""
+        """``(action_horizon, 7) float32`` unnormalised actions for ``obs``, within ``action_bounds``."""
         state = np.asarray(obs.state, dtype=np.float32)
         if state.shape != (self.model.config.state_dim,):
             raise ValueError(
@@ -97,7 +106,10 @@ class WAMPolicy:
         state_n = torch.from_numpy(normalize(state, self.state_stats))
         self.last_sample = self.session.step(frame[None], state_n[None])
         actions = self.last_sample.actions[0].cpu().numpy()
-        return unnormalize(actions, self.action_stats).astype(np.float32)
+        chunk = unnormalize(actions, self.action_stats).astype(np.float32)
+        if self.action_bounds is not None:
+            chunk = np.clip(chunk, *self.action_bounds)
+        return chunk
 
 
 def _resize(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
