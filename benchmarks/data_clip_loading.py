@@ -2,8 +2,10 @@
 
     .venv/bin/python benchmarks/data_clip_loading.py --dataset DIR [--seconds 20] [--repeats 3]
 
-Without ``--dataset`` a synthetic LIBERO-shaped dataset (256 x 256 views) is written to a temp
-folder first. Prints median samples/s over ``--repeats`` timed runs of ``--seconds`` each for
+Under a shared, loaded machine the per-CPU-second rate (``time.process_time``) is the per-worker
+figure; the wall rate is also printed. Without ``--dataset`` a synthetic LIBERO-shaped dataset
+(256 x 256 views) is written to a temp folder first. Prints medians over ``--repeats`` timed runs of
+``--seconds`` each for
 
 * ``clip``: :class:`data.clips.WAMClipDataset`, random clips (33 frames x 2 views at 160 x 320,
   4 blocks x 24 actions), one seek + one span decode per view;
@@ -28,11 +30,12 @@ from data.reader import LeRobotDataset
 from data.samples import FrameChunkDataset, collate_samples
 
 
-def timed(fn, seconds: float) -> float:
-    n, t0 = 0, time.perf_counter()
+def timed(fn, seconds: float) -> tuple[float, float]:
+    """(samples per wall second, samples per CPU second of this process) over ``seconds`` of wall time."""
+    n, t0, c0 = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - t0 < seconds:
         n += fn()
-    return n / (time.perf_counter() - t0)
+    return n / (time.perf_counter() - t0), n / max(time.process_time() - c0, 1e-9)
 
 
 def main() -> None:
@@ -85,9 +88,9 @@ def main() -> None:
     }
     for name, fn in (("clip", clip_batch), ("stream", stream_batch), ("frame", frame_batch)):
         fn()  # warm up (open containers)
-        rates = [timed(fn, args.seconds) for _ in range(args.repeats)]
-        out[f"{name}_samples_per_s"] = round(statistics.median(rates), 1)
-        out[f"{name}_runs"] = [round(r, 1) for r in rates]
+        runs = [timed(fn, args.seconds) for _ in range(args.repeats)]
+        out[f"{name}_samples_per_wall_s"] = round(statistics.median(r[0] for r in runs), 1)
+        out[f"{name}_samples_per_cpu_s"] = round(statistics.median(r[1] for r in runs), 1)
     print(json.dumps(out, indent=2))
 
 

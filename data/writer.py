@@ -19,6 +19,7 @@ same result as an uninterrupted run).
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -202,8 +203,7 @@ class DatasetWriter:
         n = ep.length
         if n == 0:
             raise DatasetError(f"{where}: empty episode", index)
-        unknown = sorted(set(ep.frames) | set(ep.columns) - set(self.schema.features))
-        unknown = [k for k in unknown if k not in self.schema.features]
+        unknown = sorted((set(ep.frames) | set(ep.columns)) - set(self.schema.features))
         if unknown:
             raise DatasetError(
                 f"{where}: unknown feature names {unknown}; schema has {sorted(self.schema.features)}", index
@@ -211,6 +211,13 @@ class DatasetWriter:
         missing = [k for k in self.schema.features if k not in ep.frames and k not in ep.columns]
         if missing:
             raise DatasetError(f"{where}: missing features {missing}", index)
+        misplaced = [k for k in ep.frames if not self.schema.features[k].is_video] + [
+            k for k in ep.columns if self.schema.features[k].is_video
+        ]
+        if misplaced:
+            raise DatasetError(
+                f"{where}: {misplaced} are in the wrong map (videos in frames, others in columns)", index
+            )
         try:
             frames = {k: self.schema.features[k].check_frames(v, n, where) for k, v in ep.frames.items()}
             cols = {k: self.schema.features[k].check_frames(v, n, where) for k, v in ep.columns.items()}
@@ -235,6 +242,10 @@ class DatasetWriter:
         row = self._plan_row(ep, index, start, n, last, tmp, table)
         plan = {"row": row, "task": ep.task, "task_index": task_index}
         (tmp / "plan.json").write_text(json.dumps(plan))
+        for f in tmp.rglob("*"):
+            if f.is_file():
+                with open(f, "rb") as fh:
+                    os.fsync(fh.fileno())
         tmp.rename(self.staging / f"episode-{index:06d}")  # the episode is durable from here on
         if len(self._staged_dirs()) >= self.publish_every:
             self.flush()
