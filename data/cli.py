@@ -22,7 +22,7 @@ ENTRY_POINT_GROUP = "wam.data_commands"
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="wam-data", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="wam-data", description="Dataset tools (LeRobot v3 layout).")
     parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(data.commands.__path__), key=lambda m: m.name):
