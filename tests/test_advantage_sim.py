@@ -1,0 +1,69 @@
+"""Stage advantage on real LIBERO rollouts with injected failures (slow: builds the data in the simulator).
+
+Oracle demonstrations of libero_spatial task 0 plus DAgger-style recovery episodes train the estimator;
+held-out episodes with an injected partial drop (gripper forced open while carrying, then the oracle
+re-plans and recovers) test it (``benchmarks/advantage_libero_data.py``). Set ``WAM_ADVANTAGE_LIBERO`` to a
+folder that script built to skip the ~15 minutes of simulation.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+pytestmark = [pytest.mark.slow, pytest.mark.sim]
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+
+@pytest.fixture(scope="module")
+def libero(tmp_path_factory) -> Path:
+    cached = os.environ.get("WAM_ADVANTAGE_LIBERO")
+    if cached:
+        return Path(cached)
+    from advantage_libero_data import build
+
+    root = tmp_path_factory.mktemp("libero_adv")
+    build(
+        root,
+        "libero_spatial",
+        0,
+        n_nominal=6,
+        n_failure=3,
+        n_eval_nominal=1,
+        n_eval_failure=3,
+        size=64,
+        drop_after=6,
+        fail_steps=15,
+    )
+    return root
+
+
+def test_estimator_on_libero_ranks_failure_below_recovery(libero, tmp_path):
+    from advantage_compare import evaluate, train
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        ckpt = train(
+            "direct",
+            libero / "train",
+            tmp_path,
+            steps=1500,
+            seed=0,
+            extra=["data.delta_max=48", "data.stage_key=stage_index"],
+        )
+        m = evaluate(ckpt, libero / "eval", delta=24, gap=12)
+    finally:
+        torch.set_num_threads(threads)
+    print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in m.items()})
+    # measured on the 8 + 4 episode build (benchmarks/RESULTS.md): r 0.87, AUROC 1.00, 4/4 segments negative
+    assert m["pair_pearson"] > 0.75
+    assert m["auroc"] > 0.9
+    neg, total = (int(v) for v in m["failure_segments_negative"].split("/"))
+    assert neg >= np.ceil(total / 2)
