@@ -163,3 +163,14 @@ def test_labels_reach_the_world_action_model(toy, tmp_path):
     torch.manual_seed(recipe.seed)
     init = WorldActionModel(model.config).extra_conditioner.table.weight
     assert not torch.allclose(init, model.extra_conditioner.table.weight)
+
+
+def test_stage_reading_follows_the_checkpoint_recipe(tmp_path):
+    from wam.advantage.label import _stage_reading
+
+    assert _stage_reading(tmp_path, None, None) == ("stage_index", 1)  # no config.json: the defaults
+    (tmp_path / "config.json").write_text(
+        json.dumps({"data": {"stage_key": "stage_max", "min_stage_frames": 3}})
+    )
+    assert _stage_reading(tmp_path, None, None) == ("stage_max", 3)
+    assert _stage_reading(tmp_path, "stage_index", 1) == ("stage_index", 1)  # explicit arguments win

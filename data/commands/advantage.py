@@ -33,14 +33,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     lab.add_argument("--stage-counts", help="K_j per goal conjunct, e.g. 4,4 (default: from the dataset)")
     lab.add_argument(
         "--stage-key",
-        default="stage_index",
-        help="per-frame stage column: stage_index (instantaneous, default) or stage_max (latched)",
+        default=None,
+        help="per-frame stage column: stage_index (instantaneous) or stage_max (latched); "
+        "default: what the estimator was trained on (its config.json)",
     )
     lab.add_argument(
         "--min-stage-frames",
         type=int,
-        default=1,
-        help="merge stage runs shorter than this many frames into the one before (flicker)",
+        default=None,
+        help="merge stage runs shorter than this many frames into the one before (flicker); "
+        "default: the estimator's training value",
     )
     lab.add_argument("--batch-size", type=int, default=256)
     lab.set_defaults(func=run_label)

@@ -35,4 +35,6 @@ data:
   val_pairs: 2048
   delta_min: 1
   delta_max: 0
+  stage_key: stage_index  # instantaneous stage (falls back after a failure); stage_max = latched
+  min_stage_frames: 2  # the tracker's one-frame flickers at transitions are merged away
   cache_frames: false

@@ -38,3 +38,5 @@ data:
   val_pairs: 256
   delta_min: 1
   delta_max: 0  # any frame of the episode (the χ0 code's pairing)
+  stage_key: stage_index  # instantaneous stage (falls back after a failure); stage_max = latched
+  min_stage_frames: 2  # the tracker's one-frame flickers at transitions are merged away

@@ -131,14 +131,15 @@ def label_dataset(
     out: str | Path | None = None,
     overwrite: bool = False,
     batch_size: int = 256,
-    stage_key: str = "stage_index",
-    min_stage_frames: int = 1,
+    stage_key: str | None = None,
+    min_stage_frames: int | None = None,
 ) -> LabelReport:
     """Write ``advantage`` and ``advantage_value`` into ``data`` (or a labelled copy at ``out``)."""
     from wam.advantage.progress import load_episode_stages
 
     if epsilon is None and percentile is None:
         epsilon = 0.0
+    stage_key, min_stage_frames = _stage_reading(checkpoint, stage_key, min_stage_frames)
     src = Path(data)
     if out is not None:
         return _label_copy(
@@ -186,6 +187,15 @@ def label_dataset(
     info["advantage"] = report.to_json()
     layout.write_json(src / layout.INFO, info)  # the commit point
     return report
+
+
+def _stage_reading(checkpoint: str | Path, stage_key: str | None, min_run: int | None) -> tuple[str, int]:
+    """The stage column and flicker merge the estimator was trained with (its config.json), unless given."""
+    recipe = Path(checkpoint) / "config.json"
+    data = (json.loads(recipe.read_text()).get("data") or {}) if recipe.is_file() else {}
+    key = stage_key if stage_key is not None else data.get("stage_key", "stage_index")
+    run = min_run if min_run is not None else int(data.get("min_stage_frames", 1))
+    return key, run
 
 
 def _write_columns(ds: LeRobotDataset, columns: dict[str, dict[int, np.ndarray]]) -> None:
