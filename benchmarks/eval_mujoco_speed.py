@@ -2,7 +2,8 @@
 
 For one task per suite: build a ``ControlEnv`` (no renderer), reset, set init state 0, run the 10
 settle steps, then time ``--steps`` steps of a fixed, arm-sweeping action pattern; repeated
-``--repeats`` times from the same init state, median reported. Used to pick the MuJoCo pin::
+``--repeats`` times from the same init state, median reported. On a shared machine compare the
+steps per CPU-second (``time.process_time``; wall time is printed too). Used to pick the MuJoCo pin::
 
     nice -n 10 python benchmarks/eval_mujoco_speed.py --out /tmp/speed_mj332.json
 """
@@ -42,7 +43,7 @@ def bench_task(suite: str, task_id: int, steps: int, repeats: int) -> dict:
     env = ControlEnv(bddl_file_name=bddl, has_offscreen_renderer=False, use_camera_obs=False)
     build = time.perf_counter() - t0
     acts = actions(steps)
-    rates, resets = [], []
+    rates, cpu_rates, resets = [], [], []
     for _ in range(repeats):
         env.seed(7)
         t0 = time.perf_counter()
@@ -51,10 +52,11 @@ def bench_task(suite: str, task_id: int, steps: int, repeats: int) -> dict:
         resets.append(time.perf_counter() - t0)
         for _ in range(10):
             env.step([0, 0, 0, 0, 0, 0, -1])
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         for a in acts:
             env.step(a)
         rates.append(steps / (time.perf_counter() - t0))
+        cpu_rates.append(steps / (time.process_time() - c0))
     env.close()
     return dict(
         suite=suite,
@@ -62,7 +64,9 @@ def bench_task(suite: str, task_id: int, steps: int, repeats: int) -> dict:
         build_s=build,
         reset_s=float(np.median(resets)),
         steps_per_s=float(np.median(rates)),
+        steps_per_cpu_s=float(np.median(cpu_rates)),
         all_steps_per_s=rates,
+        all_steps_per_cpu_s=cpu_rates,
     )
 
 
@@ -78,7 +82,8 @@ def main() -> None:
     doc = dict(mujoco=mujoco.__version__, numpy=np.__version__, python=sys.version.split()[0], rows=rows)
     for r in rows:
         print(
-            f"mujoco {doc['mujoco']} {r['suite']} {r['task_id']}: {r['steps_per_s']:.0f} steps/s, "
+            f"mujoco {doc['mujoco']} {r['suite']} {r['task_id']}: {r['steps_per_cpu_s']:.0f} steps/CPU-s "
+            f"({r['steps_per_s']:.0f} steps/s wall), "
             f"reset {r['reset_s']:.2f} s, build {r['build_s']:.1f} s",
             flush=True,
         )
