@@ -182,15 +182,15 @@ def nearest_equivalent(yaw: float, current: float) -> float:
 
 
 def held(scene: Scene, name: str) -> bool:
-    """Whether ``name`` hangs in the closed gripper: near the eef and clear of the surface below it."""
-    lo, _ = scene.box(name)
-    near = np.linalg.norm(scene.pos(name) - scene.eef) < 0.12
+    """Whether ``name`` hangs in the closed gripper: the eef within 3 cm of its box, clear of the surface."""
+    lo, hi = scene.box(name)
+    near = np.linalg.norm(scene.eef - np.clip(scene.eef, lo, hi)) < 0.03
     below = scene.surface_height(scene.pos(name)[:2], exclude={name}, radius=0.0, z_from=lo[2] - 1e-3)
     return bool(near and lo[2] - below > 0.01 and scene.finger_qpos[0] > 0.002)
 
 
-def pick(ctl: Controller, name: str) -> Skill:
-    """Grasp ``name`` and lift it clear; returns whether it is held afterwards."""
+def pick(ctl: Controller, name: str, lift_height: float = 0.16) -> Skill:
+    """Grasp ``name``, lift it ``lift_height`` (m); returns whether it is held afterwards."""
     scene = ctl.scene
     point, yaw = grasp_plan(scene, name)
     yaw = nearest_equivalent(yaw, ctl_yaw(ctl))
@@ -198,7 +198,7 @@ def pick(ctl: Controller, name: str) -> Skill:
     yield from move_to(ctl, above, OPEN, yaw, tol=0.02, max_steps=80)
     yield from move_to(ctl, point, OPEN, yaw, tol=0.006, max_steps=40)
     yield from hold(ctl, point, CLOSE, yaw, steps=12)
-    lift = point + np.array([0.0, 0.0, 0.16])
+    lift = point + np.array([0.0, 0.0, lift_height])
     yield from move_to(ctl, lift, CLOSE, yaw, tol=0.02, max_steps=40)
     return held(scene, name)
 
@@ -305,19 +305,19 @@ def pick_place(
     does not hold, up to ``attempts`` times. ``slot`` offsets the target point (m, world xy).
     """
     _, src, tgt = conjunct
-    dom = ctl.scene.dom
+    scene = ctl.scene
+    dom = scene.dom
     for _ in range(attempts):
-        if (yield from pick(ctl, src)) and (
+        # carrying downhill (off a cabinet, out of a drawer) needs less lift, and the steps are scarce
+        downhill = scene.surface_height(scene.pos(tgt)[:2], exclude={src}) < scene.box(src)[0][2] - 0.05
+        if (yield from pick(ctl, src, 0.10 if downhill else 0.16)) and (
             yield from place(ctl, src, tgt, conjunct[0] == "in", ctl_yaw(ctl), slot)
         ):
             yield from settle(ctl)
             if dom._eval_predicate(list(conjunct)):
                 return True
-        else:
-            yield from open_fully(ctl, ctl.scene.eef, ctl_yaw(ctl))
-            yield from move_to(
-                ctl, ctl.scene.eef + np.array([0.0, 0.0, 0.08]), OPEN, ctl_yaw(ctl), max_steps=15
-            )
+        else:  # lost it: open where we are and go straight into the next attempt
+            yield from open_fully(ctl, ctl.scene.eef, ctl_yaw(ctl), max_steps=8)
     return False
 
 

@@ -11,7 +11,8 @@ a task's env once and reuses it for the following items of that task. Order the 
   ``make_fn`` must then be picklable: a module-level function or a ``functools.partial`` of one.
 * An exception inside ``fn`` (or ``make_fn``) stops the pool and is re-raised here as
   :class:`WorkerError`, naming the item and carrying the worker's traceback; a worker that dies
-  (segfault, OOM kill) is reported the same way. Closing the generator early stops the workers.
+  (segfault, OOM kill) is reported the same way. Closing the generator early stops the workers;
+  workers whose main process was killed outright stop on their own (they poll their parent).
 
 Used by ``eval.runner``; the data tools can call it the same way for collection, e.g.::
 
@@ -22,6 +23,7 @@ Used by ``eval.runner``; the data tools can call it the same way for collection,
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import queue
 import traceback
 from collections.abc import Callable, Iterator, Sequence
@@ -47,8 +49,14 @@ def _worker_main(make_fn, tasks, results, wid: int) -> None:
     except BaseException:
         results.put(("error", wid, None, f"worker {wid}: setup failed:\n{traceback.format_exc()}"))
         return
+    parent = os.getppid()
     while True:
-        job = tasks.get()
+        try:
+            job = tasks.get(timeout=_POLL_S)
+        except queue.Empty:
+            if os.getppid() != parent:  # the main process died without stopping us: stop too
+                return
+            continue
         if job is None:
             _close(fn)
             results.put(("exit", wid, None, None))
