@@ -1,6 +1,7 @@
 """Runner + tracker overhead against a bare ``env.step`` loop, tracker cost, episodes per hour.
 
-Measured in one process, alternating, medians over repeats (run with nothing else of yours going)::
+Measured in one process, alternating, medians over repeats, in CPU seconds (run with nothing else of
+yours going)::
 
     nice -n 10 .venv/bin/python benchmarks/eval_overhead.py --out benchmarks/eval_overhead.json
 
@@ -31,6 +32,10 @@ from eval.progress import ProgressTracker
 from eval.suites import init_states, task_spec
 from wam.execution import Sync
 
+#: Per-step costs are CPU time of this process (``time.process_time``): on a shared machine wall time
+#: mostly measures the other jobs. Rendering (EGL on llvmpipe) runs in this process's threads, so it counts.
+CLOCK = time.process_time
+
 
 def action_sequence(n: int) -> np.ndarray:
     t = np.arange(n)[:, None]
@@ -60,21 +65,21 @@ def bare_steps(control_env, suite: str, task_id: int, actions: np.ndarray) -> fl
     control_env.set_init_state(init_states(suite, task_id)[0])
     for _ in range(SETTLE_STEPS):
         control_env.step(SETTLE_ACTION)
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     for a in actions:
         control_env.step(a)
-    return (time.perf_counter() - t0) / len(actions)
+    return (CLOCK() - t0) / len(actions)
 
 
 def runner_steps(env: LiberoEnv, actions: np.ndarray, cameras: tuple[str, ...]) -> float:
     """Seconds per step of run_episode (its reset + settle timed separately and subtracted)."""
     tracker = ProgressTracker(env)
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     env.reset(0)
-    reset_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    reset_s = CLOCK() - t0
+    t0 = CLOCK()
     result = run_episode(env, Replay(actions, cameras), Sync(), 0, tracker=tracker, max_steps=len(actions))
-    total = time.perf_counter() - t0
+    total = CLOCK() - t0
     assert result.steps == len(actions), result
     return (total - reset_s) / len(actions)
 
@@ -123,9 +128,9 @@ def tracker_cost(tasks, steps: int = 120) -> list[dict]:
         times = []
         for a in action_sequence(steps):
             env.step(a)
-            t0 = time.perf_counter()
+            t0 = CLOCK()
             tracker.update()
-            times.append(time.perf_counter() - t0)
+            times.append(CLOCK() - t0)
         env.close()
         out.append(
             dict(
