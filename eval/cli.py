@@ -7,7 +7,8 @@ Subcommands (``wam-eval --policy ...`` without one means ``run``)::
 
 More subcommands plug in through :data:`COMMANDS`: ``name -> "module:setup"``, where
 ``setup(subparser)`` adds its arguments and sets ``func=handler(args) -> int`` with
-``subparser.set_defaults``; modules are imported only when their subcommand runs or ``--help`` lists.
+``subparser.set_defaults``; every setup module is imported when the parser is built, so keep heavy
+imports inside the handlers.
 """
 
 from __future__ import annotations
