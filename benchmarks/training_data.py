@@ -84,7 +84,8 @@ def main() -> None:
         for size in ((64, 128), (160, 320)):
             label = f"{size[0]}x{size[1]}"
             for workers in (0, 1, 2):
-                rates = [loader_rate(data, size, workers, args.batch, args.batches) for _ in range(args.repeats)]
+                rates = [loader_rate(data, size, workers, args.batch, args.batches)
+                         for _ in range(args.repeats)]
                 print(f"| {label} | loader, {workers} workers | {statistics.median(rates):.1f} |", flush=True)
             rates = [step_rate(data, size, args.batch, 5) for _ in range(args.repeats)]
             print(f"| {label} | tiny joint training step (consumption) | {statistics.median(rates):.1f} |",

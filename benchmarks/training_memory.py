@@ -37,7 +37,8 @@ def child(variant: str, data: str, size: str, batch: int, steps: int) -> None:
     h, w = (int(v) for v in size.split("x"))
     out = tempfile.mkdtemp(prefix="bench_mem_")
     recipe = load_recipe(ROOT / "recipes" / "tiny" / f"{variant}.yaml", [
-        f"data.path={data}", f"output_dir={out}/run", f"batch_size={batch}", "max_steps=1000", "num_workers=0",
+        f"data.path={data}", f"output_dir={out}/run", f"batch_size={batch}", "max_steps=1000",
+        "num_workers=0",
         "logging.tensorboard=false", f"model.image_size=[{h},{w}]"])
     trainer = Trainer(recipe)
     cuda = torch.cuda.is_available()
@@ -70,13 +71,13 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="bench_mem_data_") as tmp:
         data = Path(tmp) / "ds"
         write_synthetic_dataset(data, [120, 140, 160], size=(128, 128))
-        print(f"| image | variant | parameters | RSS before fit MiB | peak RSS in fit MiB | peak - before MiB |"
-              f"  batch {args.batch}, {args.steps} steps, fp32, CPU")
+        print("| image | variant | parameters | RSS before fit MiB | peak RSS in fit MiB "
+              f"| peak - before MiB |  batch {args.batch}, {args.steps} steps, fp32, CPU")
         for size in args.size:
             for variant in VARIANTS:
-                proc = subprocess.run([sys.executable, __file__, "--child", variant, str(data), "--child-size",
-                                       size, "--batch", str(args.batch), "--steps", str(args.steps)],
-                                      capture_output=True, text=True, cwd=ROOT)
+                cmd = [sys.executable, __file__, "--child", variant, str(data), "--child-size", size,
+                       "--batch", str(args.batch), "--steps", str(args.steps)]
+                proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
                 if proc.returncode:
                     raise RuntimeError(proc.stderr[-2000:])
                 r = json.loads(proc.stdout.strip().splitlines()[-1])
