@@ -12,9 +12,11 @@ the failure segments the stage-advantage work uses.
 
 Failure types (the first pick-and-place conjunct's source object ``src``):
 
-* ``misaligned_grasp`` (offset approach): the gripper descends 2.5-4 cm off the planned grasp point,
+* ``misaligned_grasp`` (offset approach): the gripper descends off the planned grasp point (5-6 cm
+  outward for a rim pinch, past the half-width along the finger axis otherwise),
   closes on nothing (or on the edge) and lifts 6 cm. State check: fingers closed, ``src`` not grasped,
-  grip site >= 2 cm (horizontally) from the grasp point, ``src`` not lifted.
+  grip site >= 2 cm (horizontally) from the grasp point, ``src`` not lifted and not shoved (< 3 cm
+  horizontally from where it stood: a closing finger that lands on the rim can push a bowl aside).
 * ``partial_drop`` (gripper opened during transport): the oracle grasps and carries ``src``; once it
   is >= 4 cm up and >= 3 cm along the way, the gripper opens and ``src`` falls. State check: gripper
   open, ``src`` not grasped, ``src`` resting >= 2 cm (horizontally) from where it was picked up.
@@ -128,11 +130,13 @@ class FailureInjector:
 
         point, yaw = grasp_plan(self.scene, self.src)
         # miss on purpose: outward from the object centre for a rim pinch, else along the finger axis
-        # past the object's half-width
+        # past the object's half-width. A rim pinch closes radially, so a smaller outward miss still
+        # straddles the wall: swept on libero_spatial task 0 trials 0-2 (MuJoCo 3.3.2), offsets of
+        # 2-4 cm pinched or dragged the bowl in 27 of 30 runs, 5.5 cm closed beside it in all 6.
         out = (point - self.scene.pos(self.src))[:2]
         if np.linalg.norm(out) > 0.01:
             direction = out / np.linalg.norm(out)
-            dist = self.rng.uniform(0.025, 0.04)
+            dist = self.rng.uniform(0.05, 0.06)
         else:
             direction = np.array([-np.sin(yaw), np.cos(yaw)]) * self.rng.choice([-1.0, 1.0])
             dist = 0.5 * float(self.scene.local_extent(self.src)[:2].min()) + self.rng.uniform(0.015, 0.03)
@@ -146,8 +150,10 @@ class FailureInjector:
         self._face_home(CLOSE)
         eef, obj = self.scene.eef, self.scene.pos(self.src)
         grip_open = float(np.abs(self.scene.finger_qpos).sum())
+        shoved = float(np.linalg.norm((obj - self.start)[:2]))
         return {
             "grasp_point": point.tolist(),
+            "moved_m": shoved,
             "offset_m": float(np.linalg.norm((eef - point)[:2])),
             "finger_opening_m": grip_open,
             "grasped": is_grasped(self.env, self.src),
@@ -156,6 +162,7 @@ class FailureInjector:
             "ok_not_grasped": not is_grasped(self.env, self.src),
             "ok_closed": grip_open < 0.02,
             "ok_not_lifted": float(obj[2] - self.start[2]) < 0.02,
+            "ok_in_place": shoved < 0.03,
         }
 
     def _partial_drop(self) -> dict:

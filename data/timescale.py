@@ -87,6 +87,68 @@ def _compose(a: np.ndarray, pos_scale: float, rot_scale: float, pos0=None, rot0=
     return pos, rot
 
 
+# robosuite's Panda gripper ramps its finger servo target by 0.01 of the full [-1, 1] command range per
+# physics substep, 25 substeps (0.05 s / 0.002 s) per control step: 0.25 per step, so a full open <-> close
+# swing takes 2 / 0.25 = 8 control steps. On a blocked finger (pinching an object) the grip force
+# kp * (target - qpos) keeps changing for that long although the measured finger positions stay still.
+GRIPPER_RAMP_STEPS = 8
+# Height band (m) above the grasp height and above the release height in which a held object is in or
+# near contact with a support: leaving its support on the lift, landing on (or entering) the target on
+# the placement. 5 cm = the oracle's 3 cm release clearance into containers plus the 1-2 cm a pinched
+# object settles in the grip when it takes or loses its load.
+CONTACT_BAND_M = 0.05
+
+
+def full_resolution_steps(
+    actions: np.ndarray,
+    fingers: np.ndarray | None = None,
+    eef_z: np.ndarray | None = None,
+    gripper_settle: int = 15,
+    finger_tol: float = 0.001,
+    gripper_ramp: int = GRIPPER_RAMP_STEPS,
+    contact_band: float = CONTACT_BAND_M,
+) -> np.ndarray:
+    """``(L,)`` bool: the steps partial frame skipping keeps one per frame (the contact phases).
+
+    - the gripper's response: ``gripper_ramp`` steps after every gripper command change (the grip force
+      builds up or decays over the servo ramp even where the fingers are blocked), plus every step the
+      measured ``fingers`` ``(L, 2)`` move by more than ``finger_tol`` (m) — or, without ``fingers``,
+      ``gripper_settle`` steps after every change;
+    - while the gripper is closed (command > 0): the lift (from the close command until the eef first
+      rises ``contact_band`` above its height there) and the placement (from the last time the eef
+      was ``contact_band`` above the height where the gripper opens again, or where the episode
+      ends, to that point), from ``eef_z`` ``(L,)`` (m). Without ``eef_z`` the heights are unknown and
+      every closed-gripper step is kept.
+    """
+    a = np.asarray(actions, dtype=np.float64)
+    n = len(a)
+    keep = np.zeros(n, bool)
+    changes = np.flatnonzero(np.diff(a[:, 6]) != 0) + 1
+    if fingers is not None:
+        f = np.asarray(fingers, dtype=np.float64).reshape(n, -1)
+        step = np.abs(np.diff(f, axis=0)).max(1) > finger_tol
+        keep[:-1] |= step
+        keep[1:] |= step
+        window = gripper_ramp
+    else:
+        window = max(gripper_ramp, gripper_settle)
+    for t in changes:
+        keep[t : t + window] = True
+    closed = a[:, 6] > 0
+    bounds = np.flatnonzero(np.diff(np.concatenate([[0], closed.astype(np.int8), [0]])))
+    for c0, c1 in zip(bounds[::2], bounds[1::2], strict=True):  # closed runs [c0, c1)
+        if eef_z is None:
+            keep[c0:c1] = True
+            continue
+        z = np.asarray(eef_z, dtype=np.float64)[c0:c1]
+        z_release = float(eef_z[c1]) if c1 < n else float(z[-1])
+        above = np.flatnonzero(z > z[0] + contact_band)
+        keep[c0 : c0 + (int(above[0]) if len(above) else len(z))] = True  # lift
+        above = np.flatnonzero(z > z_release + contact_band)
+        keep[c0 + (int(above[-1]) + 1 if len(above) else 0) : c1] = True  # placement
+    return keep
+
+
 def plan_groups(
     actions: np.ndarray,
     k: int,
@@ -96,34 +158,31 @@ def plan_groups(
     fingers: np.ndarray | None = None,
     gripper_settle: int = 15,
     finger_tol: float = 0.001,
+    eef_z: np.ndarray | None = None,
+    contact_band: float = CONTACT_BAND_M,
 ) -> list[tuple[int, int]]:
     """Step groups ``[start, end)`` that become one step each.
 
     ``partial=False``: fixed groups of ``k``. ``partial=True`` (frame skipping where the motion
     allows it): a group grows up to ``k`` steps while its composed command stays inside [-1, 1],
-    the gripper command does not change and the fingers are not moving — the gripper closes at a
-    fixed speed per control step, so merging steps while it moves would lift before the grasp
-    closes. Finger motion comes from ``fingers`` ``(L, 2)`` (the state's finger positions, m; a
-    step moves them by more than ``finger_tol``) or, without it, is assumed for ``gripper_settle``
-    steps after every gripper command change.
+    the gripper command does not change and no step of it is a contact phase
+    (:func:`full_resolution_steps`: the gripper closing or opening, the lift off the support, the
+    placement onto the target — merging there lifts before the grasp holds, or lands the object
+    differently from the demonstration). The speed-up comes from the free-space motion: approach,
+    transport, retreat. ``fingers`` ``(L, 2)`` (the state's finger positions, m) and ``eef_z`` ``(L,)``
+    (the state's eef height, m) locate those phases; without them they are bounded conservatively.
     """
     a = np.asarray(actions, dtype=np.float64)
     n = len(a)
     if not partial:
         return [(s, min(s + k, n)) for s in range(0, n, k)]
-    moving = np.zeros(n, bool)
-    if fingers is not None:
-        f = np.asarray(fingers, dtype=np.float64).reshape(n, -1)
-        step = np.abs(np.diff(f, axis=0)).max(1)
-        moving[:-1] |= step > finger_tol
-        moving[1:] |= step > finger_tol
-    else:
-        for t in np.flatnonzero(np.diff(a[:, 6]) != 0) + 1:
-            moving[t : t + gripper_settle] = True
+    fixed = full_resolution_steps(
+        a, fingers, eef_z, gripper_settle=gripper_settle, finger_tol=finger_tol, contact_band=contact_band
+    )
     groups, s = [], 0
     while s < n:
         e = s + 1
-        while e < min(s + k, n) and a[e, 6] == a[s, 6] and not moving[s] and not moving[e]:
+        while e < min(s + k, n) and a[e, 6] == a[s, 6] and not fixed[s] and not fixed[e]:
             pos, rot = _compose(a[s : e + 1], pos_scale, rot_scale)
             cmd = np.concatenate([pos / pos_scale, matrix_to_rotvec(rot) / rot_scale])
             if np.abs(cmd).max() > 1.0:
@@ -180,15 +239,18 @@ def timescale_episode(
     partial: bool = True,
     state_key: str = STATE,
     finger_dims: tuple[int, int] = (6, 7),
+    eef_z_dim: int = 2,
 ) -> tuple[Episode, TimeScaleReport]:
     """Keep the first frame of every step group and compose the actions of the group.
 
-    ``partial=True`` (default): groups from :func:`plan_groups` (up to ``k`` steps, never clipped);
+    ``partial=True`` (default): groups from :func:`plan_groups` (up to ``k`` steps, never clipped; the
+    contact phases located from the state's finger positions ``finger_dims`` and eef height ``eef_z_dim``);
     ``partial=False``: every ``k``-th frame, clipped commands carrying their remainder forward.
     """
     state = ep.columns.get(state_key)
     fingers = None if state is None else np.asarray(state)[:, list(finger_dims)]
-    groups = plan_groups(ep.columns[action_key], k, partial, fingers=fingers)
+    eef_z = None if state is None else np.asarray(state)[:, eef_z_dim]
+    groups = plan_groups(ep.columns[action_key], k, partial, fingers=fingers, eef_z=eef_z)
     actions, rep = compose_actions(ep.columns[action_key], k, groups=groups)
     keep = np.array([s for s, _ in groups])
     frames = {key: np.ascontiguousarray(v[keep]) for key, v in ep.frames.items()}

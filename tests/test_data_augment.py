@@ -123,8 +123,17 @@ def test_partial_frame_skipping_keeps_bounds_and_gripper_timing():
     c, rep = compose_actions(a, 3, groups=groups)
     assert rep.clipped_steps == 0 and np.abs(c).max() <= 1.0
     np.testing.assert_allclose(c[:, 0].sum(), a[:, 0].sum(), rtol=1e-6)
-    fingers = np.zeros((40, 2))  # measured fingers at rest everywhere: merging allowed after step 25 too
-    assert any(e - s > 1 for s, e in plan_groups(a, 3, partial=True, fingers=fingers) if s >= 25)
+    # measured fingers at rest everywhere, but no eef heights: a closed gripper may be lifting or placing
+    fingers = np.zeros((40, 2))
+    assert all(e - s == 1 for s, e in plan_groups(a, 3, partial=True, fingers=fingers) if s >= 25)
+    # with heights: lift 25-32 (+2 cm/step), carry 32-35 at 14 cm, lower 36-39 (-4 cm/step)
+    z = np.zeros(40)
+    z[25:33] = 0.02 * np.arange(8)
+    z[33:36] = 0.14
+    z[36:] = 0.14 - 0.04 * np.arange(1, 5)
+    groups = plan_groups(a, 3, partial=True, fingers=fingers, eef_z=z)
+    merged = [s for s, e in groups if e - s > 1 and s >= 25]
+    assert merged and all(33 <= s and e <= 38 for s, e in groups if s in merged)  # only the carry merges
 
 
 def test_augment_command_end_to_end(tmp_path, capsys):

@@ -85,7 +85,7 @@ def _replay(env, trial, actions) -> bool:
 def test_time_scaled_oracle_demo_replayed_open_loop_reaches_the_goal(env, trial):
     actions, states = _oracle_demo(env, trial)
     assert _replay(env, trial, actions)  # the simulator is deterministic: the raw demo replays
-    groups = plan_groups(actions, 3, partial=True, fingers=states[:, 6:8])
+    groups = plan_groups(actions, 3, partial=True, fingers=states[:, 6:8], eef_z=states[:, 2])
     scaled, rep = compose_actions(actions, 3, groups=groups)
     assert len(scaled) < len(actions) and rep.clipped_steps == 0 and np.abs(scaled).max() <= 1.0
     assert _replay(env, trial, scaled)
