@@ -133,7 +133,7 @@ def test_partial_frame_skipping_keeps_bounds_and_gripper_timing():
     z[36:] = 0.14 - 0.04 * np.arange(1, 5)
     groups = plan_groups(a, 3, partial=True, fingers=fingers, eef_z=z)
     merged = [s for s, e in groups if e - s > 1 and s >= 25]
-    assert merged and all(33 <= s and e <= 38 for s, e in groups if s in merged)  # only the carry merges
+    assert merged and all(s >= 33 and e <= 38 for s, e in groups if s in merged)  # only the carry merges
 
 
 def test_augment_command_end_to_end(tmp_path, capsys):

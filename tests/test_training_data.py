@@ -18,13 +18,7 @@ from wam.training.toy import ToyDataset, make_toy_tensors
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny models on the shared 2-core machine train several times faster on one thread."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def test_shards_are_disjoint_equal_and_cover_whole_global_batches():
@@ -37,7 +31,7 @@ def test_shards_are_disjoint_equal_and_cover_whole_global_batches():
     s0.set_position(epoch=1, start_batch=0)
     assert [i for _, i in s0] != [i for _, i in shards[0]]  # a new permutation each epoch
     s0.set_position(epoch=0, start_batch=3)
-    assert list(s0) == shards[0][3 * b:]  # resume: the rest of the shard, nothing re-read
+    assert list(s0) == shards[0][3 * b :]  # resume: the rest of the shard, nothing re-read
     with pytest.raises(ValueError, match="fewer than one global batch"):
         ShardedSampler(5, 4, 0, 2, seed=0)
 
@@ -47,8 +41,9 @@ def test_stream_crosses_epochs_and_resumes_mid_epoch():
     ds = ToyDataset(x, y, 0.0)
 
     def stream(pos: DataPosition) -> BatchStream:
-        return BatchStream(*make_loader(ds, batch_size=4, rank=0, world=1, seed=3, num_workers=0,
-                                        collate_fn=None), pos)
+        return BatchStream(
+            *make_loader(ds, batch_size=4, rank=0, world=1, seed=3, num_workers=0, collate_fn=None), pos
+        )
 
     s = stream(DataPosition())
     batches = [s.next()["x"] for _ in range(12)]  # 5 batches per epoch: crosses two epoch ends
@@ -63,8 +58,10 @@ def test_batch_randomness_is_independent_of_workers_and_leaves_the_main_rng_alon
     ds = ToyDataset(x, y, 0.5)  # jitter drawn from the global torch RNG inside __getitem__
 
     def read(workers: int) -> list[torch.Tensor]:
-        s = BatchStream(*make_loader(ds, batch_size=4, rank=0, world=1, seed=7, num_workers=workers,
-                                     collate_fn=None), DataPosition())
+        s = BatchStream(
+            *make_loader(ds, batch_size=4, rank=0, world=1, seed=7, num_workers=workers, collate_fn=None),
+            DataPosition(),
+        )
         try:
             return [s.next()["x"] for _ in range(6)]
         finally:
@@ -95,7 +92,7 @@ def test_video_workers_start_after_the_main_process_decoded(tmp_path):
         from wam.training.data import BatchStream, DataPosition, make_loader
 
         def read(workers):
-            clips = WAMClipDataset(LeRobotDataset({str(tmp_path / 'ds')!r}), ClipConfig(height=32, width=64))
+            clips = WAMClipDataset(LeRobotDataset({str(tmp_path / "ds")!r}), ClipConfig(height=32, width=64))
             s = BatchStream(*make_loader(clips, batch_size=2, rank=0, world=1, seed=0, num_workers=workers,
                                          collate_fn=collate_clips), DataPosition())
             try:
@@ -110,6 +107,12 @@ def test_video_workers_start_after_the_main_process_decoded(tmp_path):
     """)
     (tmp_path / "check.py").write_text(script)
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, str(tmp_path / "check.py")], cwd=ROOT, capture_output=True,
-                          text=True, timeout=180, env=env)
+    proc = subprocess.run(
+        [sys.executable, str(tmp_path / "check.py")],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env=env,
+    )
     assert proc.returncode == 0 and "same batches" in proc.stdout, proc.stderr[-3000:]

@@ -21,18 +21,18 @@ from wam.training.trainer import Trainer
 TOY = Path(__file__).resolve().parents[1] / "recipes" / "tiny" / "toy.yaml"
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny models on the shared 2-core machine train several times faster on one thread."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def train(out: Path, *overrides: str, until: int | None = None, task=None):
-    base = [f"output_dir={out}", "max_steps=12", "save_every=4", "log_every=1", "batch_size=8",
-            "logging.tensorboard=false"]
+    base = [
+        f"output_dir={out}",
+        "max_steps=12",
+        "save_every=4",
+        "log_every=1",
+        "batch_size=8",
+        "logging.tensorboard=false",
+    ]
     recipe = load_recipe(TOY, [*base, *overrides])
     trainer = Trainer(recipe, task=task(recipe) if task else None)
     return trainer, trainer.fit(until_step=until)
@@ -256,11 +256,23 @@ def test_sigterm_saves_the_current_step_and_resume_matches(tmp_path):
 
     root = Path(__file__).resolve().parents[1]
     out = tmp_path / "run"
-    args = [f"output_dir={out}", "max_steps=400", "save_every=1000", "log_every=1", "batch_size=8",
-            "logging.tensorboard=false"]
+    args = [
+        f"output_dir={out}",
+        "max_steps=400",
+        "save_every=1000",
+        "log_every=1",
+        "batch_size=8",
+        "logging.tensorboard=false",
+    ]
     env = {k: v for k, v in os.environ.items() if not k.startswith("ACCELERATE_")} | {"OMP_NUM_THREADS": "1"}
-    proc = subprocess.Popen([sys.executable, str(root / "scripts" / "train.py"), str(TOY), *args], cwd=root,
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, str(root / "scripts" / "train.py"), str(TOY), *args],
+        cwd=root,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     metrics = out / layout.METRICS
     deadline = time.monotonic() + 120
     while not (metrics.is_file() and metrics.read_text().count("\n") >= 3) and time.monotonic() < deadline:

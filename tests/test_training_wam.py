@@ -23,13 +23,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RECIPES = ROOT / "recipes"
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny models on the shared 2-core machine train several times faster on one thread."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +36,10 @@ def dataset(tmp_path_factory) -> Path:
 
 
 def tiny(variant: str, data: Path, out: Path, *overrides: str):
-    return load_recipe(RECIPES / "tiny" / f"{variant}.yaml",
-                       [f"data.path={data}", f"output_dir={out}", "logging.tensorboard=false", *overrides])
+    return load_recipe(
+        RECIPES / "tiny" / f"{variant}.yaml",
+        [f"data.path={data}", f"output_dir={out}", "logging.tensorboard=false", *overrides],
+    )
 
 
 @pytest.mark.parametrize("variant", sorted(VARIANTS))
@@ -95,8 +91,11 @@ def test_every_tiny_variant_trains_and_saves_a_policy(variant, dataset, tmp_path
     assert policy.model.config.variant == variant
     h, w = policy.image_size
     policy.reset("synthetic task 0")
-    obs = Observation(images={c: np.zeros((h, w, 3), np.uint8) for c in ("agentview", "wrist")},
-                      state=np.zeros(8, np.float32), task="synthetic task 0")
+    obs = Observation(
+        images={c: np.zeros((h, w, 3), np.uint8) for c in ("agentview", "wrist")},
+        state=np.zeros(8, np.float32),
+        task="synthetic task 0",
+    )
     chunk = policy.infer(obs)
     assert chunk.shape == (24, 7) and chunk.dtype == np.float32 and np.isfinite(chunk).all()
 
@@ -118,8 +117,19 @@ def test_validation_split_and_stats_in_checkpoint(dataset, tmp_path):
     from data.normalize import load_stats
 
     out = tmp_path / "run"
-    Trainer(tiny("joint", dataset, out, "max_steps=2", "save_every=2", "eval_every=2", "eval_batches=1",
-                 "data.val_episodes=1", "num_workers=0")).fit()
+    Trainer(
+        tiny(
+            "joint",
+            dataset,
+            out,
+            "max_steps=2",
+            "save_every=2",
+            "eval_every=2",
+            "eval_batches=1",
+            "data.val_episodes=1",
+            "num_workers=0",
+        )
+    ).fit()
     rec = read_metrics(out / layout.METRICS)[-1]
     assert np.isfinite(rec["val/loss"]) and np.isfinite(rec["val/loss_action"])
     stats = load_stats(out / "checkpoint-2" / layout.NORM_STATS)
@@ -133,9 +143,21 @@ def test_train_script_writes_checkpoints_wam_eval_loads(dataset, tmp_path):
     out = tmp_path / "run"
     env = {k: v for k, v in os.environ.items() if not k.startswith("ACCELERATE_")} | {"OMP_NUM_THREADS": "1"}
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "scripts" / "train.py"), str(RECIPES / "tiny" / "joint.yaml"),
-         f"data.path={dataset}", f"output_dir={out}", "max_steps=3", "save_every=3"],
-        cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "train.py"),
+            str(RECIPES / "tiny" / "joint.yaml"),
+            f"data.path={dataset}",
+            f"output_dir={out}",
+            "max_steps=3",
+            "save_every=3",
+        ],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert f"last checkpoint {out / 'checkpoint-3'}" in proc.stdout
     ckpt = out / "checkpoint-3"
@@ -150,8 +172,17 @@ def test_gradient_checkpointing_changes_memory_not_maths(dataset, tmp_path):
     runs = {}
     for flag in ("false", "true"):
         out = tmp_path / flag
-        trainer = Trainer(tiny("joint", dataset, out, "max_steps=2", "save_every=2", "num_workers=0",
-                               f"gradient_checkpointing={flag}"))
+        trainer = Trainer(
+            tiny(
+                "joint",
+                dataset,
+                out,
+                "max_steps=2",
+                "save_every=2",
+                "num_workers=0",
+                f"gradient_checkpointing={flag}",
+            )
+        )
         trainer.fit()
         assert trainer.model.gradient_checkpointing == (flag == "true")
         runs[flag] = [r["loss"] for r in read_metrics(out / layout.METRICS)]
@@ -167,8 +198,27 @@ def test_tiny_recipe_on_a_collected_dataset(tmp_path):
     from data.cli import main as wam_data
 
     data = tmp_path / "collected"
-    assert wam_data(["collect", "--policy", "oracle", "--suites", "libero_spatial", "--tasks", "0",
-                     "--episodes", "1", "--image-size", "128", "128", "--out", str(data)]) == 0
+    assert (
+        wam_data(
+            [
+                "collect",
+                "--policy",
+                "oracle",
+                "--suites",
+                "libero_spatial",
+                "--tasks",
+                "0",
+                "--episodes",
+                "1",
+                "--image-size",
+                "128",
+                "128",
+                "--out",
+                str(data),
+            ]
+        )
+        == 0
+    )
     for variant in sorted(VARIANTS):
         t = time.monotonic()
         result = Trainer(tiny(variant, data, tmp_path / variant, "max_steps=3", "save_every=3")).fit()

@@ -11,7 +11,6 @@ import threading
 from pathlib import Path
 
 import pytest
-import torch
 
 from eval.curve import collect, curve, variant_of
 from eval.metrics import aggregate, write_json_atomic
@@ -23,13 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BASE = EvalConfig(policy="zero", suites=("libero_spatial",), tasks=(0,), trials=2, max_steps=5)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Tiny models on the shared 2-core machine train several times faster on one thread."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def scorer(seen: list):
@@ -41,10 +34,20 @@ def scorer(seen: list):
         step = layout.checkpoint_step(ckpt)
         seen.append(step)
         stage = min(4, step // 10)
-        episodes = {("libero_spatial", 0, t): {
-            "trial": t, "seed": 7, "success": stage == 4, "episode_progress": stage / 4,
-            "max_stages": [stage], "steps": 5, "n_queries": 1, "seconds": 0.1, "error": None}
-            for t in range(cfg.trials)}
+        episodes = {
+            ("libero_spatial", 0, t): {
+                "trial": t,
+                "seed": 7,
+                "success": stage == 4,
+                "episode_progress": stage / 4,
+                "max_stages": [stage],
+                "steps": 5,
+                "n_queries": 1,
+                "seconds": 0.1,
+                "error": None,
+            }
+            for t in range(cfg.trials)
+        }
         doc = aggregate(cfg.to_json(), episodes)
         write_json_atomic(Path(cfg.out) / "metrics.json", doc)
         return doc
@@ -55,9 +58,20 @@ def scorer(seen: list):
 def train_toy(out: Path, *overrides: str) -> subprocess.Popen:
     env = {k: v for k, v in os.environ.items() if not k.startswith("ACCELERATE_")} | {"OMP_NUM_THREADS": "1"}
     return subprocess.Popen(
-        [sys.executable, str(ROOT / "scripts" / "train.py"), str(ROOT / "recipes" / "tiny" / "toy.yaml"),
-         f"output_dir={out}", "logging.tensorboard=false", *overrides],
-        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "train.py"),
+            str(ROOT / "recipes" / "tiny" / "toy.yaml"),
+            f"output_dir={out}",
+            "logging.tensorboard=false",
+            *overrides,
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def test_watch_follows_a_live_run_to_its_last_checkpoint(tmp_path):
@@ -65,9 +79,18 @@ def test_watch_follows_a_live_run_to_its_last_checkpoint(tmp_path):
     proc = train_toy(run, "max_steps=60", "save_every=10", "keep_last=0")
     seen: list[int] = []
     result: dict = {}
-    t = threading.Thread(target=lambda: result.update(done=watch(run.parent / "run", BASE, poll=0.05,
-                                                                 idle_timeout=120, evaluate=scorer(seen),
-                                                                 log=lambda _: None)))
+    t = threading.Thread(
+        target=lambda: result.update(
+            done=watch(
+                run.parent / "run",
+                BASE,
+                poll=0.05,
+                idle_timeout=120,
+                evaluate=scorer(seen),
+                log=lambda _: None,
+            )
+        )
+    )
     run.mkdir(parents=True)
     t.start()
     _, err = proc.communicate(timeout=240)
@@ -111,17 +134,42 @@ def test_real_watch_and_curve_on_tiny_wam_checkpoints(tmp_path):
     write_synthetic_dataset(tmp_path / "ds", [60, 70], size=(64, 64))
     run = tmp_path / "joint"
     env = {k: v for k, v in os.environ.items() if not k.startswith("ACCELERATE_")} | {"OMP_NUM_THREADS": "1"}
-    train = [sys.executable, str(ROOT / "scripts" / "train.py"), str(ROOT / "recipes/tiny/joint.yaml"),
-             f"data.path={tmp_path / 'ds'}", f"output_dir={run}", "max_steps=4", "save_every=2"]
+    train = [
+        sys.executable,
+        str(ROOT / "scripts" / "train.py"),
+        str(ROOT / "recipes/tiny/joint.yaml"),
+        f"data.path={tmp_path / 'ds'}",
+        f"output_dir={run}",
+        "max_steps=4",
+        "save_every=2",
+    ]
     assert subprocess.run(train, cwd=ROOT, env=env, capture_output=True, timeout=300).returncode == 0
     cli = [sys.executable, "-m", "eval.cli"]
-    w = subprocess.run([*cli, "watch", str(run), "--suites", "libero_spatial", "--tasks", "0",
-                        "--trials", "1", "--max-steps", "5"],
-                       cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+    w = subprocess.run(
+        [
+            *cli,
+            "watch",
+            str(run),
+            "--suites",
+            "libero_spatial",
+            "--tasks",
+            "0",
+            "--trials",
+            "1",
+            "--max-steps",
+            "5",
+        ],
+        cwd=ROOT,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert w.returncode == 0, w.stderr[-3000:]
     for step in (2, 4):  # one real episode each (an untrained model may end it with a bad-action error)
         assert json.loads(eval_dir(run, step).joinpath("metrics.json").read_text())["n_episodes"] == 1
-    c = subprocess.run([*cli, "curve", str(run)], cwd=ROOT, env=env, capture_output=True, text=True,
-                       timeout=120)
+    c = subprocess.run(
+        [*cli, "curve", str(run)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=120
+    )
     assert c.returncode == 0 and "| joint | 4 |" in c.stdout, c.stderr[-2000:]
     assert variant_of(run) == "joint"
