@@ -5,6 +5,10 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
+# Side interpreter with LeRobot's own dataset code, for tests/test_data_lerobot_compat.py only:
+# lerobot-dataset cannot live in .venv (see README, Data). ~1 min and 1.8 GB on this machine.
+LEROBOT_VENV := .venv-lerobot
+LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 export TOKENIZERS_PARALLELISM ?= false
@@ -24,13 +28,18 @@ $(STAMP): pyproject.toml
 	  os.path.exists(dst) or shutil.copyfile(src, dst)" 2>/dev/null
 	@touch $(STAMP)
 
+$(LEROBOT_STAMP):
+	@test -x $(LEROBOT_VENV)/bin/python || $(PYTHON) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/python -m pip install -q torch==2.13.0 lerobot-dataset==0.4.4
+	@touch $(LEROBOT_STAMP)
+
 install: $(STAMP)
 
 demo: $(STAMP)
 	$(PY) scripts/demo.py
 
-test: $(STAMP)
-	$(PY) -m pytest -q
+test: $(STAMP) $(LEROBOT_STAMP)
+	WAM_LEROBOT_PYTHON=$(abspath $(LEROBOT_VENV))/bin/python $(PY) -m pytest -q
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
@@ -39,4 +48,4 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 clean:
-	rm -rf $(VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) $(LEROBOT_VENV) .pytest_cache .ruff_cache

@@ -5,8 +5,8 @@ PyPI build matching torch 2.13.0 is a CUDA build that does not load beside the C
 pins numpy < 2.3 and opencv-python-headless. So this test drives it in a separate interpreter: set
 ``WAM_LEROBOT_PYTHON`` to a python with ``lerobot-dataset`` installed (beside torch==2.13.0), e.g.::
 
-    python3 -m venv /tmp/lrvenv && /tmp/lrvenv/bin/pip install torch==2.13.0 lerobot-dataset==0.4.4
-    WAM_LEROBOT_PYTHON=/tmp/lrvenv/bin/python .venv/bin/python -m pytest tests/test_data_lerobot_compat.py
+    make .venv-lerobot/.installed  # what `make test` does before the suite
+    WAM_LEROBOT_PYTHON=$PWD/.venv-lerobot/bin/python .venv/bin/python -m pytest tests/test_data_lerobot_compat.py
 
 The harness stubs the ``torchvision`` import (only its image transforms are referenced at import
 time) and decodes video with PyAV at the timestamps LeRobot computes (its pyav backend goes
