@@ -63,10 +63,17 @@ def wrap_half_turn(angle: float) -> float:
 
 # ------------------------------------------------------------------ the controller
 class Controller:
-    """Turns a target pose + gripper command into an OSC delta action."""
+    """Turns a target pose + gripper command into an OSC delta action.
 
-    def __init__(self, scene: Scene):
+    ``speed`` in (0, 1]: the bound on each translation command (1 = the controller's full 5 cm per step
+    scale). Below 1 the oracle moves like a slower demonstrator (what time-scaling augmentation speeds up).
+    """
+
+    def __init__(self, scene: Scene, speed: float = 1.0):
+        if not 0.0 < speed <= 1.0:
+            raise ValueError(f"oracle speed must be in (0, 1], got {speed}")
         self.scene = scene
+        self.speed = float(speed)
         self.home_mat = scene.eef_mat  # gripper pointing down, fingers closing along world y
 
     def mat_for_yaw(self, yaw: float) -> np.ndarray:
@@ -74,7 +81,7 @@ class Controller:
 
     def action(self, target: np.ndarray, grip: float, yaw: float = 0.0, gain: float = 1.0) -> np.ndarray:
         a = np.zeros(ACTION_DIM)
-        a[:3] = np.clip((target - self.scene.eef) / POS_SCALE * gain, -1.0, 1.0)
+        a[:3] = np.clip((target - self.scene.eef) / POS_SCALE * gain, -self.speed, self.speed)
         err = log_rot(self.mat_for_yaw(yaw) @ self.scene.eef_mat.T)
         a[3:6] = np.clip(err / ROT_SCALE * 1.5, -1.0, 1.0)
         a[6] = grip
@@ -102,9 +109,10 @@ def move_to(
 
     An integral term removes the OSC's steady-state offset; the move also ends when the distance
     has not improved by 1 mm for ``patience`` steps (blocked, or at the edge of the workspace).
+    ``max_steps`` is at full speed; a slower controller (``ctl.speed``) gets proportionally more.
     """
     best, since, integral = np.inf, 0, np.zeros(3)
-    for _ in range(max_steps):
+    for _ in range(int(np.ceil(max_steps / ctl.speed))):
         goal = target() if callable(target) else target
         err = goal - ctl.scene.eef
         dist = float(np.linalg.norm(err))
@@ -365,8 +373,9 @@ class OraclePolicy:
 
     cameras: tuple[str, ...] = ()
 
-    def __init__(self) -> None:
+    def __init__(self, speed: float = 1.0) -> None:
         self.env = None
+        self.speed = speed  # translation bound, see Controller
         self._skill: Skill | None = None
 
     def attach(self, env) -> None:
@@ -377,7 +386,7 @@ class OraclePolicy:
         if self.env is None:
             raise RuntimeError("OraclePolicy needs the live env: call attach(env) before reset()")
         self.scene = Scene(self.env)
-        self.ctl = Controller(self.scene)
+        self.ctl = Controller(self.scene, self.speed)
         self._skill = self._run(plan_steps(self.scene, task))
 
     def _run(self, steps) -> Skill:

@@ -54,7 +54,7 @@ def test_collected_episode_round_trips(tmp_path):
     assert ds.row(0)["trial"] == 0 and ds.row(0)["conjuncts"] == ["on akita_black_bowl_1 plate_1"]
 
 
-def _oracle_demo(env, trial):
+def _oracle_demo(env, trial, speed=1.0):
     from eval.episode import run_episode
     from eval.oracle import OraclePolicy
     from wam.execution import Sync
@@ -62,7 +62,7 @@ def _oracle_demo(env, trial):
     actions, states = [], []
     res = run_episode(
         env,
-        OraclePolicy(),
+        OraclePolicy(speed),
         Sync(),
         trial,
         on_step=lambda r: (actions.append(r.action), states.append(r.obs.state)),
@@ -93,6 +93,24 @@ def test_time_scaled_oracle_demo_replayed_open_loop_reaches_the_goal(env, trial)
     # clips almost every step and loses the grasp: the reason partial skipping is the default
     uniform, rep_u = compose_actions(actions, 3)
     assert rep_u.clipped_steps > len(uniform) // 2
+
+
+def test_a_slower_demonstration_time_scales_by_a_third_and_still_reaches_the_goal(env):
+    """At half the controller's speed bound the free-space motion has room: K = 2 merges most of it."""
+    actions, states = _oracle_demo(env, 0, speed=0.5)
+    assert np.abs(actions[:, :3]).max() <= 0.5 + 1e-6
+    groups = plan_groups(actions, 2, partial=True, fingers=states[:, 6:8], eef_z=states[:, 2])
+    scaled, rep = compose_actions(actions, 2, groups=groups)
+    assert rep.clipped_steps == 0 and len(scaled) < 0.75 * len(actions), (len(scaled), len(actions))
+    assert _replay(env, 0, scaled)
+
+
+def test_oracle_speed_must_be_a_fraction_of_the_bound():
+    from eval.oracle import Controller
+
+    for bad in (0.0, -0.5, 1.5):
+        with pytest.raises(ValueError, match="speed"):
+            Controller(None, speed=bad)
 
 
 def _check_failure_state(env, kind, src, start_state, init_pos):
