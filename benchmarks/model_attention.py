@@ -12,17 +12,15 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import torch
 import torch.nn.functional as F
+from timing import add_timing_args, timing_setup
 
 from wam.models import get_config
 from wam.models.config import VARIANTS
 from wam.models.layout import training_layout
 from wam.models.masks import MaskRules, attention_mask
-
-CLOCKS = {"process": time.process_time, "wall": time.perf_counter}
 
 
 def fwd_bwd_time(
@@ -44,20 +42,12 @@ def fwd_bwd_time(
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--repeats", type=int, default=10)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument(
-        "--clock",
-        choices=["process", "wall"],
-        default="process",
-        help="process: CPU time of this process (robust on a shared machine); wall",
-    )
+    add_timing_args(ap, repeats=10)
     ap.add_argument("--heads", type=int, default=24)
     ap.add_argument("--head-dim", type=int, default=128)
     ap.add_argument("--dtype", choices=["float32", "bfloat16"], default="float32")
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    clock = CLOCKS[args.clock]
+    clock = timing_setup(args)
     dtype = getattr(torch, args.dtype)
     print(
         f"heads={args.heads} head_dim={args.head_dim} dtype={args.dtype} threads={args.threads} "

@@ -12,16 +12,14 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import torch
 from model_train_step import PRESETS
+from timing import add_timing_args, timing_setup
 
 from wam.models import WorldActionModel, get_config
 from wam.models.layout import inference_layout
 from wam.models.sampling import ClosedLoopSession
-
-CLOCKS = {"process": time.process_time, "wall": time.perf_counter}
 
 
 def control_step_time(
@@ -47,18 +45,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", choices=sorted(PRESETS), default="geometry")
     ap.add_argument("--steps", type=int, default=10)
-    ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument(
-        "--clock",
-        choices=["process", "wall"],
-        default="process",
-        help="process: CPU time of this process (robust on a shared machine); wall",
-    )
+    add_timing_args(ap, repeats=5)
     ap.add_argument("--variants", nargs="+", default=["action_only", "alignment", "joint", "self_feedback"])
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    clock = CLOCKS[args.clock]
+    clock = timing_setup(args)
     print(
         f"preset={args.preset} steps={args.steps} threads={args.threads} "
         f"clock={args.clock} repeats={args.repeats} (median)"

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
 import torch
+from timing import add_timing_args, timing_setup
 
 from wam.models import WorldActionModel, get_config, make_example_batch
 from wam.models.config import VARIANTS, WanBackboneConfig
@@ -40,9 +40,6 @@ PRESETS = {
         "text_len": 64,
     },
 }
-
-
-CLOCKS = {"process": time.process_time, "wall": time.perf_counter}
 
 
 def step_time(
@@ -70,17 +67,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", choices=sorted(PRESETS), default="tiny")
     ap.add_argument("--batch", type=int, default=4)
-    ap.add_argument("--repeats", type=int, default=10)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument(
-        "--clock",
-        choices=["process", "wall"],
-        default="process",
-        help="process: CPU time of this process (robust on a shared machine); wall",
-    )
+    add_timing_args(ap, repeats=10)
     args = ap.parse_args()
-    torch.set_num_threads(args.threads)
-    clock = CLOCKS[args.clock]
+    clock = timing_setup(args)
     rows = {v: step_time(v, args.preset, args.batch, args.repeats, clock) for v in VARIANTS}
     base = rows["action_only"][0]
     print(
