@@ -20,9 +20,11 @@ Failure types (the first pick-and-place conjunct's source object ``src``):
 * ``partial_drop`` (gripper opened during transport): the oracle grasps and carries ``src``; once it
   is >= 4 cm up and >= 3 cm along the way, the gripper opens and ``src`` falls. State check: gripper
   open, ``src`` not grasped, ``src`` resting >= 2 cm (horizontally) from where it was picked up.
-* ``knocked_object`` (perturbed pose): ``src`` is moved 5-9 cm across the table and turned 30-90
-  degrees about the vertical (a free spot, no overlap with other objects), then settles. State
-  check: ``src`` >= 4 cm from its initial position, resting.
+* ``knocked_object`` (perturbed pose): ``src`` is moved 5-15 cm across its support and turned 30-90
+  degrees about the vertical, then settles. The spot is free (>= 1.5 cm between its footprint and
+  every other object's box) and flat, at most 3 cm below where it stood (knocked off a box onto the
+  table) — the floor plane counts as a support (libero_object). State check: ``src`` >= 4 cm from its
+  initial position, resting at the new support's height.
 
 Before hand-over the gripper is turned back to its settle-time orientation (the oracle measures
 yaw from the orientation it finds at ``reset``).
@@ -202,26 +204,48 @@ class FailureInjector:
             "ok_fallen": float(obj[2] - self.start[2]) < 0.03,
         }
 
+    def _free_spot(self, xy: np.ndarray, radius: float, bottom: float, boxes: list) -> float | None:
+        """The support height (m) where ``src`` (footprint ``radius`` m) can stand at ``xy``, else None:
+        >= 1.5 cm from every other object's box, on a flat support (1 cm over the footprint) between
+        3 cm below and 2 cm above its ``bottom`` height, and >= 8 cm from the gripper."""
+        for lo, hi in boxes:
+            gap = np.linalg.norm(np.maximum(np.maximum(lo[:2] - xy, xy - hi[:2]), 0.0))
+            if gap < radius + 0.015:
+                return None
+        floor = self.scene.floor_height
+        centre = max(self.scene.ray_down(xy, exclude={self.src}), floor)
+        support = max(self.scene.surface_height(xy, exclude={self.src}, radius=0.8 * radius), floor)
+        ok = (
+            support - centre < 0.01
+            and bottom - 0.03 < support < bottom + 0.02
+            and np.linalg.norm(xy - self.scene.eef[:2]) > 0.08
+        )
+        return float(support) if ok else None
+
     def _knocked_object(self) -> dict:
         dom, sim = self.env.domain, self.env.sim
         joint = dom.get_object(self.src).joints[-1]
         q0 = sim.data.get_joint_qpos(joint).copy()
-        others = [n for n in dom.obj_body_id if n != self.src]
         lo, hi = self.scene.box(self.src)
-        radius = 0.5 * float(np.linalg.norm((hi - lo)[:2]))
-        for _ in range(50):
-            theta, dist = self.rng.uniform(0, 2 * np.pi), self.rng.uniform(0.05, 0.09)
+        radius = 0.5 * float(max((hi - lo)[:2]))
+        boxes = [self.scene.box(n) for n in dom.obj_body_id if n != self.src]  # objects and fixtures
+        under = lambda box: bool(np.all(box[0][:2] <= q0[:2]) and np.all(q0[:2] <= box[1][:2]))
+        # what it stands on (a box under its centre that starts below it: the table's fixtures, a stove,
+        # a cookie box) is no obstacle; the support test below decides where on it src may go
+        boxes = [b for b in boxes if not (under(b) and b[0][2] < lo[2])]
+        for _ in range(100):
+            theta, dist = self.rng.uniform(0, 2 * np.pi), self.rng.uniform(0.05, 0.15)
             xy = q0[:2] + dist * np.array([np.cos(theta), np.sin(theta)])
-            clear = all(np.linalg.norm(self.scene.pos(o)[:2] - xy) > radius + 0.05 for o in others)
-            surface = self.scene.surface_height(xy, exclude={self.src})
-            if clear and abs(surface - (lo[2])) < 0.02 and np.linalg.norm(xy - self.scene.eef[:2]) > 0.08:
+            support = self._free_spot(xy, radius, lo[2], boxes)
+            if support is not None:
                 break
         else:
             raise FailureStateError(f"knocked_object: no free spot found for {self.src}")
         yaw = self.rng.choice([-1, 1]) * self.rng.uniform(np.pi / 6, np.pi / 2)
         q = q0.copy()
         q[:2] = xy
-        q[2] = q0[2] + 0.005
+        drop = support - lo[2]  # < 0 where it is knocked off a box onto the table
+        q[2] = q0[2] + drop + 0.005
         w, x, y, z = q0[3:7]
         c, s = np.cos(yaw / 2), np.sin(yaw / 2)  # left-multiply by a rotation about world z
         q[3:7] = [c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w]
@@ -234,7 +258,8 @@ class FailureInjector:
             "displacement_m": float(np.linalg.norm((obj - self.start)[:2])),
             "yaw_rad": float(yaw),
             "ok_moved": float(np.linalg.norm((obj - self.start)[:2])) >= 0.04,
-            "ok_resting": abs(float(obj[2] - self.start[2])) < 0.02,
+            "support_change_m": float(drop),
+            "ok_resting": abs(float(obj[2] - self.start[2] - drop)) < 0.02,
             "ok_not_grasped": not is_grasped(self.env, self.src),
         }
 

@@ -135,6 +135,23 @@ class Scene:
             z -= 1e-4
         return -np.inf
 
+    @cached_property
+    def floor_height(self) -> float:
+        """Height (m) of the highest horizontal collision plane (the floor); ``-inf`` if none.
+
+        :meth:`ray_down` only sees geom group 0, and LIBERO's floor plane (the support in the floor
+        scenes of libero_object) is a group-1 geom that collides.
+        """
+        m, d = self.model, self.data
+        heights = [
+            float(d.geom_xpos[g][2])
+            for g in range(m.ngeom)
+            if m.geom_type[g] == 0  # mjGEOM_PLANE
+            and (m.geom_contype[g] != 0 or m.geom_conaffinity[g] != 0)
+            and abs(d.geom_xmat[g].reshape(3, 3)[2, 2]) > 0.999
+        ]
+        return max(heights, default=-np.inf)
+
     def surface_height(self, xy, exclude=frozenset(), radius: float = 0.02, z_from: float = 2.0) -> float:
         """Highest surface (m) under ``xy`` and 4 points ``radius`` around it (see :meth:`ray_down`)."""
         xy = np.asarray(xy, dtype=float)[:2]

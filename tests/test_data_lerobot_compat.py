@@ -6,7 +6,7 @@ pins numpy < 2.3 and opencv-python-headless. So this test drives it in a separat
 ``WAM_LEROBOT_PYTHON`` to a python with ``lerobot-dataset`` installed (beside torch==2.13.0), e.g.::
 
     make .venv-lerobot/.installed  # what `make test` does before the suite
-    WAM_LEROBOT_PYTHON=$PWD/.venv-lerobot/bin/python .venv/bin/python -m pytest tests/test_data_lerobot_compat.py
+    WAM_LEROBOT_PYTHON=$PWD/.venv-lerobot/bin/python .venv/bin/pytest tests/test_data_lerobot_compat.py
 
 The harness stubs the ``torchvision`` import (only its image transforms are referenced at import
 time) and decodes video with PyAV at the timestamps LeRobot computes (its pyav backend goes

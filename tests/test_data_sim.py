@@ -160,6 +160,39 @@ def test_dagger_episode_starts_in_the_failure_state_and_recovers(env, kind):
     assert ep.columns["stage_index"][-1][0] == 4
 
 
+@pytest.mark.parametrize(
+    ("suite", "task"),
+    [("libero_object", 0), ("libero_spatial", 3)],  # on the floor plane; knocked off a cookie box
+)
+def test_knocked_object_lands_on_a_free_flat_spot(suite, task):
+    from data.dagger import FailureInjector, item_rng, source_object
+    from eval.libero_env import LiberoEnv
+    from eval.scene import Scene
+
+    env = LiberoEnv(suite, task, cameras=())
+    try:
+        env.reset(0)
+        sc = Scene(env)
+        src = source_object(env)
+        start = sc.pos(src)
+        assert np.isfinite(sc.floor_height)
+        inj = FailureInjector("knocked_object", item_rng(CollectItem(suite, task, 0, "knocked_object"), 0))
+        inj(env)
+        assert all(v for k, v in inj.facts.items() if k.startswith("ok_")), inj.facts
+        obj, (lo, hi) = sc.pos(src), sc.box(src)
+        assert np.linalg.norm((obj - start)[:2]) >= 0.04
+        for other in env.domain.obj_body_id:
+            if other == src:
+                continue
+            olo, ohi = sc.box(other)
+            overlap = np.all(np.minimum(hi, ohi) - np.maximum(lo, olo) > 0.005)
+            assert not overlap, f"{src} overlaps {other}"
+        joint = env.domain.get_object(src).joints[-1]
+        assert np.abs(env.sim.data.get_joint_qvel(joint)).max() < 0.1  # settled
+    finally:
+        env.close()
+
+
 @pytest.mark.slow
 def test_collect_cli_two_workers_and_resume(tmp_path):
     out = tmp_path / "col"
