@@ -3,14 +3,15 @@
 Stages, one function each, every one resumable (a rerun skips what is done; outputs in ``demo_out/``):
 
 1. ``collect``: ``wam-data collect --policy oracle`` on libero_spatial task 0, init states 10..15;
-2. ``train``: ``wam-train recipes/tiny/joint.yaml`` on that dataset, a checkpoint every 100 steps;
+2. ``train``: ``wam-train recipes/tiny/joint.yaml`` on that dataset, 1500 steps, a checkpoint every 500;
 3. ``evaluate``: every checkpoint (``wam-eval watch --once``) and the oracle on init states 0..2 (not
    trained on), with the progress metric;
 4. ``report``: Tables 1-3 (oracle vs the final checkpoint), bar charts, success rate and progress against
    training step (``wam-eval curve``), and the training loss curve.
 
-About 10 minutes on 2 CPU cores. The tiny model (2 layers, 64x128 images, a few hundred steps on six
-demonstrations) shows the pipeline end to end; it is not expected to solve the task.
+About 7 minutes on 2 idle CPU cores (collect ~1.2, train ~1.7, evaluate ~4). The tiny model (2 layers,
+64x128 images, 1500 steps on six demonstrations) shows the pipeline end to end and starts to approach the
+bowl; it is not expected to solve the task.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ TASKS = (0,)
 TRIALS = 3  # evaluation: init states 0..2
 COLLECT_EPISODES, FIRST_INIT = 6, 10  # demonstrations: init states 10..15
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "tiny" / "joint.yaml"
-TRAIN_STEPS, SAVE_EVERY = 200, 100
+TRAIN_STEPS, SAVE_EVERY = 1500, 500
 
 
 def collect() -> Path:
