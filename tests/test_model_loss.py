@@ -251,3 +251,37 @@ def test_model_is_built_from_diffusers_classes():
     assert isinstance(model.backbone, WanTransformer3DModel)
     assert set(model.frozen_modules()) == {"codec", "text_encoder"}
     assert not any(n.startswith(("frozen", "codec", "text")) for n in model.state_dict())
+
+
+def _perturb_padding(batch):
+    """The same batch with its padded action steps and padded latent frames replaced by other values."""
+    out = dict(batch)
+    acts, lat = batch["actions"].clone(), batch["latents"].clone()
+    acts[~batch["action_mask"]] += 5.0
+    lat.transpose(1, 2)[~batch["latent_mask"]] += 5.0
+    out["actions"], out["latents"] = acts, lat
+    return out
+
+
+@pytest.mark.parametrize("variant", ["action_only", "alignment", "joint", "self_feedback"])
+def test_padded_steps_and_frames_reach_no_real_token(variant):
+    model = tiny_model(variant)
+    batch = make_example_batch(model.config, 2, with_latents=True)
+    assert not batch["action_mask"].all() and not batch["latent_mask"].all()  # the example is padded
+    with torch.no_grad():
+        a = model.compute_loss(batch, generator=gen(1))
+        b = model.compute_loss(_perturb_padding(batch), generator=gen(1))
+    for key in ("loss_action", "loss_video"):
+        assert torch.isfinite(a[key])
+        torch.testing.assert_close(a[key], b[key], rtol=1e-6, atol=1e-7, msg=key)
+
+
+def test_unpadded_batches_keep_the_shared_mask_and_the_same_losses():
+    model = tiny_model("joint")
+    batch = make_example_batch(model.config, 2, with_latents=True)
+    batch["action_mask"][:] = True
+    batch["latent_mask"][:] = True
+    with torch.no_grad():
+        a = model.compute_loss(batch, generator=gen(1))
+        b = model.compute_loss(_perturb_padding(batch), generator=gen(1))  # nothing padded: no change
+    assert torch.equal(a["loss"], b["loss"])

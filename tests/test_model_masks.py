@@ -143,3 +143,29 @@ def test_mask_png(tmp_path):
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 1000
     with pytest.raises(ValueError, match="expected"):
         save_mask_png(torch.ones(3, 3, dtype=torch.bool), lay, tmp_path / "bad.png")
+
+
+def test_key_validity_marks_exactly_the_padded_tokens():
+    from wam.models import make_example_batch
+    from wam.models.batch import split_clip
+    from wam.models.masks import key_validity, mask_padded_keys
+
+    cfg = tiny_config("self_feedback")
+    lay = training_layout(cfg)
+    batch = make_example_batch(cfg, 2, with_latents=True)
+    batch["latent_mask"][0, 1] = False  # a padded HIST frame in sample 0
+    _, _, _, target_mask = split_clip(batch["latents"], batch["latent_mask"], cfg)
+    valid = key_validity(lay, batch["latent_mask"], target_mask, batch["action_mask"])
+    p = lay.tokens_per_frame
+    sl = lay.slices()
+    assert valid.shape == (2, lay.size)
+    assert int((~valid[0]).sum()) == p and not valid[0, sl["hist"]][:p].any()
+    n_pad_actions = int((~batch["action_mask"][1]).sum())
+    assert int((~valid[1]).sum()) == p + n_pad_actions  # the last latent frame and half a chunk
+    assert not valid[1, sl["video"]][-p:].any() and valid[:, sl["ctx"]].all() and valid[:, sl["state"]].all()
+    mask = attention_mask(lay, MaskRules.from_config(cfg))
+    per_sample = mask_padded_keys(mask, valid)
+    assert per_sample.shape == (2, lay.size, lay.size)
+    assert not (per_sample & ~valid[:, None, :] & ~torch.eye(lay.size, dtype=torch.bool)).any()
+    assert torch.equal(per_sample[:, :, valid.all(0)], mask[None, :, valid.all(0)].expand(2, -1, -1))
+    assert per_sample.any(-1).all()  # no empty row

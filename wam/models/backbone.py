@@ -116,8 +116,8 @@ def self_attention(
 ) -> tuple[torch.Tensor, KV]:
     """Masked self-attention of ``x (B, S, D)``, optionally over a cached key/value ``prefix`` first.
 
-    mask: ``(S, S_prefix + S)`` bool or None. Returns the output ``(B, S, D)`` and this call's own
-    (rotated) keys and values, for a cache.
+    mask: ``(S, S_prefix + S)`` bool, per sample ``(B, S, S_prefix + S)``, or None. Returns the output
+    ``(B, S, D)`` and this call's own (rotated) keys and values, for a cache.
     """
     if getattr(attn, "fused_projections", False):
         raise RuntimeError("fused QKV projections are not supported; call unfuse_projections() first")
@@ -129,7 +129,9 @@ def self_attention(
     if prefix is not None:
         k = torch.cat([prefix[0].to(k.dtype), k], dim=1)
         v = torch.cat([prefix[1].to(v.dtype), v], dim=1)
-    attn_mask = None if mask is None else mask.to(q.device)[None, None]
+    attn_mask = None if mask is None else mask.to(q.device)
+    if attn_mask is not None:
+        attn_mask = attn_mask[:, None] if attn_mask.dim() == 3 else attn_mask[None, None]
     out = F.scaled_dot_product_attention(
         q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2), attn_mask=attn_mask
     )

@@ -14,6 +14,10 @@ Built from the layout's ``kind`` and ``block`` vectors alone (Figure 1 of the wo
 
 No clean token (CTX, HIST, STATE) sees a noisy one (VIDEO, ACTION), so the clean prefix's keys/values
 do not depend on the noise and are cached across denoising steps (:func:`prefix_is_closed`).
+
+Padding (a clip running past its episode's end, training only) is per sample: :func:`key_validity` marks
+the padded HIST / VIDEO frames and ACTION steps, and :func:`mask_padded_keys` removes them as keys from
+every query (each token keeps itself), so a real token's output never depends on padded values.
 """
 
 from __future__ import annotations
@@ -69,3 +73,37 @@ def attention_mask(layout: TokenLayout, rules: MaskRules) -> torch.Tensor:
 def prefix_is_closed(mask: torch.Tensor, n_clean: int) -> bool:
     """True when the first ``n_clean`` tokens attend only among themselves (their KV is cacheable)."""
     return not bool(mask[:n_clean, n_clean:].any())
+
+
+def key_validity(
+    layout: TokenLayout,
+    latent_mask: torch.Tensor,
+    target_mask: torch.Tensor | None,
+    action_mask: torch.Tensor,
+) -> torch.Tensor:
+    """``(B, S) bool``: which tokens of ``layout`` (training order) hold real data, per sample.
+
+    latent_mask: ``(B, F)`` real latent frames of the clip (HIST frames are ``1 .. n_hist L``);
+    target_mask: ``(B, n L)`` real VIDEO target frames or None; action_mask: ``(B, n, H)`` real steps.
+    CTX and STATE tokens are always real.
+    """
+    b, p = action_mask.shape[0], layout.tokens_per_frame
+    sl = layout.slices()
+    valid = torch.ones(b, layout.size, dtype=torch.bool, device=action_mask.device)
+    if layout.n_hist:
+        n_frames = layout.n_hist * layout.frames_per_block
+        valid[:, sl["hist"]] = latent_mask[:, 1 : 1 + n_frames].to(valid.device).repeat_interleave(p, dim=1)
+    if layout.has_video and target_mask is not None:
+        valid[:, sl["video"]] = target_mask.to(valid.device).repeat_interleave(p, dim=1)
+    valid[:, sl["action"]] = action_mask.reshape(b, -1).to(valid.device)
+    return valid
+
+
+def mask_padded_keys(mask: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Shared ``(S, S)`` mask and ``(B, S)`` validity -> ``(B, S, S)``: no query attends a padded key.
+
+    Each token keeps attending to itself, so a padded query's row is never empty (SDPA would return
+    NaN there, and NaN times a zero loss weight is still NaN).
+    """
+    eye = torch.eye(mask.shape[-1], dtype=torch.bool, device=mask.device)
+    return mask[None] & (valid[:, None, :].to(mask.device) | eye[None])

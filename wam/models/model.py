@@ -33,7 +33,7 @@ from wam.models.components import FrozenComponents
 from wam.models.config import WAMConfig, WanBackboneConfig
 from wam.models.heads import ActionDecoder, ActionEncoder, StateEncoder
 from wam.models.layout import TokenLayout, inference_layout, training_layout
-from wam.models.masks import MaskRules, attention_mask, prefix_is_closed
+from wam.models.masks import MaskRules, attention_mask, key_validity, mask_padded_keys, prefix_is_closed
 from wam.models.weights_io import (
     WEIGHTS,
     check_component_configs,
@@ -64,7 +64,7 @@ class Context:
     """
 
     layout: TokenLayout
-    mask: torch.Tensor  # (S, S) bool
+    mask: torch.Tensor  # (S, S) bool, or (B, S, S) with padded keys removed (training)
     rope: bb.Rope  # (1, S, 1, head_dim / 2)
     text_kv: list[bb.KV]
     clean: torch.Tensor  # (B, n_clean, D)
@@ -235,6 +235,9 @@ class WorldActionModel(nn.Module):
             cache=False,
             condition=self._extra_condition(batch),
         )
+        valid = key_validity(layout[0], latent_mask, target_mask, batch["action_mask"])
+        if not bool(valid.all()):  # padded frames / steps: no real token may attend them
+            context.mask = mask_padded_keys(context.mask, valid)
         x_a = fm.interpolate(noise_a, actions, tau_a)
         x_v = None
         if cfg.has_video:
