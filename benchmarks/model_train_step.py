@@ -1,7 +1,8 @@
 """Training-step time of the four world-action-model variants, as ratios to action-only.
 
 One step = ``compute_loss`` forward + backward + AdamW update on a batch from ``make_example_batch``
-(pre-encoded latents, so the frozen codec is not timed). Presets:
+(pre-encoded latents, so the frozen codec is not timed), all real (no padding) unless ``--padded``: then
+the last sample's final block is half padding, which switches attention to per-sample masks. Presets:
 
   tiny      the tiny CPU config (recipes/tiny): 2 layers x 64 wide, 64x128 images, 8 tokens per latent frame
   geometry  the paper's token geometry (160x320 views, 50 tokens per latent frame, 4 blocks x 24 actions:
@@ -43,13 +44,16 @@ PRESETS = {
 
 
 def step_time(
-    variant: str, preset: str, batch_size: int, repeats: int, clock, warmup: int = 2
+    variant: str, preset: str, batch_size: int, repeats: int, clock, warmup: int = 2, padded: bool = False
 ) -> tuple[float, int]:
     cfg = get_config("tiny", variant, **PRESETS[preset])
     torch.manual_seed(0)
     model = WorldActionModel(cfg).train()
     opt = torch.optim.AdamW(model.trainable_parameters(), lr=1e-4)
     batch = make_example_batch(cfg, batch_size, with_latents=True)
+    if not padded:
+        batch["action_mask"][:] = True
+        batch["latent_mask"][:] = True
     g = torch.Generator().manual_seed(0)
     times = []
     for i in range(warmup + repeats):
@@ -67,14 +71,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--preset", choices=sorted(PRESETS), default="tiny")
     ap.add_argument("--batch", type=int, default=4)
+    ap.add_argument("--padded", action="store_true", help="time batches with padding (per-sample masks)")
     add_timing_args(ap, repeats=10)
     args = ap.parse_args()
     clock = timing_setup(args)
-    rows = {v: step_time(v, args.preset, args.batch, args.repeats, clock) for v in VARIANTS}
+    rows = {
+        v: step_time(v, args.preset, args.batch, args.repeats, clock, padded=args.padded) for v in VARIANTS
+    }
     base = rows["action_only"][0]
     print(
         f"preset={args.preset} batch={args.batch} threads={args.threads} "
-        f"clock={args.clock} repeats={args.repeats} (median)"
+        f"clock={args.clock} repeats={args.repeats} padded={args.padded} (median)"
     )
     print(f"{'variant':<14} {'tokens':>6} {'ms/step':>9} {'steps/s':>8} {'x action-only':>14}")
     for v, (t, tokens) in rows.items():
