@@ -9,8 +9,11 @@ conjunct (things go into a container before it is closed):
   lift, carry so the *object* is over the target centre, lower until it lands, open, retreat (and
   shake off an object that sticks to a finger).
 
-Push and articulation sub-goals (``main_table_`` pushes, drawers, the stove knob, the microwave
-door) have no skill yet: the oracle skips them and does the pick-and-place part of such tasks.
+* ``turn_knob(stove)`` for ``turnon`` / ``turnoff``: pinch the knob's bar over its hinge and twist the
+  wrist until the predicate holds.
+
+Push sub-goals and the other articulations (drawers, the microwave door) have no skill yet: the oracle
+skips them and does the rest of such tasks.
 After every attempt the exact predicate is checked (privileged) and the attempt is retried.
 
 Each skill is a generator of ``(7,)`` actions computed from the current state every step (OSC delta:
@@ -359,6 +362,70 @@ def ctl_yaw(ctl: Controller) -> float:
     return float(np.arctan2(r[1, 0], r[0, 0]))
 
 
+# ------------------------------------------------------------------ articulation
+def joints_of(scene: Scene, name: str) -> list[str]:
+    """The joints LIBERO's predicate reads for ``name`` (a drawer's region site, or a fixture)."""
+    dom = scene.dom
+    if name in dom.object_sites_dict and name not in dom.obj_body_id:
+        return list(dom.object_sites_dict[name].joints)
+    return list(dom.get_object(name).joints)
+
+
+def body_geoms(scene: Scene, body: int) -> list[int]:
+    """Collision geom ids of one body."""
+    m = scene.model
+    return [
+        g
+        for g in range(m.ngeom)
+        if m.geom_bodyid[g] == body and (m.geom_contype[g] != 0 or m.geom_conaffinity[g] != 0)
+    ]
+
+
+def knob_lever(scene: Scene, joint: str) -> tuple[float, float, float]:
+    """The knob's lever: ``(angle (rad, world, about the hinge), radius (m), centre height (m))``.
+
+    The lever is the knob body's collision geom farthest from the hinge (in xy) among those above
+    the knob's base ring.
+    """
+    anchor = scene.joint_anchor(joint)
+    geoms = body_geoms(scene, scene.joint_body(joint))
+    centres = scene.data.geom_xpos[geoms]
+    high = centres[centres[:, 2] > anchor[2] + 0.015]
+    rel = high[:, :2] - anchor[:2]
+    k = int(np.argmax(np.linalg.norm(rel, axis=1)))
+    return float(np.arctan2(rel[k, 1], rel[k, 0])), float(np.linalg.norm(rel[k])), float(high[:, 2].mean())
+
+
+def turn_knob(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 3) -> Skill:
+    """``turnon`` / ``turnoff(stove)``: pinch the knob's bar over its hinge (about z) and twist the wrist.
+
+    The fingers close across the bar (yaw along the bar's length, from :func:`knob_lever`) 2 cm below
+    its top, directly over the hinge, so a pure yaw turn (up to 1.2 rad, in the sense that raises or
+    lowers the joint position as the predicate needs) turns the knob. Ends when the predicate holds.
+    """
+    scene = ctl.scene
+    joint = joints_of(scene, conjunct[1])[0]
+    sense = 1.0 if (scene.joint_axis(joint)[2] > 0) == (conjunct[0] == "turnon") else -1.0
+    for _ in range(attempts):
+        anchor = scene.joint_anchor(joint)
+        phi = knob_lever(scene, joint)[0]
+        yaw = nearest_equivalent(wrap_half_turn(phi), ctl_yaw(ctl))
+        point = np.array([anchor[0], anchor[1], scene.body_box(scene.joint_body(joint))[1][2] - 0.02])
+        yield from move_to(ctl, point + np.array([0.0, 0.0, 0.08]), OPEN, yaw, tol=0.015, max_steps=80)
+        yield from move_to(ctl, point, OPEN, yaw, tol=0.006, max_steps=30)
+        yield from hold(ctl, point, CLOSE, yaw, steps=10)
+        for k in range(40):
+            if scene.dom._eval_predicate(list(conjunct)):
+                break
+            yield ctl.action(point, CLOSE, yaw + sense * min(1.2, 0.1 * (k + 1)))
+        yield from open_fully(ctl, scene.eef, ctl_yaw(ctl), max_steps=10)
+        lift = point + np.array([0.0, 0.0, 0.08])
+        yield from move_to(ctl, lift, OPEN, ctl_yaw(ctl), tol=0.02, max_steps=20)
+        if scene.dom._eval_predicate(list(conjunct)):
+            return True
+    return False
+
+
 # ------------------------------------------------------------------ planning
 def plan_steps(scene: Scene, instruction: str) -> list[tuple[str, tuple[str, ...]]]:
     """Order the goal conjuncts into ``(family, conjunct)`` steps; things go in before a lid closes."""
@@ -394,9 +461,13 @@ class OraclePolicy:
         slots = region_slots(self.scene, steps)
         for _ in range(2):  # a later skill may undo an earlier sub-goal: go round again
             for family, conjunct in steps:
-                if family == PICK_AND_PLACE and not dom._eval_predicate(list(conjunct)):
+                if dom._eval_predicate(list(conjunct)):
+                    continue
+                if family == PICK_AND_PLACE:
                     yield from pick_place(self.ctl, conjunct, slot=slots.get(conjunct))
-                # push and articulation sub-goals have no skill yet (see SUPPORTED): skipped
+                elif conjunct[0] in ("turnon", "turnoff"):
+                    yield from turn_knob(self.ctl, conjunct)
+                # push sub-goals, drawers and doors have no skill yet: skipped
             if dom._check_success():
                 break
         while True:  # done (or out of ideas): hold still, open
