@@ -82,16 +82,26 @@ class Controller:
     def mat_for_yaw(self, yaw: float) -> np.ndarray:
         return rot_z(yaw) @ self.home_mat
 
-    def action(self, target: np.ndarray, grip: float, yaw: float = 0.0, gain: float = 1.0) -> np.ndarray:
+    def action(
+        self,
+        target: np.ndarray,
+        grip: float,
+        yaw: float = 0.0,
+        gain: float = 1.0,
+        mat: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """OSC action toward ``target`` (m) at gripper yaw ``yaw`` (rad), or orientation ``mat`` if given."""
         a = np.zeros(ACTION_DIM)
         a[:3] = np.clip((target - self.scene.eef) / POS_SCALE * gain, -self.speed, self.speed)
-        err = log_rot(self.mat_for_yaw(yaw) @ self.scene.eef_mat.T)
+        err = log_rot((self.mat_for_yaw(yaw) if mat is None else mat) @ self.scene.eef_mat.T)
         a[3:6] = np.clip(err / ROT_SCALE * 1.5, -1.0, 1.0)
         a[6] = grip
         return a
 
-    def yaw_error(self, yaw: float) -> float:
-        return float(np.linalg.norm(log_rot(self.mat_for_yaw(yaw) @ self.scene.eef_mat.T)))
+    def yaw_error(self, yaw: float, mat: np.ndarray | None = None) -> float:
+        """Orientation error (rad) to gripper yaw ``yaw``, or to orientation ``mat`` if given."""
+        goal = self.mat_for_yaw(yaw) if mat is None else mat
+        return float(np.linalg.norm(log_rot(goal @ self.scene.eef_mat.T)))
 
 
 Skill = Iterator[np.ndarray]
@@ -107,19 +117,21 @@ def move_to(
     gain: float = 1.5,
     yaw_tol: float = 0.08,
     patience: int = 8,
+    mat: np.ndarray | None = None,
 ) -> Skill:
     """Servo to ``target`` (a ``(3,)`` array or a callable returning one) until within ``tol``.
 
     An integral term removes the OSC's steady-state offset; the move also ends when the distance
     has not improved by 1 mm for ``patience`` steps (blocked, or at the edge of the workspace).
     ``max_steps`` is at full speed; a slower controller (``ctl.speed``) gets proportionally more.
+    ``mat`` (a ``(3, 3)`` gripper orientation) replaces ``yaw`` when given.
     """
     best, since, integral = np.inf, 0, np.zeros(3)
     for _ in range(int(np.ceil(max_steps / ctl.speed))):
         goal = target() if callable(target) else target
         err = goal - ctl.scene.eef
         dist = float(np.linalg.norm(err))
-        if dist < tol and ctl.yaw_error(yaw) < yaw_tol:
+        if dist < tol and ctl.yaw_error(yaw, mat) < yaw_tol:
             return
         if dist < best - 0.001:
             best, since = dist, 0
@@ -129,14 +141,16 @@ def move_to(
                 return
         if dist < 0.03:
             integral = np.clip(integral + err, -0.05, 0.05)
-        yield ctl.action(goal + 0.3 * integral, grip, yaw, gain)
+        yield ctl.action(goal + 0.3 * integral, grip, yaw, gain, mat)
 
 
-def hold(ctl: Controller, target, grip: float, yaw: float = 0.0, steps: int = 10) -> Skill:
+def hold(
+    ctl: Controller, target, grip: float, yaw: float = 0.0, steps: int = 10, mat: np.ndarray | None = None
+) -> Skill:
     """Stay at ``target`` with gripper command ``grip`` for ``steps`` steps (closing / opening)."""
     for _ in range(steps):
         goal = target() if callable(target) else target
-        yield ctl.action(goal, grip, yaw)
+        yield ctl.action(goal, grip, yaw, mat=mat)
 
 
 # ------------------------------------------------------------------ grasp planning
@@ -426,6 +440,74 @@ def turn_knob(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 3) -> 
     return False
 
 
+def rot_axis(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation matrix of ``angle`` (rad) about unit ``axis`` (Rodrigues)."""
+    x, y, z = axis / np.linalg.norm(axis)
+    k = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + np.sin(angle) * k + (1.0 - np.cos(angle)) * k @ k
+
+
+def facing_mat(ctl: Controller, normal: np.ndarray) -> np.ndarray:
+    """Gripper orientation pointing along ``-normal`` (horizontal), fingers closing vertically."""
+    n = normal / np.linalg.norm(normal)
+    yaw = np.arctan2(n[1], n[0]) - np.pi / 2  # closing axis (world y at yaw 0) along the normal
+    return rot_axis(np.cross([0.0, 0.0, 1.0], n), np.pi / 2) @ ctl.mat_for_yaw(yaw)
+
+
+def drawer_geometry(scene: Scene, conjunct: tuple[str, ...]) -> tuple[str, np.ndarray, np.ndarray, float]:
+    """``(joint, opening direction (3,), handle centre (3,) m, travel m)`` of a drawer region's slide.
+
+    The opening direction is the slide axis signed by the fixture's ``is_open`` test; the handle is
+    the drawer body's collision geom farthest along it; the travel is what is left to the joint
+    limit in the direction the predicate needs.
+    """
+    name = conjunct[1]
+    joint = joints_of(scene, name)[0]
+    fixture = scene.dom.get_object(scene.dom.object_states_dict[name].parent_name)
+    jid = scene.model.joint_name2id(joint)
+    lo, hi = scene.model.jnt_range[jid]
+    sign = -1.0 if fixture.is_open(lo) else 1.0  # joint positions toward ``open`` have this sign
+    direction = sign * scene.joint_axis(joint)
+    geoms = body_geoms(scene, scene.joint_body(joint))
+    centres = scene.data.geom_xpos[geoms]
+    handle = centres[int(np.argmax(centres @ direction))].copy()
+    q = scene.joint_qpos(joint)
+    end = (lo if sign < 0 else hi) if conjunct[0] == "open" else (hi if sign < 0 else lo)
+    return joint, direction, handle, abs(end - q)
+
+
+def slide_drawer(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 2) -> Skill:
+    """``open`` / ``close(drawer region)``: grasp the handle from the side and pull, or push it in.
+
+    The gripper turns to point at the drawer front (fingers closing vertically), comes in 10 cm in
+    front of the handle, and either pinches the handle and pulls it out (``open``) or pushes it in
+    with closed fingers (``close``) until the predicate holds; then it lets go and backs off 10 cm.
+    """
+    scene = ctl.scene
+    for _ in range(attempts):
+        joint, d, handle, travel = drawer_geometry(scene, conjunct)
+        mat = facing_mat(ctl, d)
+        pull = conjunct[0] == "open"
+        grip = OPEN if pull else CLOSE
+        front = handle + 0.10 * d
+        yield from move_to(ctl, front + np.array([0.0, 0.0, 0.03]), grip, mat=mat, tol=0.02, max_steps=80)
+        yield from move_to(ctl, front, grip, mat=mat, tol=0.01, max_steps=40)
+        touch = handle + (0.0 if pull else 0.03) * d
+        yield from move_to(ctl, touch, grip, mat=mat, tol=0.006, max_steps=40)
+        if pull:
+            yield from hold(ctl, touch, CLOSE, steps=12, mat=mat)
+        goal = touch + (travel + 0.02) * (d if pull else -d)
+        for _ in range(60):
+            if scene.dom._eval_predicate(list(conjunct)):
+                break
+            yield ctl.action(goal, CLOSE, mat=mat)
+        yield from open_fully(ctl, scene.eef, 0.0, max_steps=10) if pull else iter(())
+        yield from move_to(ctl, scene.eef + 0.10 * d, OPEN, mat=mat, tol=0.02, max_steps=30)
+        if scene.dom._eval_predicate(list(conjunct)):
+            return True
+    return False
+
+
 # ------------------------------------------------------------------ planning
 def plan_steps(scene: Scene, instruction: str) -> list[tuple[str, tuple[str, ...]]]:
     """Order the goal conjuncts into ``(family, conjunct)`` steps; things go in before a lid closes."""
@@ -467,6 +549,8 @@ class OraclePolicy:
                     yield from pick_place(self.ctl, conjunct, slot=slots.get(conjunct))
                 elif conjunct[0] in ("turnon", "turnoff"):
                     yield from turn_knob(self.ctl, conjunct)
+                elif conjunct[0] in ("open", "close") and conjunct[1] in dom.object_sites_dict:
+                    yield from slide_drawer(self.ctl, conjunct)
                 # push sub-goals, drawers and doors have no skill yet: skipped
             if dom._check_success():
                 break
