@@ -76,6 +76,18 @@ def test_oracle_solves_an_object_suite_task():
     assert result.success and result.episode_progress == 1.0 and result.max_stages == [4]
 
 
+@pytest.mark.parametrize(("suite", "task_id"), [("libero_goal", 0), ("libero_goal", 7)])
+def test_oracle_solves_articulation_tasks(suite, task_id):
+    """The drawer (slide_drawer) and stove-knob (turn_knob) skills, init state 0."""
+    env = LiberoEnv(suite, task_id, cameras=())
+    try:
+        result = run_episode(env, OraclePolicy(), Sync(), 0, tracker=ProgressTracker(env))
+    finally:
+        env.close()
+    assert result.success and result.error is None and result.episode_progress == 1.0
+    assert result.max_stages == [2]
+
+
 ORACLE_TASKS = [("libero_spatial", t) for t in range(10)] + [("libero_object", t) for t in range(10)]
 
 
