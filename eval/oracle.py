@@ -8,13 +8,16 @@ conjunct (things go into a container before it is closed):
   mugs on the side with the most room, else a top grasp across the object's narrow side), close,
   lift, carry so the *object* is over the target centre, lower until it lands, open, retreat (and
   shake off an object that sticks to a finger).
-
 * ``turn_knob(stove)`` for ``turnon`` / ``turnoff``: pinch the knob's bar over its hinge and twist the
   wrist until the predicate holds.
+* ``slide_drawer(drawer region)`` for ``open`` / ``close``: grasp the handle from the side (the gripper
+  pointing at the drawer front) and pull, or push it in with closed fingers.
+* ``push(obj, main_table_region)`` for push sub-goals: slide the object with closed fingers (a plate
+  by its floor and rim) toward the region's centre until the predicate holds.
 
-Push sub-goals and the other articulations (drawers, the microwave door) have no skill yet: the oracle
-skips them and does the rest of such tasks.
-After every attempt the exact predicate is checked (privileged) and the attempt is retried.
+Closing a drawer and the microwave door have no working skill yet: the oracle tries the drawer push
+and skips the door, and does the rest of such tasks. After every attempt the exact predicate is
+checked (privileged) and the attempt is retried.
 
 Each skill is a generator of ``(7,)`` actions computed from the current state every step (OSC delta:
 position ``clip(offset / 0.05 m)``, rotation to a target orientation, gripper -1 open / +1 close), so it
@@ -28,7 +31,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from eval.progress import PICK_AND_PLACE, subgoal_family
+from eval.progress import PICK_AND_PLACE, PUSH, subgoal_family
 from eval.scene import Scene
 from wam.policy import ACTION_DIM, Observation
 
@@ -508,6 +511,47 @@ def slide_drawer(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 2) 
     return False
 
 
+def push_point(scene: Scene, name: str, region: str, offset: float, z: float) -> np.ndarray:
+    """The point ``offset`` (m) from ``name``'s centre toward ``region``'s centre, at height ``z`` (m)."""
+    rel = scene.pos(region)[:2] - scene.pos(name)[:2]
+    u = rel / max(float(np.linalg.norm(rel)), 1e-6)
+    return np.array([*(scene.pos(name)[:2] + offset * u), z])
+
+
+def push(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 2) -> Skill:
+    """``on(obj, main_table_region)``: slide ``obj`` over the table with closed fingers into the region.
+
+    A plate is dragged by its floor and the inside of its rim: the fingers press on the floor 4.5 cm
+    inside the rim on the region's side. Anything else is pushed from 1 cm behind its far side, 2 cm
+    above its bottom. Each step the fingers aim 8 cm further along the line from the object's centre
+    to the region's centre (re-aimed as it moves), with the hand's long side across the push. Ends
+    when the predicate holds (and 3 steps more).
+    """
+    _, name, region = conjunct
+    scene = ctl.scene
+    plate = "plate" in name
+    for _ in range(attempts):
+        lo, hi = scene.box(name)
+        radius = 0.5 * float(max(hi[0] - lo[0], hi[1] - lo[1]))
+        offset = radius - 0.045 if plate else -(radius + 0.01)
+        z = lo[2] + (0.0 if plate else 0.02)
+        start = push_point(scene, name, region, offset, z + (0.01 if plate else 0.0))
+        rel = scene.pos(region)[:2] - scene.pos(name)[:2]
+        yaw = nearest_equivalent(wrap_half_turn(float(np.arctan2(rel[1], rel[0]))), ctl_yaw(ctl))
+        yield from move_to(ctl, start + np.array([0.0, 0.0, 0.10]), CLOSE, yaw, tol=0.015, max_steps=80)
+        yield from move_to(ctl, start, CLOSE, yaw, tol=0.008, max_steps=30)
+        done = 0
+        for _ in range(120):
+            done += scene.dom._eval_predicate(list(conjunct))
+            if done > 3:
+                break
+            yield ctl.action(push_point(scene, name, region, offset + 0.08, z), CLOSE, yaw)
+        yield from move_to(ctl, scene.eef + np.array([0.0, 0.0, 0.10]), CLOSE, yaw, tol=0.02, max_steps=20)
+        if scene.dom._eval_predicate(list(conjunct)):
+            return True
+    return False
+
+
 # ------------------------------------------------------------------ planning
 def plan_steps(scene: Scene, instruction: str) -> list[tuple[str, tuple[str, ...]]]:
     """Order the goal conjuncts into ``(family, conjunct)`` steps; things go in before a lid closes."""
@@ -547,11 +591,13 @@ class OraclePolicy:
                     continue
                 if family == PICK_AND_PLACE:
                     yield from pick_place(self.ctl, conjunct, slot=slots.get(conjunct))
+                elif family == PUSH:
+                    yield from push(self.ctl, conjunct)
                 elif conjunct[0] in ("turnon", "turnoff"):
                     yield from turn_knob(self.ctl, conjunct)
                 elif conjunct[0] in ("open", "close") and conjunct[1] in dom.object_sites_dict:
                     yield from slide_drawer(self.ctl, conjunct)
-                # push sub-goals, drawers and doors have no skill yet: skipped
+                # doors (the microwave) have no skill yet: skipped
             if dom._check_success():
                 break
         while True:  # done (or out of ideas): hold still, open
