@@ -96,15 +96,19 @@ class Controller:
         """OSC action toward ``target`` (m) at gripper yaw ``yaw`` (rad), or orientation ``mat`` if given."""
         a = np.zeros(ACTION_DIM)
         a[:3] = np.clip((target - self.scene.eef) / POS_SCALE * gain, -self.speed, self.speed)
-        err = log_rot((self.mat_for_yaw(yaw) if mat is None else mat) @ self.scene.eef_mat.T)
+        err = self._rotation_error(yaw, mat)
         a[3:6] = np.clip(err / ROT_SCALE * 1.5, -1.0, 1.0)
         a[6] = grip
         return a
 
     def yaw_error(self, yaw: float, mat: np.ndarray | None = None) -> float:
         """Orientation error (rad) to gripper yaw ``yaw``, or to orientation ``mat`` if given."""
+        return float(np.linalg.norm(self._rotation_error(yaw, mat)))
+
+    def _rotation_error(self, yaw: float, mat: np.ndarray | None) -> np.ndarray:
+        """Axis-angle ``(3,)`` (rad) from the current gripper orientation to ``mat`` (or yaw ``yaw``)."""
         goal = self.mat_for_yaw(yaw) if mat is None else mat
-        return float(np.linalg.norm(log_rot(goal @ self.scene.eef_mat.T)))
+        return log_rot(goal @ self.scene.eef_mat.T)
 
 
 Skill = Iterator[np.ndarray]
@@ -388,16 +392,6 @@ def joints_of(scene: Scene, name: str) -> list[str]:
     return list(dom.get_object(name).joints)
 
 
-def body_geoms(scene: Scene, body: int) -> list[int]:
-    """Collision geom ids of one body."""
-    m = scene.model
-    return [
-        g
-        for g in range(m.ngeom)
-        if m.geom_bodyid[g] == body and (m.geom_contype[g] != 0 or m.geom_conaffinity[g] != 0)
-    ]
-
-
 def knob_lever(scene: Scene, joint: str) -> tuple[float, float, float]:
     """The knob's lever: ``(angle (rad, world, about the hinge), radius (m), centre height (m))``.
 
@@ -405,7 +399,7 @@ def knob_lever(scene: Scene, joint: str) -> tuple[float, float, float]:
     the knob's base ring.
     """
     anchor = scene.joint_anchor(joint)
-    geoms = body_geoms(scene, scene.joint_body(joint))
+    geoms = scene.body_geoms(scene.joint_body(joint))
     centres = scene.data.geom_xpos[geoms]
     high = centres[centres[:, 2] > anchor[2] + 0.015]
     rel = high[:, :2] - anchor[:2]
@@ -471,7 +465,7 @@ def drawer_geometry(scene: Scene, conjunct: tuple[str, ...]) -> tuple[str, np.nd
     lo, hi = scene.model.jnt_range[jid]
     sign = -1.0 if fixture.is_open(lo) else 1.0  # joint positions toward ``open`` have this sign
     direction = sign * scene.joint_axis(joint)
-    geoms = body_geoms(scene, scene.joint_body(joint))
+    geoms = scene.body_geoms(scene.joint_body(joint))
     centres = scene.data.geom_xpos[geoms]
     handle = centres[int(np.argmax(centres @ direction))].copy()
     q = scene.joint_qpos(joint)

@@ -174,13 +174,16 @@ class Scene:
         """The body a joint moves."""
         return int(self.model.jnt_bodyid[self.model.joint_name2id(joint)])
 
+    def body_geoms(self, body: int) -> list[int]:
+        """Collision geom ids of one body (a drawer, a door, a knob)."""
+        m = self.model
+        return [
+            g
+            for g in range(m.ngeom)
+            if m.geom_bodyid[g] == body and (m.geom_contype[g] != 0 or m.geom_conaffinity[g] != 0)
+        ]
+
     def body_box(self, body: int) -> tuple[np.ndarray, np.ndarray]:
         """World AABB of one body's collision geoms (e.g. a drawer or a door)."""
-        geoms = [
-            g
-            for g in range(self.model.ngeom)
-            if self.model.geom_bodyid[g] == body
-            and (self.model.geom_contype[g] != 0 or self.model.geom_conaffinity[g] != 0)
-        ]
-        pts = self.geom_corners(geoms)
+        pts = self.geom_corners(self.body_geoms(body))
         return pts.min(0), pts.max(0)

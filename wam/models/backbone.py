@@ -129,9 +129,9 @@ def self_attention(
     if prefix is not None:
         k = torch.cat([prefix[0].to(k.dtype), k], dim=1)
         v = torch.cat([prefix[1].to(v.dtype), v], dim=1)
-    attn_mask = None if mask is None else mask.to(q.device)
-    if attn_mask is not None:
-        attn_mask = attn_mask[:, None] if attn_mask.dim() == 3 else attn_mask[None, None]
+    attn_mask = None
+    if mask is not None:  # (S, S') shared or (B, S, S') per sample -> broadcast over heads
+        attn_mask = mask.to(q.device)[:, None] if mask.dim() == 3 else mask.to(q.device)[None, None]
     out = F.scaled_dot_product_attention(
         q.transpose(1, 2), k.transpose(1, 2), v.transpose(1, 2), attn_mask=attn_mask
     )
