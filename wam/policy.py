@@ -17,9 +17,12 @@ import importlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import torch
 
 ACTION_DIM = 7
 STATE_DIM = 8
@@ -35,6 +38,11 @@ class Observation:
     state: ``(8,) float32``: eef position (3, m), eef axis-angle (3, rad), gripper finger qpos (2, m).
     task: the natural-language instruction.
     step: index of this control step within the episode (settle steps excluded).
+    environment_state: privileged scene state ``(K, F) float32``, one row per scene object (LeRobot's
+        ``observation.environment_state``; fields and units in ``eval.environment_state``), or None when
+        the policy did not ask for it (``Policy.environment_state = True`` asks).
+    environment_objects: the K object names, row by row (constant over an episode).
+    extras: what an execution policy or a wrapper adds (e.g. the committed prefix of real-time chunking).
     """
 
     images: dict[str, np.ndarray]
@@ -42,6 +50,8 @@ class Observation:
     task: str
     step: int = 0
     extras: dict = field(default_factory=dict)
+    environment_state: np.ndarray | None = None
+    environment_objects: tuple[str, ...] = ()
 
 
 @runtime_checkable
@@ -51,11 +61,64 @@ class Policy(Protocol):
     Optional attributes the runner honours:
       ``cameras``: tuple of camera names to render (default: both; ``()`` disables rendering).
       ``image_size``: ``(height, width)`` per camera (default 128 x 128).
+      ``environment_state``: True to receive the privileged scene state in every observation.
+      ``horizon``: the chunk length H, when fixed (execution policies validate against it up front).
     """
 
     def reset(self, task: str) -> None: ...
 
     def infer(self, obs: Observation) -> np.ndarray: ...
+
+
+class FlowSampler(Protocol):
+    """One query's flow-matching sampler, in the policy's own (normalised) action space.
+
+    The project's convention (:mod:`wam.flow_matching`): ``x_tau = (1 - tau) x0 + tau x1``, tau = 0
+    noise, tau = 1 data, ``dx/dtau = v(x, tau)``. Latency-aware samplers (real-time chunking) guide
+    :meth:`velocity` without knowing the model behind it.
+    """
+
+    horizon: int  # H, actions per chunk
+    action_dim: int  # D, the model's action width (7 for LIBERO)
+    steps: int  # Euler steps of the policy's own sampler
+
+    def noise(self) -> torch.Tensor:
+        """``(H, D)`` float32 initial noise x0, drawn from the policy's seeded generator."""
+
+    def velocity(self, x: torch.Tensor, tau: float) -> torch.Tensor:
+        """``(H, D) -> (H, D)`` velocity at time ``tau``; differentiable with respect to ``x``."""
+
+    def time_grid(self) -> torch.Tensor:
+        """``(steps + 1,)`` increasing times from 0 to 1 for the Euler sampler."""
+
+    def normalize(self, actions: np.ndarray) -> torch.Tensor:
+        """``(n, 7)`` unnormalised actions -> ``(n, D)`` in the sampler's space (for guidance targets)."""
+
+    def unnormalize(self, x: torch.Tensor) -> np.ndarray:
+        """``(H, D)`` sample -> ``(H, 7) float32`` executable actions (clipped to the controller bounds)."""
+
+
+@runtime_checkable
+class FlowPolicy(Policy, Protocol):
+    """A policy that exposes its velocity function: ``flow_sampler(obs)`` prepares one query.
+
+    ``infer(obs)`` must equal :func:`sample_flow` of ``flow_sampler(obs)`` (plain Euler integration).
+    """
+
+    def flow_sampler(self, obs: Observation) -> FlowSampler: ...
+
+
+def sample_flow(sampler: FlowSampler) -> np.ndarray:
+    """Plain Euler integration of ``sampler`` from its noise to data: the unguided ``(H, 7)`` chunk."""
+    import torch
+
+    with torch.no_grad():
+        x = sampler.noise()
+        grid = sampler.time_grid()
+        for i in range(len(grid) - 1):
+            tau, nxt = float(grid[i]), float(grid[i + 1])
+            x = x + (nxt - tau) * sampler.velocity(x, tau)
+    return sampler.unnormalize(x)
 
 
 class ZeroPolicy:
