@@ -8,11 +8,15 @@ return finished episodes; the main process is the only writer (atomic per episod
 :mod:`data.writer`), so an interrupted collection keeps every episode it completed and a rerun
 skips the ``(suite, task_id, trial)`` items already in the output.
 
-Per frame: both views, state, action, ``stage_index`` (instantaneous stage sigma_j per goal conjunct,
+Per frame: the rendered views (none with ``cameras=()``: collection then runs at simulator speed), state,
+``observation.environment_state`` (the privileged scene state, always: :mod:`eval.environment_state`), action,
+``stage_index`` (instantaneous stage sigma_j per goal conjunct,
 ``-1`` padded to :data:`~data.features.MAX_CONJUNCTS`), ``stage_max`` (latched M_j), ``episode_success``,
 ``intervention`` (False here; True on DAgger corrections) and ``failure_type``. Per episode
 (``meta/episodes``): ``success``, ``suite``, ``task_id``, ``trial``, ``seed``, ``policy``,
-``stage_counts`` (K_j), ``conjuncts``, ``episode_progress``, ``failure_type``, ``error``.
+``stage_counts`` (K_j), ``conjuncts``, ``episode_progress``, ``failure_type``, ``error``, ``init``
+(``fixed``: LIBERO's init state ``trial``; ``sampled``: a scene drawn for the episode seed, never one of the
+evaluation's init states) and ``environment_objects`` (the object names of the environment-state slots).
 """
 
 from __future__ import annotations
@@ -29,13 +33,17 @@ from tqdm import tqdm
 
 from data.features import (
     AGENTVIEW,
+    ENVIRONMENT_OBJECTS,
+    ENVIRONMENT_STATE,
     MAX_CONJUNCTS,
     WRIST,
     FeatureSpec,
     Schema,
     dagger_features,
+    environment_state_feature,
     episode_success_feature,
     libero_features,
+    pack_environment_state,
     stage_feature,
 )
 from data.writer import DatasetWriter, Episode
@@ -45,9 +53,21 @@ log = logging.getLogger(__name__)
 CAMERA_FEATURE = {"agentview": AGENTVIEW, "wrist": WRIST}
 
 
-def collection_schema(image_size: tuple[int, int] = (256, 256)) -> Schema:
-    """The schema of collected and DAgger datasets (one schema, so the two can be mixed)."""
+def collection_schema(
+    image_size: tuple[int, int] = (256, 256), cameras: tuple[str, ...] = ("agentview", "wrist")
+) -> Schema:
+    """The schema of collected and DAgger datasets (one schema, so the two can be mixed).
+
+    ``cameras``: the views recorded as videos (``()``: none, a state-only dataset).
+    """
+    unknown = [c for c in cameras if c not in CAMERA_FEATURE]
+    if unknown:
+        raise ValueError(f"cameras {unknown}: known cameras are {sorted(CAMERA_FEATURE)}")
     feats = libero_features(image_size)
+    for cam, key in CAMERA_FEATURE.items():
+        if cam not in cameras:
+            del feats[key]
+    feats[ENVIRONMENT_STATE] = environment_state_feature()
     feats["episode_success"] = episode_success_feature()
     feats["stage_index"] = stage_feature()
     feats["stage_max"] = FeatureSpec(
@@ -65,10 +85,11 @@ class CollectItem:
     task_id: int
     trial: int
     failure: str = "none"  # heuristic DAgger failure type (data.dagger), "none" for nominal episodes
+    init: str = "fixed"  # LiberoEnv.reset(init=...): LIBERO's init state `trial`, or a sampled scene
 
     @property
-    def key(self) -> tuple[str, int, int, str]:
-        return (self.suite, self.task_id, self.trial, self.failure)
+    def key(self) -> tuple[str, int, int, str, str]:
+        return (self.suite, self.task_id, self.trial, self.failure, self.init)
 
 
 @dataclass
@@ -78,6 +99,8 @@ class EpisodeRecorder:
     intervention: Callable[[int], bool] = lambda t: False
     images: dict[str, list[np.ndarray]] = field(default_factory=lambda: {k: [] for k in CAMERA_FEATURE})
     states: list[np.ndarray] = field(default_factory=list)
+    scene: list[np.ndarray] = field(default_factory=list)
+    objects: tuple[str, ...] = ()
     actions: list[np.ndarray] = field(default_factory=list)
     stages: list[list[int]] = field(default_factory=list)
     maxima: list[list[int]] = field(default_factory=list)
@@ -88,6 +111,10 @@ class EpisodeRecorder:
             if cam in rec.obs.images:  # (a Collector without cameras records no frames: tests, replays)
                 self.images[cam].append(rec.obs.images[cam])
         self.states.append(np.asarray(rec.obs.state, np.float32))
+        if rec.obs.environment_state is None:
+            raise ValueError("EpisodeRecorder: observation without environment_state (env built without it)")
+        self.scene.append(pack_environment_state(rec.obs.environment_state))
+        self.objects = tuple(rec.obs.environment_objects)
         self.actions.append(np.asarray(rec.action, np.float32))
         self.stages.append(list(rec.stages))
         self.maxima.append(list(rec.maxima))
@@ -111,6 +138,7 @@ class EpisodeRecorder:
             frames={CAMERA_FEATURE[c]: np.stack(v) for c, v in self.images.items() if v},
             columns={
                 "observation.state": np.stack(self.states),
+                ENVIRONMENT_STATE: np.stack(self.scene),
                 "action": np.stack(self.actions),
                 "episode_success": np.full(n, success),
                 "stage_index": pad(self.stages),
@@ -118,7 +146,7 @@ class EpisodeRecorder:
                 "intervention": np.asarray(self.flags),
                 "failure_type": np.full(n, failure, dtype=object),
             },
-            meta=meta,
+            meta={**meta, ENVIRONMENT_OBJECTS: list(self.objects)},
         )
 
 
@@ -150,7 +178,9 @@ class Collector:
         if key not in self._envs:
             for other in list(self._envs):  # one env per worker at a time: items come ordered by task
                 self._envs.pop(other).close()
-            self._envs[key] = LiberoEnv(suite, task_id, cameras=self.cameras, image_size=self.image_size)
+            self._envs[key] = LiberoEnv(
+                suite, task_id, cameras=self.cameras, image_size=self.image_size, environment_state=True
+            )
         return self._envs[key]
 
     def policy(self):
@@ -180,6 +210,7 @@ class Collector:
             on_step=rec,
             modify_state=modify,
             max_steps=self.max_steps,
+            init=item.init,
         )
         meta.update(
             {
@@ -193,6 +224,7 @@ class Collector:
                 "conjuncts": [" ".join(c["predicate"]) for c in tracker.conjuncts],
                 "episode_progress": float(result.episode_progress),
                 "failure_type": item.failure,
+                "init": item.init,
                 "error": result.error or "",
                 "collect_seconds": time.perf_counter() - t0,
             }
@@ -219,7 +251,11 @@ def make_collector(cls: type = Collector, **kwargs) -> Collector:
 
 
 def expand_items(
-    suites: Iterable[str], tasks: list[int] | None, trials: Iterable[int], failures: Iterable[str] = ("none",)
+    suites: Iterable[str],
+    tasks: list[int] | None,
+    trials: Iterable[int],
+    failures: Iterable[str] = ("none",),
+    init: str = "fixed",
 ) -> list[CollectItem]:
     """All ``(suite, task, trial, failure)`` items, ordered by task (so a worker reuses its env)."""
     from eval.suites import n_tasks
@@ -228,7 +264,7 @@ def expand_items(
     for suite in suites:
         for task_id in tasks if tasks is not None else range(n_tasks(suite)):
             for failure in failures:
-                out.extend(CollectItem(suite, int(task_id), int(t), failure) for t in trials)
+                out.extend(CollectItem(suite, int(task_id), int(t), failure, init) for t in trials)
     return out
 
 
@@ -244,13 +280,18 @@ def collect(
     collector: type = Collector,
     max_steps: int | None = None,
     progress: bool = True,
+    cameras: tuple[str, ...] = ("agentview", "wrist"),
 ) -> dict:
-    """Record ``items`` into the dataset at ``out`` (created or resumed); returns a summary."""
+    """Record ``items`` into the dataset at ``out`` (created or resumed); returns a summary.
+
+    ``cameras``: the views to render and record (``()``: none, at simulator speed).
+    """
     from eval.pool import imap_unordered
 
-    writer = DatasetWriter(out, collection_schema(image_size))
+    writer = DatasetWriter(out, collection_schema(image_size, tuple(cameras)))
     done = {
-        (r.get("suite"), r.get("task_id"), r.get("trial"), r.get("failure_type", "none"))
+        (r.get("suite"), r.get("task_id"), r.get("trial"), r.get("failure_type", "none"),
+         r.get("init", "fixed"))
         for r in writer.staged_meta()
     }
     todo = [it for it in items if it.key not in done]
@@ -264,7 +305,13 @@ def collect(
     }
     t0 = time.perf_counter()
     make = partial(
-        make_collector, collector, policy=policy, image_size=image_size, seed=seed, max_steps=max_steps
+        make_collector,
+        collector,
+        policy=policy,
+        image_size=image_size,
+        seed=seed,
+        max_steps=max_steps,
+        cameras=tuple(cameras),
     )
     try:
         bar = tqdm(total=len(todo), desc=f"collect -> {Path(out).name}", disable=not progress)

@@ -19,10 +19,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from wam.policy import ENV_STATE_FIELDS, MAX_ENV_OBJECTS
+
 AGENTVIEW = "observation.images.image"
 WRIST = "observation.images.wrist_image"
 STATE = "observation.state"
 ACTION = "action"
+ENVIRONMENT_STATE = "observation.environment_state"
+#: Episode column (``meta/episodes``): the scene's object names, slot by slot of ``ENVIRONMENT_STATE``.
+ENVIRONMENT_OBJECTS = "environment_objects"
 
 #: LeRobot's per-frame bookkeeping columns, present in every data parquet.
 BOOKKEEPING: dict[str, dict] = {
@@ -145,6 +150,49 @@ def dagger_features() -> dict[str, FeatureSpec]:
         "intervention": FeatureSpec("intervention", "bool", (1,)),
         "failure_type": FeatureSpec("failure_type", "string", (1,)),
     }
+
+
+def environment_state_feature(max_objects: int = MAX_ENV_OBJECTS) -> FeatureSpec:
+    """The privileged scene state (LeRobot's ``observation.environment_state``): one flat float32 row a frame.
+
+    The row holds ``max_objects`` slots of :data:`~wam.policy.ENV_STATE_FIELDS` each (position m, w-first
+    quaternion, joint positions; :mod:`eval.environment_state`): slot j is the j-th name of the episode's
+    ``environment_objects`` (``meta/episodes``), slots past the scene's objects are zero. Objects differ
+    per task, so the names live with the episode, and a policy reads the slots as a set with a mask.
+    """
+    names = [f"slot_{j}.{f}" for j in range(max_objects) for f in ENV_STATE_FIELDS]
+    info = {
+        "fields": list(ENV_STATE_FIELDS),
+        "max_objects": max_objects,
+        "objects": f"meta/episodes column {ENVIRONMENT_OBJECTS!r}: the scene's object names, slot by slot",
+    }
+    return FeatureSpec(ENVIRONMENT_STATE, "float32", (max_objects * len(ENV_STATE_FIELDS),), names, info)
+
+
+def pack_environment_state(rows: np.ndarray, max_objects: int = MAX_ENV_OBJECTS) -> np.ndarray:
+    """``(..., K, F)`` scene rows -> ``(..., max_objects * F)`` zero-padded slots (the dataset column)."""
+    rows = np.asarray(rows, dtype=np.float32)
+    k, f = rows.shape[-2:]
+    if f != len(ENV_STATE_FIELDS) or k > max_objects:
+        raise ValueError(
+            f"environment state rows of shape {rows.shape}: expected (..., K <= {max_objects}, "
+            f"{len(ENV_STATE_FIELDS)})"
+        )
+    out = np.zeros((*rows.shape[:-2], max_objects, f), dtype=np.float32)
+    out[..., :k, :] = rows
+    return out.reshape(*rows.shape[:-2], max_objects * f)
+
+
+def unpack_environment_state(flat: np.ndarray, n_objects: int) -> np.ndarray:
+    """``(..., max_objects * F)`` dataset column -> ``(..., n_objects, F)`` rows of the scene's objects."""
+    flat = np.asarray(flat, dtype=np.float32)
+    f = len(ENV_STATE_FIELDS)
+    if flat.shape[-1] % f or n_objects > flat.shape[-1] // f:
+        raise ValueError(
+            f"{ENVIRONMENT_STATE}: a row of {flat.shape[-1]} values does not hold {n_objects} objects "
+            f"of {f} fields"
+        )
+    return flat.reshape(*flat.shape[:-1], -1, f)[..., :n_objects, :]
 
 
 def advantage_feature(name: str = "advantage") -> FeatureSpec:

@@ -132,13 +132,15 @@ def run_episode(
     modify_state: Callable[[LiberoEnv], None] | None = None,
     frames: list[np.ndarray] | None = None,
     max_steps: int | None = None,
+    init: str = "fixed",
 ) -> EpisodeResult:
     """Run trial ``trial`` of ``env``'s task with ``policy``; see the module docstring.
 
     ``tracker`` defaults to a fresh :class:`ProgressTracker` (pass one to reuse it across episodes
     and to choose its thresholds). ``frames``, when given, receives one ``(H, W_total, 3) uint8``
     frame per observation (the rendered cameras side by side), for videos. ``max_steps`` overrides
-    the suite's cap (tests).
+    the suite's cap (tests). ``init``: :meth:`LiberoEnv.reset`'s initial-state mode (``"sampled"``
+    for demonstrations away from the evaluation's init states).
     """
     t_start = time.perf_counter()
     tracker = tracker if tracker is not None else ProgressTracker(env)
@@ -149,7 +151,7 @@ def run_episode(
     done = False
     error = None
     try:
-        obs = env.reset(trial, seed=seed, modify_state=modify_state)
+        obs = env.reset(trial, seed=seed, modify_state=modify_state, init=init)
     except Exception as e:  # the environment itself failed: nothing ran
         return EpisodeResult(
             env.spec.suite,

@@ -40,6 +40,7 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+from eval.environment_state import EnvironmentStateReader
 from eval.suites import TaskSpec, init_states, task_spec
 from wam.policy import ACTION_DIM, CAMERAS, STATE_DIM, Observation
 
@@ -48,6 +49,9 @@ ROBOSUITE_CAMERA = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
 SETTLE_STEPS = 10
 SETTLE_ACTION = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
 DEFAULT_SEED = 7
+#: ``reset(init=...)``: LIBERO's fixed init state ``trial``, or a scene drawn by the task's own samplers.
+INIT_MODES = ("fixed", "sampled")
+ARM_INIT_NOISE = 0.02  # rad, std of the arm joints around home in LIBERO's init states (robosuite default)
 #: robosuite observables the protocol needs besides the cameras; the rest are disabled (speed).
 _STATE_OBSERVABLES = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
 
@@ -74,6 +78,8 @@ class LiberoEnv:
         suite, task_id: which task (validated; ``ValueError`` names a bad one).
         cameras: subset of ``("agentview", "wrist")`` to render; ``()`` builds no renderer at all.
         image_size: ``(height, width)`` of each rendered camera, pixels.
+        environment_state: fill ``Observation.environment_state`` / ``environment_objects`` with the
+            privileged scene state (:mod:`eval.environment_state`) in every observation.
     """
 
     def __init__(
@@ -82,6 +88,7 @@ class LiberoEnv:
         task_id: int,
         cameras: Sequence[str] = CAMERAS,
         image_size: tuple[int, int] = (128, 128),
+        environment_state: bool = False,
     ):
         self.spec: TaskSpec = task_spec(suite, task_id)
         bad = [c for c in cameras if c not in ROBOSUITE_CAMERA]
@@ -100,6 +107,7 @@ class LiberoEnv:
         self._lean_observables()
         self._obs: dict = {}
         self.step_count = 0
+        self.environment_state = EnvironmentStateReader(self) if environment_state else None
 
     # ------------------------------------------------------------------ construction
     def _build(self):
@@ -169,25 +177,37 @@ class LiberoEnv:
         seed: int = DEFAULT_SEED,
         modify_state: Callable[[LiberoEnv], None] | None = None,
         init_state: np.ndarray | None = None,
+        init: str = "fixed",
     ) -> Observation:
-        """Start episode ``trial``: seed, reset, init state ``trial``, 10 settle steps, hook.
+        """Start episode ``trial``: seed, reset, initial state, 10 settle steps, hook.
 
-        ``init_state`` replaces LIBERO's init state ``trial`` (still seeded by ``trial``), e.g. for a
-        recorded DAgger start. ``modify_state(self)`` runs after settling and may change anything in
-        ``self.sim``; the observation is regenerated (``sim.forward()``) after it.
+        ``init="fixed"`` (the evaluation protocol) uses LIBERO's init state ``trial``; ``init_state``
+        replaces it (still seeded by ``trial``), e.g. for a recorded DAgger start. ``init="sampled"``
+        draws a fresh scene the way LIBERO drew its fixed init states: the task's own placement samplers
+        under the episode seed, and the arm joints at the robot's home pose plus N(0, 0.02 rad) noise
+        from the same seed (robosuite's default initialisation noise, which the fixed states show), so
+        demonstrations can come from scenes no evaluation uses (any ``trial >= 0``). ``modify_state(self)``
+        runs after settling and may change anything in ``self.sim``; the observation is regenerated
+        (``sim.forward()``) after it.
         """
-        if init_state is None:
+        if init not in INIT_MODES:
+            raise ValueError(f"init={init!r}: expected one of {INIT_MODES}")
+        if init == "fixed" and init_state is None:
             if not 0 <= trial < len(self._init_states):
                 raise ValueError(
                     f"trial {trial} out of range for {self.spec.suite} task {self.spec.task_id}: "
                     f"it has {len(self._init_states)} init states (0..{len(self._init_states) - 1})"
                 )
             init_state = self._init_states[trial]
+        if trial < 0:
+            raise ValueError(f"trial must be >= 0, got {trial}")
         env, dom = self.control_env, self.control_env.env
         env.seed(episode_seed(seed, trial))
-        env.reset()  # soft: see the module docstring
+        env.reset()  # soft: see the module docstring (with init="sampled", this draws the placement)
         gripper = dom.robots[0].gripper
         gripper.current_action = np.zeros(gripper.dof)
+        if init_state is None:  # sampled: the arm's initialisation noise, then the same path as fixed
+            init_state = self._sampled_state(episode_seed(seed, trial))
         env.set_init_state(init_state)
         self._settle()
         if modify_state is not None:
@@ -195,6 +215,14 @@ class LiberoEnv:
             self._obs = env.regenerate_obs_from_state(env.get_sim_state())
         self.step_count = 0
         return self.observation()
+
+    def _sampled_state(self, episode: int) -> np.ndarray:
+        """The freshly placed scene with the arm at home + N(0, ARM_INIT_NOISE) per joint (seeded)."""
+        robot = self.domain.robots[0]
+        state = self.get_sim_state()
+        noise = np.random.RandomState(episode).normal(0.0, ARM_INIT_NOISE, len(robot.init_qpos))
+        state[1 + np.asarray(robot._ref_joint_pos_indexes)] = np.asarray(robot.init_qpos) + noise
+        return state
 
     def _settle(self) -> None:
         """The 10 settle steps; the cameras render only on the last (rendering does not change physics).
@@ -238,7 +266,11 @@ class LiberoEnv:
         }
         state = state_vector(self._obs)
         assert state.shape == (STATE_DIM,)
-        return Observation(images=images, state=state, task=self.language, step=self.step_count)
+        obs = Observation(images=images, state=state, task=self.language, step=self.step_count)
+        if self.environment_state is not None:
+            obs.environment_state = self.environment_state.read()
+            obs.environment_objects = self.environment_state.names
+        return obs
 
     def close(self) -> None:
         self.control_env.close()

@@ -52,6 +52,31 @@ def check_policy_spec(spec: str) -> str:
     return spec
 
 
+def check_policy_tasks(spec: str, tasks: list[tuple[str, int]]) -> None:
+    """Refuse, before any episode runs, ``(suite, task_id)`` pairs a checkpoint says it was not trained on.
+
+    A checkpoint whose ``model_config.json`` lists ``tasks`` (``[suite, task_id, instruction]`` rows, as the
+    privileged-state policy writes) can run only those; other checkpoints and policy specs are not checked.
+    """
+    if not _is_checkpoint(spec):
+        return
+    import json
+
+    cfg_file = Path(spec) / "model_config.json"
+    trained = json.loads(cfg_file.read_text()).get("tasks")
+    if not trained:
+        return
+    known = {(str(s), int(t)) for s, t, *_ in trained}
+    missing = [(s, t) for s, t in tasks if (s, t) not in known]
+    if missing:
+        suites = sorted({s for s, _ in known})
+        bad_suites = sorted({s for s, _ in missing} - set(suites))
+        what = f"suite(s) {bad_suites}" if bad_suites else f"tasks {missing[:6]}"
+        raise ValueError(
+            f"policy {spec}: {what} not trained on; {cfg_file} lists {len(known)} tasks of {suites}"
+        )
+
+
 def load_policy(spec: str) -> Policy:
     """Build the policy named by ``spec`` (see the module docstring)."""
     spec = check_policy_spec(spec)

@@ -17,7 +17,7 @@ from pathlib import Path
 from eval.episode import run_episode
 from eval.libero_env import DEFAULT_SEED, LiberoEnv
 from eval.metrics import aggregate, load_episodes, write_json_atomic
-from eval.policies import check_policy_spec, load_policy
+from eval.policies import check_policy_spec, check_policy_tasks, load_policy
 from eval.pool import imap_unordered
 from eval.progress import APPROACH_DIST, PLACE_DIST, ProgressTracker
 from eval.suites import MAIN_SUITES, check_suite, resolve_tasks, task_spec
@@ -76,9 +76,9 @@ class EvalConfig:
             )
         make_execution(self.execution)
         size = tuple(int(v) for v in self.image_size) if self.image_size is not None else None
-        return dataclasses.replace(
-            self, suites=suites, policy=check_policy_spec(self.policy), image_size=size, versions=_versions()
-        )
+        policy = check_policy_spec(self.policy)
+        check_policy_tasks(policy, sorted({(s, t) for s, t, _ in self.episodes()}))
+        return dataclasses.replace(self, suites=suites, policy=policy, image_size=size, versions=_versions())
 
     def _tasks(self) -> list[int] | None:
         return list(self.tasks) if self.tasks is not None else None
@@ -130,7 +130,13 @@ class EpisodeWorker:
     def _env_for(self, suite: str, task_id: int) -> tuple[LiberoEnv, ProgressTracker]:
         if self._key != (suite, task_id):
             self.close()
-            self.env = LiberoEnv(suite, task_id, cameras=self.cameras, image_size=self.image_size)
+            self.env = LiberoEnv(
+                suite,
+                task_id,
+                cameras=self.cameras,
+                image_size=self.image_size,
+                environment_state=bool(getattr(self.policy, "environment_state", False)),
+            )
             self.tracker = ProgressTracker(self.env, self.cfg.approach_dist, self.cfg.place_dist)
             self._key = (suite, task_id)
         return self.env, self.tracker

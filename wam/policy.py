@@ -27,6 +27,11 @@ if TYPE_CHECKING:
 ACTION_DIM = 7
 STATE_DIM = 8
 CAMERAS = ("agentview", "wrist")
+#: Per-object fields of the privileged scene state (``Observation.environment_state``; units and order in
+#: ``eval.environment_state``): world position (m), w-first unit quaternion, up to three joint positions.
+ENV_STATE_FIELDS = ("x", "y", "z", "qw", "qx", "qy", "qz", "joint_0", "joint_1", "joint_2")
+#: Object slots of a dataset's ``observation.environment_state`` column (LIBERO's scenes hold <= 8).
+MAX_ENV_OBJECTS = 16
 
 
 @dataclass
@@ -141,6 +146,7 @@ class ZeroPolicy:
 # model_type (in a checkpoint's model_config.json) -> "module:callable(path) -> Policy"
 CHECKPOINT_LOADERS: dict[str, str] = {
     "world_action_model": "wam.models.policy:WAMPolicy.from_checkpoint",
+    "state_flow_policy": "wam.state_policy.policy:StateFlowPolicy.from_checkpoint",
 }
 
 

@@ -11,13 +11,35 @@ def add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--suites", nargs="+", default=["libero_spatial"], help="LIBERO suites")
     p.add_argument("--tasks", type=int, nargs="+", default=None, help="task ids (default: all)")
     p.add_argument("--episodes", type=int, default=1, help="episodes per task (init states 0..N-1)")
-    p.add_argument("--first-trial", type=int, default=0, help="first init state index")
+    p.add_argument("--first-trial", type=int, default=0, help="first trial (init state / scene seed)")
+    p.add_argument(
+        "--init",
+        choices=("fixed", "sampled"),
+        default="fixed",
+        help="fixed: LIBERO's init state of each trial (the ones evaluation uses); sampled: a scene drawn "
+        "by the task's own samplers for the trial's seed (demonstrations away from every evaluation state)",
+    )
+    p.add_argument(
+        "--cameras",
+        nargs="+",
+        default=["agentview", "wrist"],
+        help="views to render and record; 'none' records no video and runs at simulator speed",
+    )
     p.add_argument("--out", required=True, help="dataset folder (resumed if it exists)")
     p.add_argument("--workers", type=int, default=1, help="simulator worker processes")
     p.add_argument("--image-size", type=int, nargs=2, default=[256, 256], metavar=("H", "W"))
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--max-steps", type=int, default=None, help="override the suite's step cap")
     p.add_argument("--only-success", action="store_true", help="drop episodes that did not succeed")
+
+
+def cameras_arg(values: list[str]) -> tuple[str, ...]:
+    """``--cameras`` values -> camera names (``none`` alone = no camera)."""
+    if [v.lower() for v in values] == ["none"]:
+        return ()
+    if any(v.lower() == "none" for v in values):
+        raise SystemExit(f"wam-data: --cameras {' '.join(values)}: 'none' cannot be combined with cameras")
+    return tuple(values)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -31,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     from data.collect import collect, expand_items
 
     trials = range(args.first_trial, args.first_trial + args.episodes)
-    items = expand_items(args.suites, args.tasks, trials)
+    items = expand_items(args.suites, args.tasks, trials, init=args.init)
     summary = collect(
         items,
         args.out,
@@ -41,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         only_success=args.only_success,
         max_steps=args.max_steps,
+        cameras=cameras_arg(args.cameras),
     )
     print(json.dumps(summary, indent=2))
     return 0

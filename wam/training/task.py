@@ -29,6 +29,7 @@ if TYPE_CHECKING:
 # task name -> "module:ClassName"
 TASKS: dict[str, str] = {
     "advantage": "wam.advantage.task:AdvantageTask",
+    "state_policy": "wam.state_policy.task:StatePolicyTask",
     "toy": "wam.training.toy:ToyTask",
     "wam": "wam.training.wam_task:WAMTask",
 }

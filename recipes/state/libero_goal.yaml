@@ -1,0 +1,5 @@
+# The privileged-state flow policy on libero_goal: one model for the suite's ten tasks (see _base.yaml).
+base: _base.yaml
+output_dir: runs/state/libero_goal
+data:
+  path: datasets/state/libero_goal  # override: data.path=DIR
