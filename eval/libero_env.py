@@ -203,6 +203,8 @@ class LiberoEnv:
             raise ValueError(f"trial must be >= 0, got {trial}")
         env, dom = self.control_env, self.control_env.env
         env.seed(episode_seed(seed, trial))
+        if init_state is None:
+            self._unplace_fixtures()
         env.reset()  # soft: see the module docstring (with init="sampled", this draws the placement)
         gripper = dom.robots[0].gripper
         gripper.current_action = np.zeros(gripper.dof)
@@ -215,6 +217,20 @@ class LiberoEnv:
             self._obs = env.regenerate_obs_from_state(env.get_sim_state())
         self.step_count = 0
         return self.observation()
+
+    def _unplace_fixtures(self) -> None:
+        """Put the fixtures back at the origin before a sampled placement, as a freshly loaded model has them.
+
+        LIBERO places an object "on the stove" or "in the top drawer" at the fixture's sampled position plus
+        the region site's world position rotated by the fixture's orientation: right only while the fixture
+        body sits at the origin, as in the hard reset that drew LIBERO's fixed init states. After a soft reset
+        the fixtures keep the previous episode's placement and such objects land far from their region.
+        """
+        model = self.sim.model
+        ids = [model.body_name2id(f.root_body) for f in self.domain.fixtures_dict.values()]
+        model.body_pos[ids] = 0.0
+        model.body_quat[ids] = (1.0, 0.0, 0.0, 0.0)
+        self.sim.forward()
 
     def _sampled_state(self, episode: int) -> np.ndarray:
         """The freshly placed scene with the arm at home + N(0, ARM_INIT_NOISE) per joint (seeded)."""

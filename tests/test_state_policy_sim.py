@@ -59,6 +59,21 @@ def test_sampled_scenes_are_seeded_and_not_the_fixed_ones(env):
         env.reset(0, init="random")
 
 
+def test_sampled_scenes_put_objects_on_their_regions():
+    """Objects placed relative to a fixture ("on the stove") land where LIBERO's own init states have them."""
+    with LiberoEnv("libero_spatial", 7, cameras=(), environment_state=True) as e:
+        names = e.reset(0).environment_objects
+        bowl, stove = names.index("akita_black_bowl_1"), names.index("flat_stove_1")
+
+        def offset(obs):
+            return obs.environment_state[bowl, :3] - obs.environment_state[stove, :3]
+
+        fixed = offset(e.observation())
+        e.reset(3)  # a different fixed placement first: the fixtures are left where it put them
+        for trial in (1000, 1001):
+            assert np.abs(offset(e.reset(trial, init="sampled")) - fixed).max() < 0.06
+
+
 @pytest.fixture(scope="module")
 def demos(tmp_path_factory):
     """Two oracle demonstrations of libero_spatial task 0 from init states 0 and 1, without cameras."""
