@@ -9,8 +9,8 @@ from wam.models.config import WAMConfig
 
 
 def tiny_config(variant: str = "joint", **overrides) -> WAMConfig:
-    """The tiny CPU config, made smaller still (short chunks, 3 blocks) so tests run in milliseconds."""
-    base = {"n_blocks": 3, "action_horizon": 6}
+    """The tiny CPU config, made smaller still (short chunks, 3 blocks, window 2) so tests run in ms."""
+    base = {"n_blocks": 3, "action_horizon": 6, "window": 2}
     base.update(overrides)
     return get_config("tiny", variant, **base)
 

@@ -13,7 +13,7 @@ from wam.models.sampling import ClosedLoopSession
 from wam.models.text import ByteTextEncoder, TextEmbeddingCache, UMT5TextEncoder
 from wam.models.tiny_components import save_tiny_wan_folder
 
-SMALL = dict(image_size=(32, 64), text_len=16, n_blocks=2, action_horizon=4)
+SMALL = dict(image_size=(32, 64), text_len=16, n_blocks=2, action_horizon=4, window=2)
 
 
 @pytest.fixture(scope="module")

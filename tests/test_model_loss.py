@@ -7,6 +7,8 @@ from _model_helpers import gen, tiny_config, tiny_model
 from wam.models import WorldActionModel, make_example_batch
 from wam.models.batch import split_clip
 
+pytestmark = pytest.mark.usefixtures("one_thread")
+
 
 def perturb_future(batch):
     out = dict(batch)
@@ -29,22 +31,37 @@ def test_action_loss_reads_the_future_video_only_under_condition(variant, reads_
     assert torch.equal(a["loss_action"], b["loss_action"]) != reads_video
 
 
+@pytest.mark.parametrize("variant", ["action_only", "alignment", "joint", "self_feedback"])
+def test_the_action_reads_the_present_in_every_variant(variant):
+    """Block n - 1's context frame (the observation at its start) reaches the action loss: only the last
+    block reads it, so the early blocks' image of the clip start is not what the action is trained on."""
+    model = tiny_model(variant)
+    batch = make_example_batch(model.config, 2, with_latents=True)
+    later = dict(batch, context_latents=batch["context_latents"].clone())
+    later["context_latents"][:, :, -1] += torch.randn(
+        later["context_latents"][:, :, -1].shape, generator=gen(3)
+    )
+    with torch.no_grad():
+        a, b = model.compute_loss(batch, generator=gen(1)), model.compute_loss(later, generator=gen(1))
+    assert not torch.equal(a["loss_action"], b["loss_action"])
+
+
 def test_action_only_has_no_video_path():
     model = tiny_model("action_only")
-    batch = make_example_batch(model.config, 2, with_latents=True)
+    batch = make_example_batch(model.config, 2)  # a video clip
+    cfg = model.config
+    others = [t for t in range(cfg.video_frames) if t % cfg.frames_per_block]  # not a context frame
+    changed = dict(batch, video=batch["video"].clone())
+    changed["video"][:, :, others] = -changed["video"][:, :, others]
     with torch.no_grad():
         a = model.compute_loss(batch, generator=gen(1))
-        b = model.compute_loss(perturb_future(batch), generator=gen(1))
-        c = model.compute_loss(
-            {**batch, "latents": batch["latents"][:, :, :1], "latent_mask": None}, generator=gen(1)
-        )
+        b = model.compute_loss(changed, generator=gen(1))
     assert float(a["loss_video"]) == 0.0
-    assert (
-        torch.equal(a["loss"], a["loss_action"])
-        and torch.equal(a["loss"], b["loss"])
-        and torch.equal(a["loss"], c["loss"])
-    )
+    assert torch.equal(a["loss"], a["loss_action"]) and torch.equal(a["loss"], b["loss"])
     assert not model.backbone.proj_out.weight.requires_grad
+    pre = make_example_batch(model.config, 2, with_latents=True)
+    assert "latents" not in pre  # pre-encoded: the context frames alone
+    assert torch.isfinite(model.compute_loss(pre)["loss"])
 
 
 def grads(model, loss):
@@ -69,26 +86,11 @@ def test_self_feedback_video_target_runs_one_block_ahead():
     cfg = tiny_config("self_feedback")  # 3 blocks, 2 latent frames per block
     lat = torch.arange(1 + 2 * 4, dtype=torch.float32).view(1, 1, -1, 1, 1).expand(1, 768, -1, 4, 8)
     mask = torch.ones(1, 9, dtype=torch.bool)
-    ctx, hist, target, tmask = split_clip(lat, mask, cfg)
-    assert ctx[0, 0, :, 0, 0].tolist() == [0.0]
+    hist, target, tmask = split_clip(lat, mask, cfg)
     assert hist[0, 0, :, 0, 0].tolist() == [1, 2, 3, 4, 5, 6]  # time blocks 0, 1, 2 (clean)
-    assert target[0, 0, :, 0, 0].tolist() == [
-        3,
-        4,
-        5,
-        6,
-        7,
-        8,
-    ]  # time blocks 1, 2, 3: one ahead of the action
-    _, hist_j, target_j, _ = split_clip(lat[:, :, :7], mask[:, :7], tiny_config("joint"))
-    assert hist_j[0, 0, :, 0, 0].tolist() == [1, 2, 3, 4] and target_j[0, 0, :, 0, 0].tolist() == [
-        1,
-        2,
-        3,
-        4,
-        5,
-        6,
-    ]
+    assert target[0, 0, :, 0, 0].tolist() == [3, 4, 5, 6, 7, 8]  # time blocks 1, 2, 3: one ahead
+    hist_j, target_j, _ = split_clip(lat[:, :, :7], mask[:, :7], tiny_config("joint"))
+    assert hist_j is None and target_j[0, 0, :, 0, 0].tolist() == [1, 2, 3, 4, 5, 6]
     model = tiny_model("self_feedback")
     batch = make_example_batch(model.config, 2, with_latents=True)
     last = dict(batch, latents=batch["latents"].clone())
@@ -201,7 +203,7 @@ def test_trains_through_accelerate():
             "video",
             torch.zeros(2, 3, 33, 64, 64),
             r"batch\['video'\] has shape \(2, 3, 33, 64, 64\); expected \(B=2, 3=3, "
-            r"T=33, H=64, W=128\)",
+            r"T, H=64, W=128\)",
         ),
         ("task", ["only one"], r"batch\['task'\] must be a list of 2"),
         (
@@ -226,22 +228,53 @@ def test_bad_latents_and_missing_video():
         ValueError, match=r"batch\['latents'\] has shape \(2, 16, 7, 4, 8\); expected \(B=2, C=768"
     ):
         model.compute_loss({**batch, "latents": torch.zeros(2, 16, 7, 4, 8)})
+    with pytest.raises(
+        ValueError,
+        match=r"batch\['context_latents'\] has shape \(2, 768, 1, 4, 8\); expected \(B=2, C=768, "
+        r"n_blocks=3",
+    ):
+        model.compute_loss({**batch, "context_latents": batch["context_latents"][:, :, :1]})
+    with pytest.raises(KeyError, match="no 'context_latents'"):
+        model.compute_loss({k: v for k, v in batch.items() if k != "context_latents"})
+    with pytest.raises(KeyError, match="no 'latents'"):
+        model.compute_loss({k: v for k, v in batch.items() if k != "latents"})
     with pytest.raises(KeyError, match="needs 'video'"):
-        model.compute_loss({k: v for k, v in batch.items() if k not in ("latents", "latent_mask")})
+        encoded = ("latents", "latent_mask", "context_latents", "context_mask")
+        model.compute_loss({k: v for k, v in batch.items() if k not in encoded})
+    with pytest.raises(
+        ValueError, match=r"batch\['text'\] has shape \(2, 5, 32\); expected \(B=2, text_len=32"
+    ):
+        model.compute_loss({**batch, "text": torch.zeros(2, 5, 32)})
 
 
 def test_video_batch_equals_its_pre_encoded_latents():
+    from wam.models.batch import context_frame_index, latent_mask_from_video_mask
+
     model = tiny_model("joint")
     batch = make_example_batch(model.config, 2)
     pre = {k: v for k, v in batch.items() if k not in ("video", "video_mask")}
     pre["latents"] = model.encode_video(batch["video"])
-    from wam.models.batch import latent_mask_from_video_mask
-
     pre["latent_mask"] = latent_mask_from_video_mask(batch["video_mask"])
+    pre["context_latents"] = model.encode_context(batch["video"])
+    pre["context_mask"] = batch["video_mask"][:, context_frame_index(model.config)]
+    pre["text"] = model.text_states(batch["task"])
     assert pre["latent_mask"][-1].tolist() == [True] * 6 + [False]
+    assert pre["context_latents"].shape == (2, 768, 3, 4, 8)
     with torch.no_grad():
         a, b = model.compute_loss(batch, generator=gen(6)), model.compute_loss(pre, generator=gen(6))
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_context_frames_are_the_observations_at_the_blocks_start():
+    """Block i's context frame is video frame frames_per_block * i, encoded on its own."""
+    model = tiny_model("joint")
+    cfg = model.config
+    video = torch.linspace(-1, 1, cfg.video_frames).view(1, 1, -1, 1, 1).expand(2, 3, -1, *cfg.image_size)
+    ctx = model.encode_context(video)
+    for i in range(cfg.n_blocks):
+        one = model.encode_video(video[:, :, cfg.frames_per_block * i][:, :, None])
+        assert torch.equal(ctx[:, :, i : i + 1], one)
+    torch.testing.assert_close(ctx[:, :, :1], model.encode_video(video)[:, :, :1])  # = the clip's first
 
 
 def test_model_is_built_from_diffusers_classes():
@@ -256,10 +289,14 @@ def test_model_is_built_from_diffusers_classes():
 def _perturb_padding(batch):
     """The same batch with its padded action steps and padded latent frames replaced by other values."""
     out = dict(batch)
-    acts, lat = batch["actions"].clone(), batch["latents"].clone()
+    acts, ctx = batch["actions"].clone(), batch["context_latents"].clone()
     acts[~batch["action_mask"]] += 5.0
-    lat.transpose(1, 2)[~batch["latent_mask"]] += 5.0
-    out["actions"], out["latents"] = acts, lat
+    ctx.transpose(1, 2)[~batch["context_mask"]] += 5.0
+    out["actions"], out["context_latents"] = acts, ctx
+    if "latents" in batch:
+        lat = batch["latents"].clone()
+        lat.transpose(1, 2)[~batch["latent_mask"]] += 5.0
+        out["latents"] = lat
     return out
 
 
@@ -267,7 +304,9 @@ def _perturb_padding(batch):
 def test_padded_steps_and_frames_reach_no_real_token(variant):
     model = tiny_model(variant)
     batch = make_example_batch(model.config, 2, with_latents=True)
-    assert not batch["action_mask"].all() and not batch["latent_mask"].all()  # the example is padded
+    batch["action_mask"][-1, -1] = False  # the last block lies past the episode end: so does its start
+    batch["context_mask"][-1, -1] = False
+    assert not batch["action_mask"].all() and (variant == "action_only" or not batch["latent_mask"].all())
     with torch.no_grad():
         a = model.compute_loss(batch, generator=gen(1))
         b = model.compute_loss(_perturb_padding(batch), generator=gen(1))
@@ -281,6 +320,7 @@ def test_unpadded_batches_keep_the_shared_mask_and_the_same_losses():
     batch = make_example_batch(model.config, 2, with_latents=True)
     batch["action_mask"][:] = True
     batch["latent_mask"][:] = True
+    batch["context_mask"][:] = True
     with torch.no_grad():
         a = model.compute_loss(batch, generator=gen(1))
         b = model.compute_loss(_perturb_padding(batch), generator=gen(1))  # nothing padded: no change

@@ -6,9 +6,11 @@ import torch
 from _model_helpers import tiny_model
 
 from data.normalize import FeatureStats, normalize, save_stats, unnormalize
-from wam.models.policy import WAMPolicy
-from wam.models.sampling import ChunkSample
-from wam.policy import Observation, Policy, load_checkpoint_policy
+from wam.models.policy import WAMPolicy, check_checkpoint_window
+from wam.models.sampling import ChunkSample, PartialExecutionError
+from wam.policy import FlowPolicy, Observation, Policy, load_checkpoint_policy, sample_flow
+
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def stats(dim, lo, hi):
@@ -16,14 +18,18 @@ def stats(dim, lo, hi):
     return FeatureStats(mean=(lo + hi) / 2, std=hi - lo, min=lo, max=hi, q01=lo, q99=hi, count=10)
 
 
-@pytest.fixture
-def checkpoint(tmp_path):
-    tiny_model("self_feedback").save_pretrained(tmp_path)
+def write_checkpoint(folder, variant="self_feedback"):
+    tiny_model(variant).save_pretrained(folder)
     save_stats(
         {"observation.state": stats(8, -0.5, 0.5), "action": stats(7, -2.0, 4.0)},
-        tmp_path / "norm_stats.json",
+        folder / "norm_stats.json",
     )
-    return tmp_path
+    return folder
+
+
+@pytest.fixture
+def checkpoint(tmp_path):
+    return write_checkpoint(tmp_path)
 
 
 def observation(step=0):
@@ -50,13 +56,14 @@ def test_normalises_the_state_and_unnormalises_the_actions(checkpoint, bounds):
     seen = {}
     normalized = torch.linspace(-1, 1, 6 * 7).view(1, 6, 7)
 
-    def fake_step(frame, state):
-        seen["frame"], seen["state"] = frame, state
+    def fake_step(frame, state, step):
+        seen["frame"], seen["state"], seen["step"] = frame, state, step
         return ChunkSample(actions=normalized, video=None)
 
     policy.session.step = fake_step
     obs = observation(3)
     chunk = policy.infer(obs)
+    assert seen["step"] == 3  # the observation's control step places it in the context window
     np.testing.assert_allclose(seen["state"][0].numpy(), normalize(obs.state, policy.state_stats), rtol=1e-6)
     raw = unnormalize(normalized[0].numpy(), policy.action_stats)
     if bounds is None:
@@ -81,3 +88,70 @@ def test_bad_observations(checkpoint):
         policy.infer(Observation(images=obs.images, state=obs.state[:7], task="t"))
     big = {k: np.repeat(np.repeat(v, 2, 0), 2, 1) for k, v in obs.images.items()}  # 128 x 128: resized
     assert policy.side_by_side(big).shape == (64, 128, 3)
+
+
+@pytest.mark.parametrize("variant", ["action_only", "alignment", "joint", "self_feedback"])
+def test_infer_equals_sample_flow_of_the_flow_sampler(tmp_path, variant):
+    """The FlowPolicy contract, over several control steps (context window, fed-back block)."""
+    folder = write_checkpoint(tmp_path, variant)
+    a, b = (WAMPolicy.from_checkpoint(folder, device="cpu", steps=3) for _ in range(2))
+    assert (
+        isinstance(a, FlowPolicy)
+        and a.horizon == 6
+        and a.requires_whole_chunks == (variant == "self_feedback")
+    )
+    a.reset("put the bowl on the plate")
+    b.reset("put the bowl on the plate")
+    for i in range(3):
+        obs = observation(i)
+        obs.step = 6 * i
+        ref = a.infer(obs)
+        sampler = b.flow_sampler(obs)
+        assert (sampler.horizon, sampler.action_dim, sampler.steps) == (6, 7, 3)
+        assert sampler.noise().shape == (6, 7) and sampler.time_grid().shape == (4,)
+        got = sample_flow(sampler)
+        np.testing.assert_array_equal(got, ref)
+        assert got.dtype == np.float32 and got.shape == (6, 7)
+
+
+def test_flow_sampler_is_differentiable_and_round_trips_the_normalisation(checkpoint):
+    policy = WAMPolicy.from_checkpoint(checkpoint, device="cpu", steps=2, action_bounds=None)
+    policy.reset("t")
+    sampler = policy.flow_sampler(observation())
+    x = sampler.noise().requires_grad_(True)
+    v = sampler.velocity(x, float(sampler.time_grid()[0]))
+    assert v.shape == (6, 7)
+    (g,) = torch.autograd.grad(v.square().sum(), x)
+    assert bool(g.abs().sum() > 0)
+    actions = np.random.default_rng(0).uniform(-2.0, 4.0, (6, 7)).astype(np.float32)
+    np.testing.assert_allclose(sampler.unnormalize(sampler.normalize(actions)), actions, rtol=1e-5, atol=1e-5)
+
+
+def test_self_feedback_policy_detects_partial_execution(checkpoint):
+    policy = WAMPolicy.from_checkpoint(checkpoint, device="cpu", steps=1)
+    assert policy.requires_whole_chunks
+    policy.reset("t")
+    for step in (0, 6):
+        obs = observation(step)
+        obs.step = step
+        policy.infer(obs)
+    obs = observation(8)
+    obs.step = 8  # only 2 of the 6 actions ran
+    with pytest.raises(PartialExecutionError, match="queried at control step 8"):
+        policy.infer(obs)
+
+
+def test_a_checkpoint_whose_window_differs_from_its_recipe_is_refused(tmp_path):
+    import json
+
+    folder = write_checkpoint(tmp_path, "joint")  # window 2
+    assert check_checkpoint_window(folder) == 2
+    (folder / "config.json").write_text(json.dumps({"task": "wam", "model": {"window": 2}}))
+    assert check_checkpoint_window(folder, 2) == 2
+    with pytest.raises(ValueError, match="trained with window=2, but window=3 was asked for"):
+        WAMPolicy.from_checkpoint(folder, device="cpu", window=3)
+    (folder / "config.json").write_text(json.dumps({"task": "wam", "model": {"window": 4}}))
+    with pytest.raises(
+        ValueError, match=r"config.json: model.window=4 differs from .*model_config.json's window=2"
+    ):
+        load_checkpoint_policy(folder, device="cpu")

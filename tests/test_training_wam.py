@@ -60,6 +60,7 @@ def test_libero_recipe_is_the_papers_setup():
     cfg = r.model.model_config()
     assert cfg.image_size == (160, 320) and cfg.video_frames == 33 and cfg.latent_frames == 9
     assert cfg.action_horizon == 24 and cfg.n_blocks == 4
+    assert cfg.time_sampling == "uniform" and cfg.window == 4  # tau ~ U[0, 1]; one window, train = infer
     from wam.models.model import WorldActionModel
 
     with torch.device("meta"):
@@ -136,6 +137,26 @@ def test_validation_split_and_stats_in_checkpoint(dataset, tmp_path):
     assert sorted(stats) == ["action", "observation.state"]
     with pytest.raises(ValueError, match="val_episodes=3: .* has only 3 episodes"):
         Trainer(tiny("joint", dataset, tmp_path / "x", "data.val_episodes=3")).fit()
+
+
+def test_the_window_is_checked_before_training_starts(dataset, tmp_path):
+    """A window longer than the clip, a clip whose blocks do not start at their chunk, and a checkpoint
+    trained with another window: named errors before the first step."""
+    with pytest.raises(RecipeError, match="window=5 is longer than the clip"):
+        tiny("joint", dataset, tmp_path / "a", "model.window=5")
+    stride = r"data.frame_stride=2 x model.frames_per_block=8 != model.action_horizon=24"
+    with pytest.raises(ValueError, match=stride):
+        Trainer(tiny("joint", dataset, tmp_path / "b", "data.frame_stride=2", "num_workers=0")).fit()
+    first = tmp_path / "w2"
+    once = ["max_steps=1", "save_every=1", "num_workers=0"]
+    Trainer(tiny("joint", dataset, first, "model.window=2", *once)).fit()
+    ckpt = first / "checkpoint-1"
+    differs = r"model_config.json was trained with window=2, but the recipe has model.window=4"
+    with pytest.raises(ValueError, match=r"model.init_from: .*" + differs):
+        Trainer(tiny("joint", dataset, tmp_path / "c", f"model.init_from={ckpt}", "num_workers=0")).fit()
+    with pytest.raises(ValueError, match=r"resume_from=latest: .*" + differs):
+        Trainer(tiny("joint", dataset, first, "resume_from=latest", "max_steps=2", "num_workers=0")).fit()
+    assert not (tmp_path / "c").exists() or not layout.list_checkpoints(tmp_path / "c")
 
 
 def test_train_script_writes_checkpoints_wam_eval_loads(dataset, tmp_path):

@@ -47,8 +47,8 @@ model:
   codec: wan_vae
   text_encoder: umt5
   text_len: 512
-  time_sampling: shifted  # Wan's shift 5, as in wam.models.config.CONFIGS["wan22_ti2v_5b"]
-  time_shift: 5.0
+  window: 4  # every block reads the 4 most recent context frames (the whole clip's, as teacher forcing)
+  time_sampling: uniform  # tau ~ U[0, 1] (Eq. 1); time_sampling=shifted time_shift=5.0 is Wan's option
   inference_steps: 10
   inference_shift: 5.0
 data:

@@ -35,6 +35,8 @@ model:
   n_blocks: 4
   frames_per_block: 8
   action_horizon: 24
+  window: 4  # context frames (one per block, the present and the 3 before it) each block reads
+  time_sampling: uniform  # tau ~ U[0, 1] (Eq. 1)
   codec: pixel_patch
   pixel_patch: 16
   text_encoder: byte

@@ -2,16 +2,24 @@
 
 Keys (B samples, n = ``n_blocks``, H_a = ``action_horizon``, T = ``video_frames``, F = ``latent_frames``):
 
-  video        (B, 3, T, H, W) float in [-1, 1], views side by side    (optional when latents are given)
-  video_mask   (B, T) bool, True = real frame                           (optional: all real)
-  latents      (B, C, F, h, w) float, pre-encoded by the model's codec   (optional)
-  latent_mask  (B, F) bool                                               (optional: from video_mask)
-  state        (B, n, 8) float, normalised
-  actions      (B, n, H_a, 7) float, normalised
-  action_mask  (B, n, H_a) bool, True = real action
-  task         list of B instruction strings
+  video            (B, 3, T, H, W) float in [-1, 1], views side by side  (optional when latents are given)
+  video_mask       (B, T) bool, True = real frame                         (optional: all real)
+  context_latents  (B, C, n, h, w) float: each block's context frame (the observation at its start,
+                   video frame ``frames_per_block * i``) encoded on its own  (optional, with ``latents``)
+  context_mask     (B, n) bool                                             (optional: all real)
+  latents          (B, C, F, h, w) float, the clip pre-encoded by the codec (optional; not needed by
+                   the action-only variant, which has no video tokens)
+  latent_mask      (B, F) bool                                             (optional: from video_mask)
+  text             (B, text_len, text_dim) float: pre-computed text-encoder states (optional: the
+                   frozen encoder encodes ``task``)
+  state            (B, n, 8) float, normalised
+  actions          (B, n, H_a, 7) float, normalised
+  action_mask      (B, n, H_a) bool, True = real action
+  task             list of B instruction strings
 
-The action-only variant reads only the context frame, so it also accepts T = 1 (F = 1).
+Block i's context frame is the clip's video frame ``frames_per_block * i``: with the data's
+``frame_stride * frames_per_block == action_horizon`` that is the observation at the block's first
+action step, i.e. what the policy is queried with at inference.
 """
 
 from __future__ import annotations
@@ -84,41 +92,72 @@ def check_batch(batch: Mapping[str, Any], cfg: WAMConfig, device: torch.device |
     tasks = batch.get("task")
     if not isinstance(tasks, (list, tuple)) or len(tasks) != b or not all(isinstance(t, str) for t in tasks):
         raise ValueError(f"batch['task'] must be a list of {b} instruction strings, got {tasks!r:.80}")
-    if "latents" in batch and batch["latents"] is not None:
-        f = _frames(batch["latents"], 2, cfg.latent_frames, cfg, "latents", "latent_frames")
+    if batch.get("context_latents") is not None:
         lh, lw = cfg.latent_size
+        c = cfg.backbone.in_channels
         check_tensor(
             batch,
-            "latents",
-            [("B", b), ("C", cfg.backbone.in_channels), ("latent_frames", f), ("h", lh), ("w", lw)],
+            "context_latents",
+            [("B", b), ("C", c), ("n_blocks", n), ("h", lh), ("w", lw)],
             "float",
             device,
         )
-        if batch.get("latent_mask") is not None:
-            check_tensor(batch, "latent_mask", [("B", b), ("latent_frames", f)], "bool", device)
+        if batch.get("context_mask") is not None:
+            check_tensor(batch, "context_mask", [("B", b), ("n_blocks", n)], "bool", device)
+        if cfg.has_video:
+            if batch.get("latents") is None:
+                raise KeyError(
+                    "batch has 'context_latents' but no 'latents' (B, C, F, h, w): the "
+                    f"{cfg.variant} variant needs the clip's video latents for its video tokens"
+                )
+            check_tensor(
+                batch,
+                "latents",
+                [("B", b), ("C", c), ("latent_frames", cfg.latent_frames), ("h", lh), ("w", lw)],
+                "float",
+                device,
+            )
+            if batch.get("latent_mask") is not None:
+                check_tensor(
+                    batch, "latent_mask", [("B", b), ("latent_frames", cfg.latent_frames)], "bool", device
+                )
+    elif batch.get("latents") is not None:
+        raise KeyError(
+            "batch has 'latents' but no 'context_latents' (B, C, n_blocks, h, w): pre-encoded batches "
+            "need each block's context frame encoded on its own (batch.encode_context_frames)"
+        )
     elif "video" in batch:
-        t = _frames(batch["video"], 2, cfg.video_frames, cfg, "video", "video_frames")
         hh, ww = cfg.image_size
-        check_tensor(batch, "video", [("B", b), ("3", 3), ("T", t), ("H", hh), ("W", ww)], "float", device)
+        check_tensor(batch, "video", [("B", b), ("3", 3), ("T", None), ("H", hh), ("W", ww)], "float", device)
+        t = batch["video"].shape[2]
+        if t != cfg.video_frames:
+            raise ValueError(
+                f"batch['video'] has {t} frames on axis 2; expected video_frames={cfg.video_frames} "
+                f"for n_blocks={cfg.n_blocks}, self_feedback={cfg.self_feedback}"
+            )
         if batch.get("video_mask") is not None:
             check_tensor(batch, "video_mask", [("B", b), ("T", t)], "bool", device)
     else:
-        raise KeyError("batch needs 'video' (B, 3, T, H, W) or 'latents' (B, C, F, h, w)")
+        raise KeyError("batch needs 'video' (B, 3, T, H, W) or 'context_latents' (B, C, n, h, w) + 'latents'")
+    if batch.get("text") is not None:
+        check_tensor(
+            batch,
+            "text",
+            [("B", b), ("text_len", cfg.text_len), ("text_dim", cfg.backbone.text_dim)],
+            "float",
+            device,
+        )
     return b
 
 
-def _frames(x: Any, axis: int, full: int, cfg: WAMConfig, key: str, what: str) -> int:
-    """The frame count to expect: the full clip, or 1 (context only) for the action-only variant."""
-    got = x.shape[axis] if isinstance(x, torch.Tensor) and x.ndim > axis else None
-    if not cfg.has_video and got == 1:
-        return 1
-    if got is not None and got != full:
-        extra = " (or 1 for the action-only variant)" if not cfg.has_video else ""
-        raise ValueError(
-            f"batch[{key!r}] has {got} frames on axis {axis}; expected {what}={full}{extra} "
-            f"for n_blocks={cfg.n_blocks}, self_feedback={cfg.self_feedback}"
-        )
-    return full
+def context_frame_index(cfg: WAMConfig) -> list[int]:
+    """Video-frame indices of the clip's context frames: ``frames_per_block * i`` for each block i."""
+    return [cfg.frames_per_block * i for i in range(cfg.n_blocks)]
+
+
+def context_frames(video: torch.Tensor, cfg: WAMConfig) -> torch.Tensor:
+    """``(B, 3, T, H, W)`` clip -> ``(B, n, 3, 1, H, W)``: each block's context frame as a one-frame video."""
+    return video[:, :, context_frame_index(cfg)].transpose(1, 2)[:, :, :, None]
 
 
 def latent_mask_from_video_mask(video_mask: torch.Tensor) -> torch.Tensor:
@@ -138,7 +177,8 @@ def make_example_batch(
     """A correctly shaped random batch for ``cfg`` (video or pre-encoded latents).
 
     The last sample's final block is half padding (its actions past step H_a / 2 and, with video, its
-    last latent frames are marked unreal), so masking is exercised.
+    last latent frames are marked unreal), so masking is exercised. With ``with_latents`` the batch
+    holds ``context_latents`` (and ``latents`` when the variant has video tokens) instead of ``video``.
     """
     g = generator if generator is not None else torch.Generator().manual_seed(0)
     b, n, h = batch_size, cfg.n_blocks, cfg.action_horizon
@@ -151,9 +191,13 @@ def make_example_batch(
     batch["action_mask"][-1, -1, h // 2 :] = False
     if with_latents:
         lh, lw = cfg.latent_size
-        batch["latents"] = torch.randn(b, cfg.backbone.in_channels, cfg.latent_frames, lh, lw, generator=g)
-        batch["latent_mask"] = torch.ones(b, cfg.latent_frames, dtype=torch.bool)
-        batch["latent_mask"][-1, -1] = False
+        c = cfg.backbone.in_channels
+        batch["context_latents"] = torch.randn(b, c, n, lh, lw, generator=g)
+        batch["context_mask"] = torch.ones(b, n, dtype=torch.bool)
+        if cfg.has_video:
+            batch["latents"] = torch.randn(b, c, cfg.latent_frames, lh, lw, generator=g)
+            batch["latent_mask"] = torch.ones(b, cfg.latent_frames, dtype=torch.bool)
+            batch["latent_mask"][-1, -1] = False
     else:
         hh, ww = cfg.image_size
         batch["video"] = torch.rand(b, 3, cfg.video_frames, hh, ww, generator=g) * 2 - 1
@@ -164,19 +208,17 @@ def make_example_batch(
 
 def split_clip(
     latents: torch.Tensor, latent_mask: torch.Tensor, cfg: WAMConfig
-) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor | None]:
-    """Cut a clip's latents ``(B, C, F, h, w)`` into context, clean history and video targets.
+) -> tuple[torch.Tensor | None, torch.Tensor, torch.Tensor]:
+    """Cut a clip's latents ``(B, C, F, h, w)`` into the clean HIST blocks and the video targets.
 
-    Time block j is latent frames ``1 + L j .. L (j + 1)``. Returns ``ctx (B, C, 1, h, w)``; history =
-    time blocks ``0 .. n_hist - 1`` ``(B, C, n_hist L, h, w)``; targets = time blocks ``s .. s + n - 1``
-    (``s`` = 1 under self-feedback: the video target runs one block ahead of the action) with their
-    ``(B, n L)`` validity. History and targets are None for the action-only variant.
+    Time block j is latent frames ``1 + L j .. L (j + 1)``. Returns the history = time blocks
+    ``0 .. n - 1`` ``(B, C, n L, h, w)`` under self-feedback (else None); the targets = time blocks
+    ``s .. s + n - 1`` (``s`` = 1 under self-feedback: the video target runs one block ahead of the
+    action) ``(B, C, n L, h, w)`` with their ``(B, n L)`` validity.
     """
-    ctx = latents[:, :, :1]
     if not cfg.has_video:
-        return ctx, None, None, None
+        raise ValueError("split_clip: the action-only variant has no video tokens")
     L, n, s = cfg.latent_frames_per_block, cfg.n_blocks, cfg.video_shift
-    n_hist = n - 1 + s
-    hist = latents[:, :, 1 : 1 + n_hist * L] if n_hist else None
+    hist = latents[:, :, 1 : 1 + n * L] if cfg.self_feedback else None
     target = latents[:, :, 1 + s * L : 1 + (s + n) * L]
-    return ctx, hist, target, latent_mask[:, 1 + s * L : 1 + (s + n) * L]
+    return hist, target, latent_mask[:, 1 + s * L : 1 + (s + n) * L]

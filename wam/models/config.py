@@ -15,6 +15,13 @@ self_feedback  1        True      True          video target one block ahead; th
 ``align`` may be any float λ >= 0 (the weight of the video loss); with λ = 0 the video loss is reported
 but detached, so it never reaches the backbone. ``align = 0`` with ``condition = True`` is the fifth
 cell of the 2 x 2 design (conditioning without alignment).
+
+In every variant a block's state and action tokens read the present: the ``window`` most recent
+context frames (the real observation at the block's start and the ``window - 1`` before it, one action
+chunk apart), under teacher forcing as at inference (:mod:`wam.models.masks`).
+
+Training times: ``time_sampling = "uniform"`` draws tau ~ U[0, 1] (the paper's Eq. 1, the default of
+every recipe); ``"shifted"`` is Wan's timestep shift (``time_shift``), kept as an option.
 """
 
 from __future__ import annotations
@@ -131,7 +138,10 @@ class WAMConfig:
     align: float = 1.0
     condition: bool = True
     self_feedback: bool = False
-    window: int | None = None  # clean earlier blocks a block may see (None: all)
+    # causal window: context frames (real observations one action chunk apart, one latent frame each)
+    # every token of a block reads: the present and the window - 1 before it; 1 <= window <= n_blocks.
+    # The same window in training (teacher forcing) and inference (the cross-step context cache).
+    window: int = 4
     # --- token layout
     n_blocks: int = 4
     frames_per_block: int = 8
@@ -171,8 +181,14 @@ class WAMConfig:
             fail(f"align={self.align}: expected a finite weight >= 0")
         if self.self_feedback and not self.condition:
             fail("self_feedback=True needs condition=True (self-feedback is joint denoising plus the shift)")
-        if self.window is not None and self.window < 1:
-            fail(f"window={self.window}: expected None or >= 1 block")
+        if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
+            fail(f"window={self.window!r}: expected an integer >= 1 (context frames a block reads)")
+        if self.window > self.n_blocks:
+            fail(
+                f"window={self.window} is longer than the clip: a clip of n_blocks={self.n_blocks} holds "
+                f"{self.n_blocks} context frames, so training could never teach a block to read "
+                f"{self.window}; use window <= {self.n_blocks}"
+            )
         for name in (
             "n_blocks",
             "frames_per_block",
@@ -242,6 +258,15 @@ class WAMConfig:
     def latent_frames(self) -> int:
         """F of the batch's ``latents``: 1 + ``n_video_blocks * latent_frames_per_block``."""
         return 1 + self.n_video_blocks * self.latent_frames_per_block
+
+    def context_position(self, step: int) -> int:
+        """RoPE frame of the context frame observed at control step ``step`` of an episode.
+
+        A block of ``action_horizon`` steps spans ``latent_frames_per_block`` latent frames, so the
+        observation at step t sits at ``floor(t L / H)``; observations one chunk apart are exactly L
+        frames apart, as the context frames of consecutive blocks in a training clip.
+        """
+        return (int(step) * self.latent_frames_per_block) // self.action_horizon
 
     @property
     def spatial_factor(self) -> int:
@@ -327,8 +352,7 @@ CONFIGS: dict[str, WAMConfig] = {
     # The paper's model: Wan2.2-TI2V-5B, Wan2.2 VAE and UMT5 from `components_path`.
     "wan22_ti2v_5b": WAMConfig(
         backbone=WanBackboneConfig.from_diffusers(WAN22_TI2V_5B_TRANSFORMER),
-        time_sampling="shifted",
-        time_shift=5.0,
+        time_sampling="uniform",
         inference_steps=10,
         inference_shift=5.0,
     ),

@@ -1,4 +1,4 @@
-"""Draw an attention mask as a PNG, in the paper's reading order (ctx, then per block: h, v, s, a).
+"""Draw an attention mask as a PNG, in the paper's reading order (per block: c, h, v, s, a).
 
 A filled (dark) cell means the row token attends to the column token, as in Figure 1.
 """
@@ -11,14 +11,14 @@ import torch
 
 from wam.models.layout import Kind, TokenLayout
 
-_LETTER = {Kind.CTX: "ctx", Kind.HIST: "h", Kind.STATE: "s", Kind.VIDEO: "v", Kind.ACTION: "a"}
-_ORDER_IN_BLOCK = {Kind.HIST: 0, Kind.VIDEO: 1, Kind.STATE: 2, Kind.ACTION: 3}
+_LETTER = {Kind.CTX: "c", Kind.HIST: "h", Kind.STATE: "s", Kind.VIDEO: "v", Kind.ACTION: "a"}
+_ORDER_IN_BLOCK = {Kind.CTX: 0, Kind.HIST: 1, Kind.VIDEO: 2, Kind.STATE: 3, Kind.ACTION: 4}
 
 
 def display_order(layout: TokenLayout) -> torch.Tensor:
-    """``(S,)`` permutation putting CTX first, then for each block i: HIST_i, VIDEO_i, STATE_i, ACTION_i."""
+    """``(S,)`` permutation: for each block i, CTX_i, HIST_i, VIDEO_i, STATE_i, ACTION_i."""
     key = [
-        (-1, 0, t) if Kind(int(k)) == Kind.CTX else (int(b), _ORDER_IN_BLOCK[Kind(int(k))], t)
+        (int(b), _ORDER_IN_BLOCK[Kind(int(k))], t)
         for t, (k, b) in enumerate(zip(layout.kind.tolist(), layout.block.tolist(), strict=True))
     ]
     return torch.tensor([t for *_, t in sorted(key)], dtype=torch.long)
@@ -32,7 +32,7 @@ def group_labels(layout: TokenLayout, order: torch.Tensor) -> list[tuple[int, in
     for t in range(1, len(kinds) + 1):
         if t == len(kinds) or (kinds[t], blocks[t]) != (kinds[start], blocks[start]):
             kind = Kind(kinds[start])
-            label = _LETTER[kind] if kind == Kind.CTX else f"{_LETTER[kind]}{blocks[start]}"
+            label = f"{_LETTER[kind]}{blocks[start]}"
             runs.append((start, t, label))
             start = t
     return runs

@@ -1,8 +1,10 @@
 """``WorldActionModel``: one shared Wan2.2 DiT that denoises video latents and action chunks.
 
-Tokens (:mod:`wam.models.layout`): the clean context frame, clean history blocks (teacher forcing),
-one state token per block, and the noisy video and action tokens of each block; text enters through
-every block's cross-attention. Who sees whom is data (:mod:`wam.models.masks`); the variants differ only
+Tokens (:mod:`wam.models.layout`): one clean context frame per block (the observation at the block's
+start, encoded on its own), under self-feedback one clean history block per block, one state token
+per block, and the noisy video and action tokens of each block; text enters through every block's
+cross-attention. Every block reads the ``window`` most recent context frames (the present). Who sees
+whom is data (:mod:`wam.models.masks`); the variants differ only
 in the config switches (:mod:`wam.models.config`). Flow matching follows :mod:`wam.flow_matching`
 (tau = 0 noise, 1 data; clean tokens at tau = 1; Wan timestep = (1 - tau) * 1000).
 
@@ -28,7 +30,13 @@ from torch import nn
 
 from wam import flow_matching as fm
 from wam.models import backbone as bb
-from wam.models.batch import check_batch, latent_mask_from_video_mask, split_clip
+from wam.models.batch import (
+    check_batch,
+    context_frame_index,
+    context_frames,
+    latent_mask_from_video_mask,
+    split_clip,
+)
 from wam.models.components import FrozenComponents
 from wam.models.config import WAMConfig, WanBackboneConfig
 from wam.models.heads import ActionDecoder, ActionEncoder, StateEncoder
@@ -67,7 +75,7 @@ class Context:
     mask: torch.Tensor  # (S, S) bool, or (B, S, S) with padded keys removed (training)
     rope: bb.Rope  # (1, S, 1, head_dim / 2)
     text_kv: list[bb.KV]
-    clean: torch.Tensor  # (B, n_clean, D)
+    clean: torch.Tensor  # (B, n_clean, D); without the CTX tokens when their KV came precomputed
     prefix_kv: list[bb.KV] | None = None
 
 
@@ -200,6 +208,13 @@ class WorldActionModel(nn.Module):
         """``(B, 3, 1 + 4k, H, W)`` in [-1, 1] -> latents ``(B, C, 1 + k, h, w)`` (frozen codec)."""
         return self.frozen.codec(video.device).encode(video)
 
+    def encode_context(self, video: torch.Tensor) -> torch.Tensor:
+        """Clip ``(B, 3, T, H, W)`` -> ``(B, C, n, h, w)``: each block's context frame encoded on its own."""
+        frames = context_frames(video, self.config)  # (B, n, 3, 1, H, W)
+        b, n = frames.shape[:2]
+        z = self.encode_video(frames.flatten(0, 1))  # (B n, C, 1, h, w)
+        return z[:, :, 0].unflatten(0, (b, n)).transpose(1, 2)
+
     def text_states(self, tasks: list[str], device: torch.device | None = None) -> torch.Tensor:
         """Instructions -> ``(B, text_len, text_dim)`` frozen encoder states (cached per instruction)."""
         return self.frozen.text()(list(tasks), device or self.device, self.compute_dtype)
@@ -211,8 +226,10 @@ class WorldActionModel(nn.Module):
         """Flow-matching losses of one batch (format: :mod:`wam.models.batch`)."""
         cfg, dev, dt = self.config, self.device, self.compute_dtype
         b = check_batch(batch, cfg, dev)
-        latents, latent_mask = self._batch_latents(batch)
-        ctx, hist, target, target_mask = split_clip(latents.to(dt), latent_mask, cfg)
+        ctx, ctx_mask, latents, latent_mask = self._batch_latents(batch)
+        hist = target = target_mask = None
+        if cfg.has_video:
+            hist, target, target_mask = split_clip(latents.to(dt), latent_mask, cfg)
         n = cfg.n_blocks
         tau_v = tau_a = None
         if cfg.has_video:
@@ -226,16 +243,17 @@ class WorldActionModel(nn.Module):
         noise_a = fm.sample_noise(tuple(actions.shape), generator, dev, dt)
 
         layout = self.token_layout("train")
+        text = batch.get("text")
         context = self.prepare_context(
-            ctx,
+            ctx.to(dt),
             hist,
             batch["state"].to(dt),
-            self.text_states(batch["task"]),
+            self.text_states(batch["task"]) if text is None else text,
             layout,
             cache=False,
             condition=self._extra_condition(batch),
         )
-        valid = key_validity(layout[0], latent_mask, target_mask, batch["action_mask"])
+        valid = key_validity(layout[0], ctx_mask, latent_mask, target_mask, batch["action_mask"])
         if not bool(valid.all()):  # padded frames / steps: no real token may attend them
             context.mask = mask_padded_keys(context.mask, valid)
         x_a = fm.interpolate(noise_a, actions, tau_a)
@@ -259,38 +277,51 @@ class WorldActionModel(nn.Module):
             loss, loss_video = loss_action, loss_video.detach()
         return {"loss": loss, "loss_action": loss_action, "loss_video": loss_video}
 
-    def _batch_latents(self, batch: dict[str, Any]) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(B, C, F, h, w)`` latents and ``(B, F)`` bool validity (encoding the video if needed)."""
-        if batch.get("latents") is not None:
-            lat = batch["latents"]
-            mask = batch.get("latent_mask")
-            if mask is None:
-                mask = torch.ones(lat.shape[0], lat.shape[2], dtype=torch.bool, device=lat.device)
-            return lat, mask
-        video = batch["video"]
+    def _batch_latents(
+        self, batch: dict[str, Any]
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, torch.Tensor | None]:
+        """Context latents ``(B, C, n, h, w)`` with their ``(B, n)`` validity, and (variants with video)
+        the clip's latents ``(B, C, F, h, w)`` with ``(B, F)`` validity; encodes the video if needed."""
+        cfg = self.config
+
+        def ones(x: torch.Tensor, dim: int) -> torch.Tensor:
+            return torch.ones(x.shape[0], x.shape[dim], dtype=torch.bool, device=x.device)
+
+        if batch.get("context_latents") is not None:
+            ctx = batch["context_latents"]
+            cmask = batch.get("context_mask")
+            lat = batch.get("latents") if cfg.has_video else None
+            lmask = batch.get("latent_mask") if lat is not None else None
+            return (
+                ctx,
+                ones(ctx, 2) if cmask is None else cmask,
+                lat,
+                ones(lat, 2) if lat is not None and lmask is None else lmask,
+            )
+        video = batch["video"].float()
         vmask = batch.get("video_mask")
-        if not self.config.has_video:  # action-only reads the context frame only
-            video, vmask = video[:, :, :1], None if vmask is None else vmask[:, :1]
-        lat = self.encode_video(video.float())
-        mask = (
-            latent_mask_from_video_mask(vmask)
-            if vmask is not None
-            else torch.ones(lat.shape[0], lat.shape[2], dtype=torch.bool, device=lat.device)
-        )
-        return lat, mask
+        ctx = self.encode_context(video)
+        cmask = ones(ctx, 2) if vmask is None else vmask[:, context_frame_index(cfg)]
+        if not cfg.has_video:  # action-only reads the context frames only
+            return ctx, cmask, None, None
+        lat = self.encode_video(video)
+        lmask = ones(lat, 2) if vmask is None else latent_mask_from_video_mask(vmask)
+        return ctx, cmask, lat, lmask
 
     def _extra_condition(self, batch: dict[str, Any]) -> torch.Tensor | None:
         return None if self.extra_conditioner is None else self.extra_conditioner(batch)
 
     # ------------------------------------------------------------------ the denoiser
-    def token_layout(self, which: str, with_video: bool | None = None) -> tuple[TokenLayout, torch.Tensor]:
-        """Memoised (layout, mask) for ``"train"`` or ``"infer"``."""
-        key = ("layout", which, with_video)
+    def token_layout(
+        self, which: str, with_video: bool | None = None, n_ctx: int = 1
+    ) -> tuple[TokenLayout, torch.Tensor]:
+        """Memoised (layout, mask) for ``"train"`` or ``"infer"`` (one block over ``n_ctx`` frames)."""
+        key = ("layout", which, with_video, n_ctx if which == "infer" else None)
         if key not in self._memo:
             layout = (
                 training_layout(self.config)
                 if which == "train"
-                else inference_layout(self.config, with_video)
+                else inference_layout(self.config, n_ctx, with_video)
             )
             mask = attention_mask(layout, MaskRules.from_config(self.config))
             if not prefix_is_closed(mask, layout.n_clean):
@@ -298,44 +329,84 @@ class WorldActionModel(nn.Module):
             self._memo[key] = (layout, mask)
         return self._memo[key]
 
-    def _mask_and_rope(self, layout: TokenLayout, mask: torch.Tensor) -> tuple[torch.Tensor, bb.Rope]:
-        key = ("dev", id(layout), self.device)
+    def _device_mask(self, mask: torch.Tensor) -> torch.Tensor:
+        key = ("mask", id(mask), self.device)
         if key not in self._memo:
-            rope = bb.rope_for_positions(self.backbone, layout.frame, layout.row, layout.col)
-            self._memo[key] = (mask.to(self.device), rope)
+            self._memo[key] = mask.to(self.device)
         return self._memo[key]
+
+    def _rope(self, layout: TokenLayout, offset: int = 0) -> bb.Rope:
+        """RoPE of ``layout`` with every temporal position moved by ``offset`` frames (memoised)."""
+        key = ("rope", id(layout), offset, self.device)
+        if key not in self._memo:
+            shifted = layout.shifted(offset) if offset else layout
+            self._memo[key] = bb.rope_for_positions(self.backbone, shifted.frame, shifted.row, shifted.col)
+        return self._memo[key]
+
+    def context_keys_values(
+        self, ctx: torch.Tensor, text: torch.Tensor | list[bb.KV], position: int
+    ) -> list[bb.KV]:
+        """Per-layer keys/values of one context frame ``(B, C, 1, h, w)`` at RoPE frame ``position``.
+
+        A context frame attends only to itself, so these are exactly its keys/values inside any
+        sequence that holds it (training clip or control step): computed once when the frame is
+        observed and kept across control steps (:class:`~wam.models.sampling.ClosedLoopSession`).
+        """
+        _check_latents("context latents", ctx, self.config, 1)
+        wan = self.backbone
+        x = bb.patchify(wan, ctx.to(self.compute_dtype))
+        lay, _ = self.token_layout("infer", n_ctx=1)
+        rope = _rope_slice(self._rope(lay, position), 0, lay.tokens_per_frame)  # CTX_0 comes first
+        text_kv = text if isinstance(text, list) else self.text_keys_values(text)
+        _, temb6 = bb.time_embedding(wan, torch.zeros(x.shape[:2], device=x.device), x.dtype)
+        _, kv = bb.run_blocks(wan, x, temb6, rope, None, text_kv)
+        return kv
 
     def prepare_context(
         self,
-        ctx: torch.Tensor,
+        ctx: torch.Tensor | None,
         hist: torch.Tensor | None,
         state: torch.Tensor,
         text: torch.Tensor | list[bb.KV],
         layout: tuple[TokenLayout, torch.Tensor],
         cache: bool,
         condition: torch.Tensor | None = None,
+        ctx_kv: list[bb.KV] | None = None,
+        offset: int = 0,
     ) -> Context:
         """Embed the clean tokens; with ``cache`` also run them once and keep their keys/values.
 
-        ctx: ``(B, C, 1, h, w)``; hist: ``(B, C, n_hist * L, h, w)`` or None; state: ``(B, n, state_dim)``;
-        text: ``(B, text_len, text_dim)`` encoder states, or their per-layer keys/values from
-        :meth:`text_keys_values`; condition: optional ``(B, D)``; layout: from :meth:`token_layout`.
-        Without ``condition`` (closed-loop inference) a conditioner offering ``inference(B)`` supplies
-        its deployment value (the advantage conditioner: "positive").
+        ctx: ``(B, C, n_ctx, h, w)`` context latents, or None when ``ctx_kv`` gives their per-layer
+        keys/values (from :meth:`context_keys_values`, oldest frame first; needs ``cache``);
+        hist: ``(B, C, n_hist * L, h, w)`` or None; state: ``(B, n, state_dim)``; text:
+        ``(B, text_len, text_dim)`` encoder states, or their per-layer keys/values from
+        :meth:`text_keys_values`; condition: optional ``(B, D)``; layout: from :meth:`token_layout`;
+        offset: RoPE frame offset of the whole layout (inference: the present's
+        :meth:`WAMConfig.context_position` minus the layout's own). Without ``condition`` (closed-loop
+        inference) a conditioner offering ``inference(B)`` supplies its deployment value.
         """
         lay, mask = layout
+        cfg = self.config
         if condition is None and hasattr(self.extra_conditioner, "inference"):
             condition = self.extra_conditioner.inference(state.shape[0])
-        mask, rope = self._mask_and_rope(lay, mask)
-        _check_latents("context latents", ctx, self.config, 1)
-        if lay.n_hist:
-            _check_latents("history latents", hist, self.config, lay.n_hist * lay.frames_per_block)
-        if state.shape[1:] != (lay.n_blocks, self.config.state_dim):
+        mask, rope = self._device_mask(mask), self._rope(lay, offset)
+        if ctx_kv is None:
+            _check_latents("context latents", ctx, cfg, lay.n_ctx)
+        elif not cache or len(ctx_kv) != len(self.backbone.blocks):
+            raise ValueError("ctx_kv: one (keys, values) per backbone layer, and only with cache=True")
+        elif ctx_kv[0][0].shape[1] != lay.n_ctx * lay.tokens_per_frame:
             raise ValueError(
-                f"state has shape {tuple(state.shape)}; expected (B, {lay.n_blocks}, {self.config.state_dim})"
+                f"ctx_kv holds {ctx_kv[0][0].shape[1]} context tokens; the layout has {lay.n_ctx} frames "
+                f"x {lay.tokens_per_frame} tokens"
+            )
+        if lay.n_hist:
+            _check_latents("history latents", hist, cfg, lay.n_hist * lay.frames_per_block)
+        if state.shape[1:] != (lay.n_blocks, cfg.state_dim):
+            raise ValueError(
+                f"state has shape {tuple(state.shape)}; expected (B, {lay.n_blocks}, {cfg.state_dim})"
             )
         wan = self.backbone
-        parts = [bb.patchify(wan, ctx)]
+        parts = [] if ctx_kv is not None else [bb.patchify(wan, ctx)]
         if lay.n_hist:
             parts.append(bb.patchify(wan, hist))
         parts.append(self.state_encoder(state, condition))
@@ -344,10 +415,19 @@ class WorldActionModel(nn.Module):
         context = Context(layout=lay, mask=mask, rope=rope, text_kv=text_kv, clean=clean)
         if cache:
             n_c = lay.n_clean
+            first = n_c - clean.shape[1]  # CTX tokens whose KV came precomputed
             t = torch.zeros(clean.shape[:2], device=clean.device)
             _, temb6 = bb.time_embedding(wan, t, clean.dtype)
-            _, context.prefix_kv = bb.run_blocks(
-                wan, clean, temb6, _rope_slice(rope, 0, n_c), mask[:n_c, :n_c], text_kv
+            _, own = bb.run_blocks(
+                wan, clean, temb6, _rope_slice(rope, first, n_c), mask[first:n_c, :n_c], text_kv, ctx_kv
+            )
+            context.prefix_kv = (
+                own
+                if ctx_kv is None
+                else [
+                    (torch.cat([ck.to(k.dtype), k], 1), torch.cat([cv.to(v.dtype), v], 1))
+                    for (ck, cv), (k, v) in zip(ctx_kv, own, strict=True)
+                ]
             )
         return context
 

@@ -78,6 +78,7 @@ class WAMTask(Task):
 
         sec: WAMModelSection = self.recipe.model
         cfg = sec.model_config()
+        self._check_window(cfg)
         if sec.pretrained:
             overrides = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(WAMConfig)
                          if f.name not in ("backbone", "components_path")}
@@ -100,6 +101,28 @@ class WAMTask(Task):
             model.load_state_dict(state, strict=True)
         return model
 
+    def _check_window(self, cfg: WAMConfig) -> None:
+        """The checkpoints this run starts from (``init_from``, ``resume_from``) hold the recipe's window."""
+        from wam import checkpoint as layout
+        from wam.models.weights_io import MODEL_CONFIG, read_model_config
+
+        r = self.recipe
+        starts = [("model.init_from", r.model.init_from)] if r.model.init_from else []
+        if r.resume_from in ("latest", "auto"):
+            ckpts = layout.list_checkpoints(r.output_dir)
+            full = [p for _, p in ckpts if (p / layout.TRAINER_STATE).is_dir()]
+            if full:
+                starts.append((f"resume_from={r.resume_from}", str(full[-1])))
+        elif r.resume_from:
+            starts.append(("resume_from", r.resume_from))
+        for key, folder in starts:
+            got = read_model_config(folder).window
+            if got != cfg.window:
+                raise ValueError(
+                    f"{key}: {folder}/{MODEL_CONFIG} was trained with window={got}, but the recipe has "
+                    f"model.window={cfg.window}; train on with the checkpoint's window (model.window={got})"
+                )
+
     def build_datasets(self) -> Datasets:
         from data.clips import ClipConfig, WAMClipDataset, collate_clips
         from data.normalize import load_stats
@@ -107,6 +130,12 @@ class WAMTask(Task):
 
         d: WAMDataConfig = self.recipe.data
         cfg = self.recipe.model.model_config()
+        if d.frame_stride * cfg.frames_per_block != cfg.action_horizon:
+            raise ValueError(
+                f"data.frame_stride={d.frame_stride} x model.frames_per_block={cfg.frames_per_block} != "
+                f"model.action_horizon={cfg.action_horizon}: a block's video must span its action chunk, so "
+                "that each block's context frame is the observation at its first action step"
+            )
         full = LeRobotDataset(d.path, check_videos=d.check_videos)
         episodes = list(full.episode_ids)
         if d.val_episodes >= len(episodes):
