@@ -6,7 +6,7 @@ the last sample's final block is half padding, which switches attention to per-s
 
   tiny      the tiny CPU config (recipes/tiny): 2 layers x 64 wide, 64x128 images, 8 tokens per latent frame
   geometry  the paper's token geometry (160x320 views, 50 tokens per latent frame, 4 blocks x 24 actions:
-            850 tokens for joint) at a reduced width (4 layers x 256) so it runs on a CPU
+            700 tokens for joint) at a reduced width (4 layers x 256) so it runs on a CPU
 
     nice -n 10 .venv/bin/python benchmarks/model_train_step.py --preset tiny --batch 4 --repeats 15
     nice -n 10 .venv/bin/python benchmarks/model_train_step.py --preset geometry --batch 1 --repeats 5
@@ -52,8 +52,9 @@ def step_time(
     opt = torch.optim.AdamW(model.trainable_parameters(), lr=1e-4)
     batch = make_example_batch(cfg, batch_size, with_latents=True)
     if not padded:
-        batch["action_mask"][:] = True
-        batch["latent_mask"][:] = True
+        for key in ("action_mask", "latent_mask", "context_mask"):
+            if key in batch:
+                batch[key][:] = True
     g = torch.Generator().manual_seed(0)
     times = []
     for i in range(warmup + repeats):

@@ -167,6 +167,29 @@ class WAMClipDataset(Dataset):
         return self.builder.sample(episode, t0, views)
 
 
+class CachedWAMClipDataset(WAMClipDataset):
+    """:class:`WAMClipDataset` that decodes each episode once, whole, at view size, and keeps it in memory.
+
+    For small datasets (a few hundred episodes at CPU resolutions: 100 frames x 2 views x 64 x 64 x 3 is
+    2.5 MB an episode), where decoding every clip again would cost more than the training step. Items
+    equal :class:`WAMClipDataset`'s; each loader worker keeps its own cache.
+    """
+
+    def __init__(
+        self, ds: LeRobotDataset, cfg: ClipConfig = ClipConfig(), stats: dict[str, FeatureStats] | None = None
+    ):
+        super().__init__(ds, cfg, stats)
+        self._frames: dict[int, list[np.ndarray]] = {}
+
+    def __getitem__(self, k: int) -> dict:
+        episode, t0 = (int(v) for v in self.starts[k])
+        if episode not in self._frames:
+            every, size = np.arange(self.ds.length(episode)), self.cfg.view_size
+            self._frames[episode] = [self.ds.frames(episode, k, every, size) for k in self.cfg.names.views]
+        rows = clip_index(self.ds.length(episode), t0, self.cfg).frames
+        return self.builder.sample(episode, t0, [v[rows] for v in self._frames[episode]])
+
+
 class WAMClipStream(IterableDataset):
     """Streaming clips: each worker decodes whole episodes once (at view size) and cuts
     ``clips_per_episode`` random clips from each, mixed through a shuffle buffer of ``buffer`` clips.

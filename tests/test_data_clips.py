@@ -5,7 +5,14 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from data.clips import ClipConfig, WAMClipDataset, WAMClipStream, clip_index, collate_clips
+from data.clips import (
+    CachedWAMClipDataset,
+    ClipConfig,
+    WAMClipDataset,
+    WAMClipStream,
+    clip_index,
+    collate_clips,
+)
 from data.features import STATE
 from data.normalize import normalize
 from data.reader import LeRobotDataset
@@ -97,6 +104,17 @@ def test_clip_stream_yields_the_same_clips_as_the_map_dataset(ds):
             seen.append((e, t0))
     assert len(seen) == 4 * len(LENGTHS) and len(set(seen)) == len(seen)
     assert sorted({e for e, _ in seen}) == [0, 1, 2]
+
+
+def test_cached_clips_equal_the_decoded_ones(ds):
+    cfg = ClipConfig(n_blocks=2, height=32, width=64)
+    plain, cached = WAMClipDataset(ds, cfg), CachedWAMClipDataset(ds, cfg)
+    assert len(plain) == len(cached)
+    for k in (0, 5, len(plain) - 1, 70, 71):
+        a, b = plain[k], cached[k]
+        for key in ("video", "video_mask", "state", "actions", "action_mask"):
+            assert torch.equal(a[key], b[key]), key
+    assert len(cached._frames) == 3  # every episode decoded once
 
 
 def test_frame_chunk_samples(ds):

@@ -46,6 +46,14 @@ class FrozenComponents:
             )
         return self._text
 
+    def use(self, codec: nn.Module | None = None, text_encoder: nn.Module | None = None) -> None:
+        """Use these modules instead of building them from the config (e.g. random-initialised stand-ins
+        of the pretrained VAE / UMT5 for benchmarks: no pretrained files are needed)."""
+        if codec is not None:
+            self._codec = codec.eval().requires_grad_(False)
+        if text_encoder is not None:
+            self._text = TextEmbeddingCache(text_encoder.eval().requires_grad_(False))
+
     def modules(self) -> dict[str, nn.Module]:
         """Name -> frozen module, building them if needed."""
         return {

@@ -54,6 +54,7 @@ class WAMDataConfig:
     stats: str = input_path("", "file")  # statistics file to use instead of the dataset's meta/stats.json
     advantage_key: str | None = None  # per-frame column with the stage-advantage indicator
     check_videos: bool = True  # probe every video file when opening the dataset
+    cache_frames: bool = False  # decode each episode once and keep it in memory (small datasets)
 
     def __post_init__(self):
         if not self.path:
@@ -124,7 +125,7 @@ class WAMTask(Task):
                 )
 
     def build_datasets(self) -> Datasets:
-        from data.clips import ClipConfig, WAMClipDataset, collate_clips
+        from data.clips import CachedWAMClipDataset, ClipConfig, WAMClipDataset, collate_clips
         from data.normalize import load_stats
         from data.reader import LeRobotDataset
 
@@ -153,8 +154,10 @@ class WAMTask(Task):
             width=cfg.image_size[1], start_stride=d.start_stride, advantage_key=d.advantage_key,
         )
 
+        clip_class = CachedWAMClipDataset if d.cache_frames else WAMClipDataset
+
         def clips(eps: list[int]) -> WAMClipDataset:
-            return WAMClipDataset(LeRobotDataset(d.path, episodes=eps, check_videos=False), clip, stats)
+            return clip_class(LeRobotDataset(d.path, episodes=eps, check_videos=False), clip, stats)
 
         val = clips(episodes[cut:]) if d.val_episodes else None
         return Datasets(train=clips(episodes[:cut]), val=val, collate_fn=collate_clips)

@@ -1,0 +1,7 @@
+# Small CPU scale of the paper's action_only variant. Action-only baseline: no video tokens, lambda = 0 (Section 3).
+base: _base.yaml
+output_dir: runs/small/action_only
+model:
+  align: 0.0
+  condition: false
+  self_feedback: false

@@ -1,0 +1,7 @@
+# Small CPU scale of the paper's joint variant. Joint denoising: video loss on, action and video blocks attend to each other.
+base: _base.yaml
+output_dir: runs/small/joint
+model:
+  align: 1.0
+  condition: true
+  self_feedback: false
