@@ -26,6 +26,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("checkpoints", nargs="+")
     ap.add_argument("--data", required=True, help="LeRobot dataset of held-out demonstrations")
+    ap.add_argument("--episodes", type=int, nargs="+", default=None, help="episode indices (default: all)")
     ap.add_argument("--max-chunks", type=int, default=None, help="queries per episode (default: all)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
@@ -40,7 +41,7 @@ def main() -> None:
     )
     for ckpt in args.checkpoints:
         policy = WAMPolicy.from_checkpoint(ckpt, device="cpu", seed=args.seed)
-        s = summarize(chunk_errors(policy, ds, max_chunks=args.max_chunks))
+        s = summarize(chunk_errors(policy, ds, args.episodes, max_chunks=args.max_chunks))
         f, a = s["first_chunk"], s["all_chunks"]
         print(
             f"{str(ckpt)[-48:]:<48} {f['mse']:>9.4f} {f['rel_mse']:>6.3f} {f['pos_mse']:>7.4f} "
