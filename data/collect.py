@@ -160,7 +160,11 @@ class Collector:
         seed: int = 7,
         max_steps: int | None = None,
         cameras: tuple[str, ...] = ("agentview", "wrist"),
+        action_noise: float = 0.0,
     ):
+        if action_noise < 0:
+            raise ValueError(f"action_noise must be >= 0, got {action_noise}")
+        self.action_noise = float(action_noise)
         self.cameras = tuple(cameras)
         self.policy_spec, self.image_size, self.seed, self.max_steps = (
             policy,
@@ -211,6 +215,7 @@ class Collector:
             modify_state=modify,
             max_steps=self.max_steps,
             init=item.init,
+            perturb=self.perturbation(item),
         )
         meta.update(
             {
@@ -225,6 +230,7 @@ class Collector:
                 "episode_progress": float(result.episode_progress),
                 "failure_type": item.failure,
                 "init": item.init,
+                "action_noise": self.action_noise,
                 "error": result.error or "",
                 "collect_seconds": time.perf_counter() - t0,
             }
@@ -232,6 +238,26 @@ class Collector:
         if result.steps == 0:
             return f"{item}: no step ran: {result.error}"
         return rec.episode(env.language, bool(result.success), item.failure, meta)
+
+    def perturbation(self, item: CollectItem) -> Callable[[int, np.ndarray], np.ndarray] | None:
+        """Noise injection (DART): the executed action is the chosen one plus N(0, sigma^2), per step.
+
+        ``sigma = action_noise`` on the three position commands and half of it on the rotation commands
+        (OSC units, 1 = the controller's full step), none on the gripper; clipped to [-1, 1]. The recorded
+        action stays the policy's own choice, so a reactive demonstrator (the oracle) labels the states it
+        is pushed into with its corrections. Seeded by the episode, so a rerun records the same episode.
+        """
+        if not self.action_noise:
+            return None
+        from eval.libero_env import episode_seed
+
+        rng = np.random.RandomState((episode_seed(self.seed, item.trial) * 31 + item.task_id) % 2**32)
+        scale = self.action_noise * np.array([1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.0])
+
+        def perturb(step: int, action: np.ndarray) -> np.ndarray:
+            return np.clip(action + scale * rng.standard_normal(7), -1.0, 1.0)
+
+        return perturb
 
     def prepare(self, item: CollectItem, env) -> tuple[EpisodeRecorder, Callable | None, dict]:
         """Recorder, ``modify_state`` hook and extra metadata of an item (DAgger overrides this)."""
@@ -281,10 +307,12 @@ def collect(
     max_steps: int | None = None,
     progress: bool = True,
     cameras: tuple[str, ...] = ("agentview", "wrist"),
+    action_noise: float = 0.0,
 ) -> dict:
     """Record ``items`` into the dataset at ``out`` (created or resumed); returns a summary.
 
-    ``cameras``: the views to render and record (``()``: none, at simulator speed).
+    ``cameras``: the views to render and record (``()``: none, at simulator speed). ``action_noise``:
+    sigma of the noise injected into the executed actions (:meth:`Collector.perturbation`; 0 = none).
     """
     from eval.pool import imap_unordered
 
@@ -312,6 +340,7 @@ def collect(
         seed=seed,
         max_steps=max_steps,
         cameras=tuple(cameras),
+        action_noise=action_noise,
     )
     try:
         bar = tqdm(total=len(todo), desc=f"collect -> {Path(out).name}", disable=not progress)

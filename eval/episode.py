@@ -49,8 +49,10 @@ class StepRecord:
     """One executed step, as passed to ``on_step``.
 
     step: policy-step index; obs: the observation the action was chosen from; action: ``(7,)``
-    float32 executed; queried: a chunk was queried at this step; stages / maxima: sigma_j(t) and M_j
-    after the step, one per goal conjunct; done: the env's success check after the step.
+    float32 the policy chose (the demonstration label); queried: a chunk was queried at this step;
+    stages / maxima: sigma_j(t) and M_j after the step, one per goal conjunct; done: the env's success
+    check after the step; executed: the ``(7,)`` action sent to the env (differs from ``action`` only
+    under ``run_episode(perturb=...)``).
     """
 
     step: int
@@ -60,6 +62,7 @@ class StepRecord:
     stages: list[int]
     maxima: list[int]
     done: bool
+    executed: np.ndarray | None = None
 
 
 @dataclass
@@ -133,6 +136,7 @@ def run_episode(
     frames: list[np.ndarray] | None = None,
     max_steps: int | None = None,
     init: str = "fixed",
+    perturb: Callable[[int, np.ndarray], np.ndarray] | None = None,
 ) -> EpisodeResult:
     """Run trial ``trial`` of ``env``'s task with ``policy``; see the module docstring.
 
@@ -140,7 +144,8 @@ def run_episode(
     and to choose its thresholds). ``frames``, when given, receives one ``(H, W_total, 3) uint8``
     frame per observation (the rendered cameras side by side), for videos. ``max_steps`` overrides
     the suite's cap (tests). ``init``: :meth:`LiberoEnv.reset`'s initial-state mode (``"sampled"``
-    for demonstrations away from the evaluation's init states).
+    for demonstrations away from the evaluation's init states). ``perturb(step, action) -> action``
+    changes what is executed, not what is recorded as chosen (noise injection for demonstrations).
     """
     t_start = time.perf_counter()
     tracker = tracker if tracker is not None else ProgressTracker(env)
@@ -183,14 +188,17 @@ def run_episode(
                 execution.add_chunk(chunk, t)
                 queries += 1
             action = np.asarray(execution.action(t), dtype=np.float32)
+            executed = action if perturb is None else np.asarray(perturb(t, action), dtype=np.float32)
             stage = f"env.step at step {t}"
-            next_obs, done = env.step(action)
+            next_obs, done = env.step(executed)
             steps += 1
             sigma = tracker.update()
             if on_step is not None:
                 try:
                     on_step(
-                        StepRecord(t, obs, action, queried, list(sigma), list(tracker.stage_maxima), done)
+                        StepRecord(
+                            t, obs, action, queried, list(sigma), list(tracker.stage_maxima), done, executed
+                        )
                     )
                 except Exception as e:  # a recorder bug is the caller's, not the policy's: re-raise
                     raise _HookError(e) from e

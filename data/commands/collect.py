@@ -45,6 +45,13 @@ def cameras_arg(values: list[str]) -> tuple[str, ...]:
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("collect", help="roll a policy in LIBERO and write a LeRobot v3 dataset")
     p.add_argument("--policy", default="oracle", help="oracle | zero | checkpoint folder | module:factory")
+    p.add_argument(
+        "--action-noise",
+        type=float,
+        default=0.0,
+        help="noise injection: sigma added to the executed position commands (half on rotations), "
+        "the recorded action stays the policy's (DART); 0 = none",
+    )
     add_common(p)
     p.set_defaults(func=run)
 
@@ -64,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
         only_success=args.only_success,
         max_steps=args.max_steps,
         cameras=cameras_arg(args.cameras),
+        action_noise=args.action_noise,
     )
     print(json.dumps(summary, indent=2))
     return 0
