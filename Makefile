@@ -9,6 +9,10 @@ STAMP := $(VENV)/.installed
 # lerobot-dataset cannot live in .venv (see README, Data). ~1 min and 1.8 GB on this machine.
 LEROBOT_VENV := .venv-lerobot
 LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
+# Side interpreter with openpi's own websocket client, for tests/test_serving_openpi.py only:
+# openpi-client pins numpy < 2 (not beside LIBERO's numpy 2) and forgets typing_extensions. ~10 s.
+OPENPI_VENV := .venv-openpi
+OPENPI_STAMP := $(OPENPI_VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 export TOKENIZERS_PARALLELISM ?= false
@@ -33,13 +37,19 @@ $(LEROBOT_STAMP):
 	$(LEROBOT_VENV)/bin/python -m pip install -q torch==2.13.0 lerobot-dataset==0.4.4
 	@touch $(LEROBOT_STAMP)
 
+$(OPENPI_STAMP):
+	@test -x $(OPENPI_VENV)/bin/python || $(PYTHON) -m venv $(OPENPI_VENV)
+	$(OPENPI_VENV)/bin/python -m pip install -q openpi-client==0.1.2 typing_extensions==4.16.0
+	@touch $(OPENPI_STAMP)
+
 install: $(STAMP)
 
 demo: $(STAMP)
 	$(PY) scripts/demo.py
 
-test: $(STAMP) $(LEROBOT_STAMP)
-	WAM_LEROBOT_PYTHON=$(abspath $(LEROBOT_VENV))/bin/python $(PY) -m pytest -q
+test: $(STAMP) $(LEROBOT_STAMP) $(OPENPI_STAMP)
+	WAM_LEROBOT_PYTHON=$(abspath $(LEROBOT_VENV))/bin/python \
+	WAM_OPENPI_PYTHON=$(abspath $(OPENPI_VENV))/bin/python $(PY) -m pytest -q
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
@@ -48,4 +58,4 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
 clean:
-	rm -rf $(VENV) $(LEROBOT_VENV) .pytest_cache .ruff_cache
+	rm -rf $(VENV) $(LEROBOT_VENV) $(OPENPI_VENV) .pytest_cache .ruff_cache

@@ -38,7 +38,9 @@ def setup_run(p: argparse.ArgumentParser) -> None:
     from eval.progress import APPROACH_DIST, PLACE_DIST
     from eval.suites import MAIN_SUITES
 
-    p.add_argument("--policy", required=True, help="checkpoint folder, module:factory, oracle or zero")
+    p.add_argument(
+        "--policy", required=True, help="checkpoint folder, module:factory, oracle, zero or ws://HOST:PORT"
+    )
     p.add_argument("--suites", nargs="+", default=list(MAIN_SUITES), help="default: the four main suites")
     p.add_argument(
         "--tasks", nargs="+", type=int, default=None, help="task ids in every suite (default: all)"
@@ -56,7 +58,17 @@ def setup_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--image-size", nargs=2, type=int, default=None, metavar=("H", "W"), help="per camera")
     p.add_argument("--max-steps", type=int, default=None, help="override the suites' step caps (smoke tests)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_backend_args(p)
     p.set_defaults(func=run_command)
+
+
+def add_backend_args(p: argparse.ArgumentParser) -> None:
+    """``--backend`` / ``--address`` / ``--worker-gpus`` (shared by ``run`` and ``watch``)."""
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="episode workers: local processes or Ray actors (pip install 'wam[ray]')")
+    p.add_argument("--address", default=None,
+                   help="Ray cluster to join (auto, HOST:PORT); default: a private local instance")
+    p.add_argument("--worker-gpus", type=float, default=0.0, help="GPUs per Ray worker (e.g. 0.25)")
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -77,9 +89,16 @@ def run_command(args: argparse.Namespace) -> int:
         place_dist=args.place_dist,
         image_size=tuple(args.image_size) if args.image_size else None,
         max_steps=args.max_steps,
+        backend=args.backend,
+        address=args.address,
+        worker_gpus=args.worker_gpus,
     )
     doc = evaluate(cfg, show_progress=not args.quiet)
     print(format_tables(doc))
+    if doc.get("timing"):
+        from eval.serving.timing import format_summary
+
+        print(format_summary(doc["timing"]))
     if doc["n_errors"]:
         print(
             f"{doc['n_errors']} episode(s) ended in an error; see 'error' in {args.out}/metrics.json",

@@ -18,12 +18,17 @@ Layout (all rates and progress in [0, 1])::
                             "reach_fractions": [r_j[1], ..., r_j[K_j]],   # r_j[K_j] = its success rate
                             "success_rate": float}],
               "episodes": [{"trial", "seed", "success", "episode_progress", "max_stages": [M_j],
-                            "steps", "n_queries", "seconds", "error"}]
+                            "steps", "n_queries", "seconds", "error",
+                            "timing": {"infer_ms": [...], "roundtrip_ms": [...]}}]   # remote policies
             }}}},
       "macro_average": {"overall_mean_progress", "success_rate", "progress_std",
                         "success_rate_std": float, "suites": [...]},
+      "timing": {"n_calls", "infer_ms": {"p50", "p95", "mean", "max"}, "roundtrip_ms": {...}},  # remote
       "n_episodes": int, "n_errors": int
     }
+
+``timing`` (per episode, one value per ``infer`` call, and pooled at the top) is present only for a
+policy served over the network (:mod:`eval.serving.timing`).
 
 An episode whose ``error`` is set (the policy raised or returned a bad chunk, the env raised)
 counts as a failure with the progress it reached; a resumed run re-runs it.
@@ -39,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from eval.progress import Subgoal, subgoal_family
+from eval.serving.timing import summarize as summarize_timing
 from eval.suites import MAIN_SUITES, SUITES, task_spec
 
 EPISODE_FIELDS = (
@@ -52,6 +58,7 @@ EPISODE_FIELDS = (
     "seconds",
     "error",
 )
+OPTIONAL_EPISODE_FIELDS = ("timing",)  # kept when present: a remote policy's per-call times
 
 
 @cache
@@ -104,7 +111,10 @@ def aggregate_task(suite: str, task_id: int, episodes: list[dict]) -> dict:
         "n_episodes": n,
         "n_errors": sum(e["error"] is not None for e in eps),
         "subgoals": entries,
-        "episodes": [{k: e[k] for k in EPISODE_FIELDS} for e in eps],
+        "episodes": [
+            {k: e[k] for k in EPISODE_FIELDS} | {k: e[k] for k in OPTIONAL_EPISODE_FIELDS if k in e}
+            for e in eps
+        ],
     }
 
 
@@ -152,13 +162,17 @@ def aggregate(config: dict, episodes: dict[tuple[str, int, int], dict]) -> dict:
                     per_trial[tr] = [float(np.mean(cells[(tr, su)])) for su in names]
             macro[key] = _std_over_trials(per_trial)
         macro["main_suites_only"] = all(s in MAIN_SUITES for s in names)
-    return {
+    doc = {
         "config": config,
         "suites": suites,
         "macro_average": macro,
         "n_episodes": len(episodes),
         "n_errors": sum(e["error"] is not None for e in episodes.values()),
     }
+    timing = summarize_timing(episodes.values())
+    if timing is not None:
+        doc["timing"] = timing
+    return doc
 
 
 def load_episodes(path: Path) -> tuple[dict, dict[tuple[str, int, int], dict]]:

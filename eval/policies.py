@@ -6,7 +6,11 @@ A spec is one of
 * ``zero``: holds still, gripper open (:class:`wam.policy.ZeroPolicy`);
 * a checkpoint folder (holds ``model_config.json``): :func:`wam.policy.load_checkpoint_policy`;
 * ``module:factory``: ``factory()`` (``module:factory:ARG`` passes the string ``ARG``) returns any
-  object with ``reset(task)`` and ``infer(obs) -> (H, 7)``.
+  object with ``reset(task)`` and ``infer(obs) -> (H, 7)``;
+* ``ws://HOST:PORT`` (or ``wss://``): a policy server speaking openpi's protocol (``wam-serve`` or
+  openpi's own), through :class:`eval.serving.client.RemotePolicy`. Checking the spec connects and
+  validates the server's metadata (bounded wait), so an unreachable or incompatible server is an
+  error before any episode runs.
 
 Specs are plain strings so that each worker process can build its own policy.
 """
@@ -21,6 +25,20 @@ from wam.policy import Policy, ZeroPolicy, load_checkpoint_policy
 BUILTINS = ("oracle", "zero")
 
 
+def _is_remote(spec: str) -> bool:
+    return spec.startswith(("ws://", "wss://"))
+
+
+def declared_horizon(spec: str) -> int | None:
+    """The chunk length H a policy declares without being built: a server's ``action_horizon``, else None."""
+    if not _is_remote(spec):
+        return None
+    from eval.serving.client import fetch_metadata
+
+    horizon = fetch_metadata(spec).get("action_horizon")
+    return int(horizon) if horizon is not None else None
+
+
 def _is_checkpoint(spec: str) -> bool:
     return (Path(spec) / "model_config.json").is_file()
 
@@ -31,6 +49,14 @@ def check_policy_spec(spec: str) -> str:
     Raises ``ValueError`` naming the spec and what is wrong with it.
     """
     if spec in BUILTINS:
+        return spec
+    if _is_remote(spec):
+        from eval.serving.client import RemotePolicyError, ServerMetadataError, fetch_metadata
+
+        try:
+            fetch_metadata(spec)
+        except (RemotePolicyError, ServerMetadataError) as e:
+            raise ValueError(f"policy {spec!r}: {e}") from None
         return spec
     if _is_checkpoint(spec):
         return str(Path(spec).resolve())
@@ -79,6 +105,10 @@ def check_policy_tasks(spec: str, tasks: list[tuple[str, int]]) -> None:
 
 def load_policy(spec: str) -> Policy:
     """Build the policy named by ``spec`` (see the module docstring)."""
+    if _is_remote(spec):  # connecting is the check
+        from eval.serving.client import RemotePolicy
+
+        return RemotePolicy(spec)
     spec = check_policy_spec(spec)
     if spec == "zero":
         return ZeroPolicy()

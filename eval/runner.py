@@ -2,8 +2,10 @@
 
 :func:`evaluate` runs every ``(suite, task, trial)`` of an :class:`EvalConfig` that ``OUT/metrics.json``
 does not already hold (a rerun of the same command resumes; episodes that ended in an error are
-re-run), on ``workers`` processes (:mod:`eval.pool`), each with its own policy, env and progress
-tracker. After every episode the aggregated metrics are written atomically (:mod:`eval.metrics`).
+re-run), on ``workers`` processes (:mod:`eval.pool`, ``backend="local"``) or Ray actors
+(:mod:`eval.ray_pool`, ``backend="ray"``), each with its own policy, env and progress tracker. After
+every episode this process writes the aggregated metrics atomically (:mod:`eval.metrics`), so both
+backends give the same file and resume the same way (a run may be resumed on the other backend).
 """
 
 from __future__ import annotations
@@ -17,9 +19,10 @@ from pathlib import Path
 from eval.episode import run_episode
 from eval.libero_env import DEFAULT_SEED, LiberoEnv
 from eval.metrics import aggregate, load_episodes, write_json_atomic
-from eval.policies import check_policy_spec, check_policy_tasks, load_policy
+from eval.policies import check_policy_spec, check_policy_tasks, declared_horizon, load_policy
 from eval.pool import imap_unordered
 from eval.progress import APPROACH_DIST, PLACE_DIST, ProgressTracker
+from eval.serving.timing import round_timing
 from eval.suites import MAIN_SUITES, check_suite, resolve_tasks, task_spec
 from wam.execution import make_execution
 from wam.policy import CAMERAS
@@ -27,6 +30,7 @@ from wam.policy import CAMERAS
 #: Config fields a resumed run must share with the metrics.json it extends.
 RESUME_KEYS = ("policy", "seed", "execution", "approach_dist", "place_dist", "image_size", "max_steps")
 DEFAULT_IMAGE_SIZE = (128, 128)
+BACKENDS = ("local", "ray")
 
 
 @dataclass(frozen=True)
@@ -38,7 +42,9 @@ class EvalConfig:
     seed; workers: processes; out: run folder (``metrics.json``, ``videos/``); video: write one MP4
     per episode; execution: execution-policy spec (``sync``, ``sync:N``); approach_dist / place_dist:
     d_app / d_tgt of the progress metric (m); image_size: per-camera ``(h, w)`` (default: the
-    policy's ``image_size``, else 128 x 128); max_steps: override the suites' step caps (tests).
+    policy's ``image_size``, else 128 x 128); max_steps: override the suites' step caps (tests);
+    backend: ``local`` (process pool) or ``ray`` (:mod:`eval.ray_pool`); address: the Ray cluster to
+    join (None: a private local instance); worker_gpus: GPUs per Ray worker (fractions allowed).
     """
 
     policy: str
@@ -54,6 +60,9 @@ class EvalConfig:
     place_dist: float = PLACE_DIST
     image_size: tuple[int, int] | None = None
     max_steps: int | None = None
+    backend: str = "local"
+    address: str | None = None
+    worker_gpus: float = 0.0
     versions: dict = field(default_factory=dict, compare=False)
 
     def validated(self) -> EvalConfig:
@@ -74,11 +83,40 @@ class EvalConfig:
             raise ValueError(
                 f"approach_dist and place_dist must be > 0, got {self.approach_dist}, {self.place_dist}"
             )
-        make_execution(self.execution)
-        size = tuple(int(v) for v in self.image_size) if self.image_size is not None else None
+        execution = make_execution(self.execution)
+        self._check_backend()
         policy = check_policy_spec(self.policy)
+        horizon = declared_horizon(policy)
+        n_execute = getattr(execution, "n_execute", None)
+        if horizon is not None and n_execute is not None and n_execute > horizon:
+            raise ValueError(
+                f"execution {self.execution!r} runs {n_execute} actions per chunk, but policy {policy!r} "
+                f"declares chunks of {horizon} (action_horizon)"
+            )
+        size = tuple(int(v) for v in self.image_size) if self.image_size is not None else None
         check_policy_tasks(policy, sorted({(s, t) for s, t, _ in self.episodes()}))
         return dataclasses.replace(self, suites=suites, policy=policy, image_size=size, versions=_versions())
+
+    def _check_backend(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.backend == "local" and (self.address is not None or self.worker_gpus):
+            raise ValueError("address and worker_gpus belong to backend 'ray' (--backend ray)")
+        if self.worker_gpus < 0:
+            raise ValueError(f"worker_gpus must be >= 0, got {self.worker_gpus}")
+        if self.backend == "ray":
+            from eval.ray_pool import ray_available
+
+            if not ray_available():
+                raise ValueError("backend 'ray' needs Ray: pip install 'wam[ray]' (ray==2.60.0)")
+
+    def pool(self):
+        """The ``imap_unordered(items, make_fn, workers)`` of this config's backend."""
+        if self.backend == "ray":
+            from eval.ray_pool import imap_unordered as ray_imap
+
+            return partial(ray_imap, address=self.address, gpus_per_worker=self.worker_gpus)
+        return imap_unordered
 
     def _tasks(self) -> list[int] | None:
         return list(self.tasks) if self.tasks is not None else None
@@ -129,7 +167,7 @@ class EpisodeWorker:
 
     def _env_for(self, suite: str, task_id: int) -> tuple[LiberoEnv, ProgressTracker]:
         if self._key != (suite, task_id):
-            self.close()
+            self._close_env()
             self.env = LiberoEnv(
                 suite,
                 task_id,
@@ -160,12 +198,23 @@ class EpisodeWorker:
 
             name = f"task{task_id:02d}_trial{trial:02d}_{'success' if result.success else 'fail'}.mp4"
             write_mp4(Path(self.cfg.out) / "videos" / suite / name, frames)
-        return result.to_json()
+        doc = result.to_json()
+        take_timing = getattr(self.policy, "take_timing", None)  # a remote policy's per-call times
+        if callable(take_timing):
+            doc["timing"] = round_timing(take_timing())
+        return doc
 
-    def close(self) -> None:
+    def _close_env(self) -> None:
         if self.env is not None:
             self.env.close()
         self.env, self.tracker, self._key = None, None, None
+
+    def close(self) -> None:
+        """Release the env and the policy's resources (a remote policy's connection)."""
+        self._close_env()
+        close_policy = getattr(self.policy, "close", None)  # e.g. a remote policy's connection
+        if callable(close_policy):
+            close_policy()
 
 
 def _check_resume(path: Path, old: dict, new: dict) -> None:
@@ -197,7 +246,7 @@ def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
     )
     _postfix(bar, done_here)
     try:
-        for index, result in imap_unordered(todo, partial(EpisodeWorker, cfg), workers=cfg.workers):
+        for index, result in cfg.pool()(todo, partial(EpisodeWorker, cfg), workers=cfg.workers):
             episodes[todo[index]] = result
             done_here.append(result)
             doc = aggregate(config_doc, episodes)

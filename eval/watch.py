@@ -124,6 +124,9 @@ def setup(p: argparse.ArgumentParser) -> None:
     p.add_argument("--place-dist", type=float, default=PLACE_DIST, help="d_tgt of the progress metric")
     p.add_argument("--image-size", nargs=2, type=int, default=None, metavar=("H", "W"), help="per camera")
     p.add_argument("--max-steps", type=int, default=None, help="override the suites' step caps (smoke tests)")
+    from eval.cli import add_backend_args
+
+    add_backend_args(p)
     p.set_defaults(func=watch_command)
 
 
@@ -135,6 +138,7 @@ def watch_command(args: argparse.Namespace) -> int:
         trials=args.trials, seed=args.seed, workers=args.workers, video=args.video, execution=args.execution,
         approach_dist=args.approach_dist, place_dist=args.place_dist,
         image_size=tuple(args.image_size) if args.image_size else None, max_steps=args.max_steps,
+        backend=args.backend, address=args.address, worker_gpus=args.worker_gpus,
     )
     done = watch(args.run, base, every=args.every, ema=args.ema, once=args.once, poll=args.poll,
                  idle_timeout=args.idle_timeout)
