@@ -134,6 +134,21 @@ def hang_after():
     return HangAfter(cameras=(), horizon=4)
 
 
+def tiny_checkpoint(folder: Path, variant: str = "joint") -> Path:
+    """A tiny world-action-model checkpoint folder (random weights, unit normalisation statistics)."""
+    from _model_helpers import tiny_model
+
+    from data.normalize import FeatureStats, save_stats
+
+    def stats(dim):
+        lo, hi = np.full(dim, -1.0), np.full(dim, 1.0)
+        return FeatureStats(mean=lo * 0, std=hi - lo, min=lo, max=hi, q01=lo, q99=hi, count=10)
+
+    tiny_model(variant).save_pretrained(folder)
+    save_stats({"observation.state": stats(8), "action": stats(7)}, folder / "norm_stats.json")
+    return folder
+
+
 # ------------------------------------------------------------------------------ processes and servers
 def free_port() -> int:
     with socket.socket() as s:

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 import pytest
-from _serving_helpers import Echo, RawServer
+from _serving_helpers import Echo, RawServer, tiny_checkpoint
 from websockets.sync.client import connect
 
 from eval.serving import wire
@@ -27,7 +27,7 @@ from eval.serving.client import (
     parse_url,
 )
 from eval.serving.server import PolicyServer, PortInUseError, ServeError, ServerThread
-from wam.policy import Observation
+from wam.policy import Observation, load_checkpoint_policy
 
 
 def serve(spec="_serving_helpers:echo", **kw) -> ServerThread:
@@ -188,6 +188,35 @@ def test_slots_bound_concurrent_connections():
         a.close()
         time.sleep(0.2)
         RemotePolicy(srv.url, connect_timeout=5).close()  # a freed slot is taken again
+
+
+def test_model_slots_share_the_weights_and_keep_their_own_episodes(tmp_path):
+    ckpt = str(tiny_checkpoint(tmp_path / "ckpt"))
+    with serve(ckpt, slots=2) as srv:
+        first, second = srv.server.policies
+        assert second.model is first.model and second.session is not first.session
+        clients = [RemotePolicy(srv.url, connect_timeout=5) for _ in range(2)]
+        size = srv.server.image_size[0]
+        tasks = ("put the bowl on the plate", "open the drawer")
+        for client, task in zip(clients, tasks, strict=True):
+            client.reset(task)
+        got = {t: [] for t in tasks}
+
+        def run(client, task):
+            for step in range(2):  # bounded
+                got[task].append(client.infer(observation(step, task=task, size=size, seed=step)))
+
+        threads = [threading.Thread(target=run, args=pair) for pair in zip(clients, tasks, strict=True)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(60)
+    for task in tasks:  # each connection's episode equals the same episode run alone in-process
+        reference = load_checkpoint_policy(ckpt, device="cpu")
+        reference.reset(task)
+        for step in range(2):
+            expected = reference.infer(observation(step, task=task, size=size, seed=step))
+            np.testing.assert_allclose(got[task][step], expected, rtol=1e-5, atol=1e-6)
 
 
 def test_client_reconnects_after_a_server_restart_between_episodes():

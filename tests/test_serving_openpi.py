@@ -17,10 +17,8 @@ import subprocess
 
 import numpy as np
 import pytest
-from _model_helpers import tiny_model
-from _serving_helpers import Echo
+from _serving_helpers import Echo, tiny_checkpoint
 
-from data.normalize import FeatureStats, save_stats
 from eval.serving.server import PolicyServer, ServerThread
 from wam.policy import Observation, load_checkpoint_policy
 
@@ -111,13 +109,7 @@ def test_openpi_client_gets_the_in_process_actions(tmp_path):
 
 
 def test_openpi_client_drives_a_served_checkpoint(tmp_path):
-    ckpt = tmp_path / "ckpt"
-    tiny_model("joint").save_pretrained(ckpt)
-    lo, hi = np.full(8, -1.0), np.full(8, 1.0)
-    stats = FeatureStats(mean=(lo + hi) / 2, std=hi - lo, min=lo, max=hi, q01=lo, q99=hi, count=10)
-    lo7, hi7 = np.full(7, -1.0), np.full(7, 1.0)
-    astats = FeatureStats(mean=(lo7 + hi7) / 2, std=hi7 - lo7, min=lo7, max=hi7, q01=lo7, q99=hi7, count=10)
-    save_stats({"observation.state": stats, "action": astats}, ckpt / "norm_stats.json")
+    ckpt = tiny_checkpoint(tmp_path / "ckpt")
     with ServerThread(PolicyServer(str(ckpt), port=0)) as srv:
         size = srv.server.image_size[0]
         doc, sent = drive(tmp_path, srv.port, n=2, size=size)

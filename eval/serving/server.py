@@ -22,9 +22,11 @@ Per connection (openpi's ``WebsocketPolicyServer``, plus the extensions of :mod:
 Frames larger than ``max_frame_bytes`` are refused by the websocket layer (close code 1009), and
 ``GET /healthz`` answers ``200 OK``. ``policy.reset`` / ``policy.infer`` run in a worker thread, so the
 server keeps answering health checks, pings and other connections while a slot computes; each slot is
-used by one connection at a time, so policies need not be thread-safe, but each slot is a full policy
-instance (a model loaded ``slots`` times). The reply's ``actions`` are the policy's chunk cast to float32,
-unchecked: the client validates shape and range, as the runner does in-process.
+used by one connection at a time. A policy with ``new_session()`` (the world-action model's
+``WAMPolicy``) gives the extra slots sessions over its own weights, so N slots hold one model (their
+calls may then run concurrently on it); any other policy is loaded once per slot. The reply's ``actions``
+are the policy's chunk cast to float32, unchecked: the client validates shape and range, as the runner
+does in-process.
 """
 
 from __future__ import annotations
@@ -77,15 +79,18 @@ def _health_check(connection: ServerConnection, request: Request) -> Response | 
 
 
 def _load_policies(spec: str, slots: int) -> list:
+    """``slots`` policies for ``spec``: the first loaded, the others its ``new_session()`` (weights
+    shared) when it has one, else loaded again."""
     from eval.policies import load_policy
 
-    policies = [load_policy(spec) for _ in range(slots)]
-    if hasattr(policies[0], "attach"):
+    first = load_policy(spec)
+    if hasattr(first, "attach"):
         raise ServeError(
             f"policy {spec!r} reads the live simulator (it has attach()), so it cannot be served: "
             "it must run in the process that steps the environment"
         )
-    return policies
+    spawn = getattr(first, "new_session", None)
+    return [first] + [spawn() if callable(spawn) else load_policy(spec) for _ in range(slots - 1)]
 
 
 class PolicyServer:

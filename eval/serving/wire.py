@@ -193,6 +193,7 @@ def decode_observation(msg: Any, cameras: tuple[str, ...], environment_state: bo
 
     Images must be ``(H, W, 3) uint8``; the state ``(8,)`` of any real dtype (cast to float32); the prompt a
     string. ``environment_state`` requires the privileged keys. Without ``observation/step`` the step is 0.
+    Every array of the result is a writable copy.
     """
     if not isinstance(msg, dict):
         raise RequestError(f"a request must be a map, got {type(msg).__name__}")
@@ -203,7 +204,7 @@ def decode_observation(msg: Any, cameras: tuple[str, ...], environment_state: bo
             raise RequestError(
                 f"{IMAGE_KEYS[cam]!r} must be an (H, W, 3) uint8 image, got {img.dtype} {img.shape}"
             )
-        images[cam] = img
+        images[cam] = img.copy()  # decoded arrays view the read-only frame; policies get their own
     state = _array(msg, STATE_KEY)
     if state.shape != (STATE_DIM,) or state.dtype.kind not in "fiu":
         raise RequestError(

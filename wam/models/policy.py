@@ -13,6 +13,7 @@ to see the raw samples.
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
@@ -77,6 +78,26 @@ class WAMPolicy:
     def reset(self, task: str) -> None:
         self.session.reset(task)
         self.last_sample = None
+
+    def new_session(self) -> WAMPolicy:
+        """A second policy over the same model (weights shared, not copied) with its own episode state.
+
+        A policy server gives each concurrent connection one (``wam-serve --slots N``), so N clients
+        cost one model in memory. Episode state lives in the :class:`ClosedLoopSession`.
+        """
+        twin = copy.copy(self)
+        s = self.session
+        twin.session = ClosedLoopSession(
+            self.model,
+            steps=s.steps,
+            shift=s.shift,
+            seed=s.seed,
+            use_cache=s.use_cache,
+            with_video=s.with_video,
+        )
+        twin.session.condition = s.condition
+        twin.last_sample = None
+        return twin
 
     def side_by_side(self, images: dict[str, np.ndarray]) -> np.ndarray:
         """``(H, 2 W, 3) uint8``: agentview left, wrist right, each ``image_size``."""
