@@ -77,9 +77,24 @@ def start_server(spec: str, size: int, threads: int) -> tuple[subprocess.Popen, 
     env = dict(os.environ, OMP_NUM_THREADS=str(threads))
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), str(HERE), env.get("PYTHONPATH", "")])
     proc = subprocess.Popen(
-        [sys.executable, "-m", "eval.serving.cli", "--policy", spec, "--port", "0",
-         "--image-size", str(size), str(size), "--log-level", "WARNING"],
-        stdout=subprocess.PIPE, text=True, env=env, cwd=ROOT,
+        [
+            sys.executable,
+            "-m",
+            "eval.serving.cli",
+            "--policy",
+            spec,
+            "--port",
+            "0",
+            "--image-size",
+            str(size),
+            str(size),
+            "--log-level",
+            "WARNING",
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+        env=env,
+        cwd=ROOT,
     )
     line = proc.stdout.readline()
     if " on ws://" not in line:
@@ -136,8 +151,10 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     print(f"repeats={args.repeats} (median) warmup={args.warmup} threads={args.threads} clock=wall")
-    print(f"{'policy':<9} {'image':>7} {'in-proc ms':>10} {'round trip ms':>13} {'server ms':>9} "
-          f"{'overhead ms':>11} {'ratio':>6}")
+    print(
+        f"{'policy':<9} {'image':>7} {'in-proc ms':>10} {'round trip ms':>13} {'server ms':>9} "
+        f"{'overhead ms':>11} {'ratio':>6}"
+    )
     with tempfile.TemporaryDirectory() as tmp:
         specs = {"null": "serving_roundtrip:make_null"}
         for preset in ("tiny", "geometry"):
@@ -146,8 +163,11 @@ def main() -> None:
         for name in args.policies:
             for size in args.sizes:
                 r = measure(specs[name], size, args.repeats, args.warmup, args.threads)
-                print(f"{name:<9} {size:>4}^2 {r['inproc']:>10.2f} {r['roundtrip']:>13.2f} {r['server']:>9.2f} "
-                      f"{r['overhead']:>11.2f} {r['ratio']:>6.2f}", flush=True)
+                print(
+                    f"{name:<9} {size:>4}^2 {r['inproc']:>10.2f} {r['roundtrip']:>13.2f} {r['server']:>9.2f} "
+                    f"{r['overhead']:>11.2f} {r['ratio']:>6.2f}",
+                    flush=True,
+                )
 
 
 if __name__ == "__main__":
