@@ -29,14 +29,13 @@ def _is_remote(spec: str) -> bool:
     return spec.startswith(("ws://", "wss://"))
 
 
-def declared_horizon(spec: str) -> int | None:
-    """The chunk length H a policy declares without being built: a server's ``action_horizon``, else None."""
+def policy_metadata(spec: str) -> dict:
+    """What a policy declares without being built: a ``ws://`` server's metadata (checked), else ``{}``."""
     if not _is_remote(spec):
-        return None
+        return {}
     from eval.serving.client import fetch_metadata
 
-    horizon = fetch_metadata(spec).get("action_horizon")
-    return int(horizon) if horizon is not None else None
+    return fetch_metadata(spec)
 
 
 def _is_checkpoint(spec: str) -> bool:

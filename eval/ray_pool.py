@@ -17,7 +17,8 @@ runner's own, whatever the backend). ``fn.close()`` runs on every actor when the
   workers sharing one GPU with 0.25). A cluster with fewer resources than ``workers`` need is an
   error before anything runs, rather than actors that never start.
 * An exception in ``make_fn`` or ``fn`` stops the pool with :class:`eval.pool.WorkerError` naming the
-  item and carrying the remote traceback; so does an actor that dies.
+  item and carrying the remote traceback; so does an actor that dies, or one that Ray's memory monitor
+  kills (Ray's own policy when a node runs out of memory; the process pool has no such monitor).
 
 Ray is an optional extra (``pip install 'wam[ray]'``); nothing imports it until this pool is used.
 """
@@ -110,7 +111,7 @@ def imap_unordered(
     n = min(workers, len(items))
     started = _init(address, n * cpus_per_worker)
     import ray
-    from ray.exceptions import GetTimeoutError, RayActorError, RayTaskError
+    from ray.exceptions import RayActorError, RayError, RayTaskError
 
     actors: list = []
     try:
@@ -138,11 +139,15 @@ def imap_unordered(
                 raise WorkerError(f"worker {w}: item {items[i]!r} failed:\n{e}") from None
             except RayActorError as e:
                 raise WorkerError(f"worker {w} died while running item {items[i]!r}: {e}") from None
+            except RayError as e:  # e.g. Ray's memory monitor killed the worker (OutOfMemoryError)
+                raise WorkerError(
+                    f"worker {w}: item {items[i]!r} was lost: {type(e).__name__}: {e}"
+                ) from None
             submit(w)
             yield i, out
         try:
             ray.get([a.close.remote() for a in actors], timeout=60)
-        except (RayTaskError, RayActorError, GetTimeoutError) as e:
+        except RayError as e:
             raise WorkerError(f"a worker failed to close: {e}") from None
     finally:
         for a in actors:

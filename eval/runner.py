@@ -19,7 +19,7 @@ from pathlib import Path
 from eval.episode import run_episode
 from eval.libero_env import DEFAULT_SEED, LiberoEnv
 from eval.metrics import aggregate, load_episodes, write_json_atomic
-from eval.policies import check_policy_spec, check_policy_tasks, declared_horizon, load_policy
+from eval.policies import check_policy_spec, check_policy_tasks, load_policy, policy_metadata
 from eval.pool import imap_unordered
 from eval.progress import APPROACH_DIST, PLACE_DIST, ProgressTracker
 from eval.serving.timing import round_timing
@@ -28,7 +28,16 @@ from wam.execution import make_execution
 from wam.policy import CAMERAS
 
 #: Config fields a resumed run must share with the metrics.json it extends.
-RESUME_KEYS = ("policy", "seed", "execution", "approach_dist", "place_dist", "image_size", "max_steps")
+RESUME_KEYS = (
+    "policy",
+    "served_policy",
+    "seed",
+    "execution",
+    "approach_dist",
+    "place_dist",
+    "image_size",
+    "max_steps",
+)
 DEFAULT_IMAGE_SIZE = (128, 128)
 BACKENDS = ("local", "ray")
 
@@ -44,7 +53,10 @@ class EvalConfig:
     d_app / d_tgt of the progress metric (m); image_size: per-camera ``(h, w)`` (default: the
     policy's ``image_size``, else 128 x 128); max_steps: override the suites' step caps (tests);
     backend: ``local`` (process pool) or ``ray`` (:mod:`eval.ray_pool`); address: the Ray cluster to
-    join (None: a private local instance); worker_gpus: GPUs per Ray worker (fractions allowed).
+    join (None: a private local instance); worker_gpus: GPUs per Ray worker (fractions allowed);
+    served_policy: set by :meth:`validated` for a ``ws://`` policy to what the server says it serves
+    (its metadata ``policy``, e.g. the checkpoint), so metrics.json records the provenance and a resume
+    against a server that now serves something else is refused.
     """
 
     policy: str
@@ -63,6 +75,7 @@ class EvalConfig:
     backend: str = "local"
     address: str | None = None
     worker_gpus: float = 0.0
+    served_policy: str | None = None
     versions: dict = field(default_factory=dict, compare=False)
 
     def validated(self) -> EvalConfig:
@@ -86,7 +99,8 @@ class EvalConfig:
         execution = make_execution(self.execution)
         self._check_backend()
         policy = check_policy_spec(self.policy)
-        horizon = declared_horizon(policy)
+        meta = policy_metadata(policy)  # a policy server's declaration; {} for in-process policies
+        horizon = meta.get("action_horizon")
         n_execute = getattr(execution, "n_execute", None)
         if horizon is not None and n_execute is not None and n_execute > horizon:
             raise ValueError(
@@ -95,7 +109,14 @@ class EvalConfig:
             )
         size = tuple(int(v) for v in self.image_size) if self.image_size is not None else None
         check_policy_tasks(policy, sorted({(s, t) for s, t, _ in self.episodes()}))
-        return dataclasses.replace(self, suites=suites, policy=policy, image_size=size, versions=_versions())
+        return dataclasses.replace(
+            self,
+            suites=suites,
+            policy=policy,
+            served_policy=meta.get("policy"),
+            image_size=size,
+            versions=_versions(),
+        )
 
     def _check_backend(self) -> None:
         if self.backend not in BACKENDS:

@@ -40,8 +40,22 @@ def key(doc):
 def test_served_policy_gives_the_in_process_episodes_and_per_call_timing(tmp_path, capsys):
     local = evaluate(cfg(tmp_path / "local", "_serving_helpers:echo_blind"), show_progress=False)
     with ServerThread(PolicyServer("_serving_helpers:echo_blind", port=0)) as srv:
-        remote = evaluate(cfg(tmp_path / "remote", srv.url), show_progress=False)
+        url = srv.url
+        remote = evaluate(cfg(tmp_path / "remote", url), show_progress=False)
     assert key(remote) == key(local) and remote["n_errors"] == 0
+    assert (
+        remote["config"]["policy"] == url
+        and remote["config"]["served_policy"] == "_serving_helpers:echo_blind"
+    )
+    # the same address now serves another policy: resuming into that run folder is refused
+    with (
+        ServerThread(PolicyServer("_serving_helpers:hang_after", port=srv.port)),
+        pytest.raises(
+            ValueError,
+            match="served_policy: '_serving_helpers:echo_blind' there vs '_serving_helpers:hang_after' now",
+        ),
+    ):
+        evaluate(cfg(tmp_path / "remote", url), show_progress=False)
     assert [e["steps"] for e in episodes(remote)] == [12, 12]
     for e in episodes(remote):
         assert len(e["timing"]["roundtrip_ms"]) == e["n_queries"] == 2  # 12 steps, 8-action chunks
