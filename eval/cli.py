@@ -64,10 +64,17 @@ def setup_run(p: argparse.ArgumentParser) -> None:
 
 def add_backend_args(p: argparse.ArgumentParser) -> None:
     """``--backend`` / ``--address`` / ``--worker-gpus`` (shared by ``run`` and ``watch``)."""
-    p.add_argument("--backend", choices=["local", "ray"], default="local",
-                   help="episode workers: local processes or Ray actors (pip install 'wam[ray]')")
-    p.add_argument("--address", default=None,
-                   help="Ray cluster to join (auto, HOST:PORT); default: a private local instance")
+    p.add_argument(
+        "--backend",
+        choices=["local", "ray"],
+        default="local",
+        help="episode workers: local processes or Ray actors (pip install 'wam[ray]')",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        help="Ray cluster to join (auto, HOST:PORT); default: a private local instance",
+    )
     p.add_argument("--worker-gpus", type=float, default=0.0, help="GPUs per Ray worker (e.g. 0.25)")
 
 

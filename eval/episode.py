@@ -21,6 +21,7 @@ raised by ``on_step`` (the caller's recorder) propagates.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import traceback
 from collections.abc import Callable
@@ -112,13 +113,8 @@ def _policy_view(obs: Observation, cameras: tuple[str, ...] | None) -> Observati
     """The observation restricted to the cameras the policy asked for."""
     if cameras is None or set(obs.images) <= set(cameras):
         return obs
-    return Observation(
-        images={c: obs.images[c] for c in cameras if c in obs.images},
-        state=obs.state,
-        task=obs.task,
-        step=obs.step,
-        extras=obs.extras,
-    )
+    # everything else (state, step, extras, the privileged environment state) is passed on unchanged
+    return dataclasses.replace(obs, images={c: obs.images[c] for c in cameras if c in obs.images})
 
 
 def run_episode(

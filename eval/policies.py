@@ -77,28 +77,39 @@ def check_policy_spec(spec: str) -> str:
     return spec
 
 
-def check_policy_tasks(spec: str, tasks: list[tuple[str, int]]) -> None:
-    """Refuse, before any episode runs, ``(suite, task_id)`` pairs a checkpoint says it was not trained on.
+def trained_tasks(spec: str) -> list[tuple[str, int]] | None:
+    """The ``(suite, task_id)`` pairs a policy says it was trained on, or None when it says nothing.
 
     A checkpoint whose ``model_config.json`` lists ``tasks`` (``[suite, task_id, instruction]`` rows, as the
-    privileged-state policy writes) can run only those; other checkpoints and policy specs are not checked.
+    privileged-state policy writes) declares them; so does a policy server whose metadata has ``tasks``
+    (``wam-serve`` serving such a checkpoint). Other policies declare nothing.
     """
-    if not _is_checkpoint(spec):
-        return
-    import json
+    if _is_remote(spec):
+        trained = policy_metadata(spec).get("tasks")
+    elif _is_checkpoint(spec):
+        import json
 
-    cfg_file = Path(spec) / "model_config.json"
-    trained = json.loads(cfg_file.read_text()).get("tasks")
-    if not trained:
+        trained = json.loads((Path(spec) / "model_config.json").read_text()).get("tasks")
+    else:
+        return None
+    return [(str(s), int(t)) for s, t, *_ in trained] if trained else None
+
+
+def check_policy_tasks(spec: str, tasks: list[tuple[str, int]]) -> None:
+    """Refuse, before any episode runs, ``(suite, task_id)`` pairs a policy says it was not trained on
+    (:func:`trained_tasks`); policies that declare nothing are not checked."""
+    trained = trained_tasks(spec)
+    if trained is None:
         return
-    known = {(str(s), int(t)) for s, t, *_ in trained}
+    known = set(trained)
     missing = [(s, t) for s, t in tasks if (s, t) not in known]
     if missing:
         suites = sorted({s for s, _ in known})
         bad_suites = sorted({s for s, _ in missing} - set(suites))
         what = f"suite(s) {bad_suites}" if bad_suites else f"tasks {missing[:6]}"
+        where = "its server" if _is_remote(spec) else Path(spec) / "model_config.json"
         raise ValueError(
-            f"policy {spec}: {what} not trained on; {cfg_file} lists {len(known)} tasks of {suites}"
+            f"policy {spec}: {what} not trained on; {where} lists {len(known)} tasks of {suites}"
         )
 
 

@@ -287,3 +287,37 @@ def wait_for(predicate, timeout: float, what: str):
             return
         time.sleep(0.05)
     raise TimeoutError(f"{what} within {timeout} s")
+
+
+def state_policy_checkpoint(folder: Path, objects, instruction: str, suite: str, task_id: int) -> Path:
+    """A small privileged-state flow policy checkpoint (random weights) for one task's scene."""
+    import torch
+
+    from data.normalize import FeatureStats, save_stats
+    from wam.state_policy.config import StatePolicyConfig
+    from wam.state_policy.features import SCENE_JOINTS, SCENE_POSITION
+    from wam.state_policy.model import StateFlowModel
+
+    def stats(dim, lo=-1.0, hi=1.0):
+        z = np.zeros(dim)
+        return FeatureStats(z, z + 1, z + lo, z + hi, z + lo, z + hi, 10)
+
+    cfg = StatePolicyConfig(
+        horizon=8, action_patch=2, dim=32, heads=2, encoder_layers=1, expert_layers=1, inference_steps=4
+    ).with_vocabulary(list(objects), [instruction], [(suite, task_id, instruction)])
+    torch.manual_seed(0)
+    model = StateFlowModel(cfg)
+    with torch.no_grad():  # non-zero head, so the chunks depend on the scene state
+        for p in model.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    model.save_pretrained(folder)
+    save_stats(
+        {
+            "observation.state": stats(8),
+            "action": stats(7, -0.3, 0.3),
+            SCENE_POSITION: stats(3),
+            SCENE_JOINTS: stats(3, 0.0, 0.5),
+        },
+        folder / "norm_stats.json",
+    )
+    return folder

@@ -8,6 +8,7 @@ finished episodes are kept. Loopback only; every wait is bounded.
 import json
 import threading
 
+import numpy as np
 import pytest
 from _serving_helpers import CuttableProxy, env_with_tests_on_path, free_port, start_wam_serve, wait_for
 
@@ -156,3 +157,38 @@ def test_bad_servers_are_named_before_any_episode_runs(tmp_path):
             evaluate(cfg(tmp_path / "c", srv.url, execution="sync:10"), show_progress=False)
         assert srv.server.policies[0].calls == 0
     assert not any((tmp_path / d / "metrics.json").exists() for d in "abc")
+
+
+def test_privileged_state_policy_served_end_to_end(tmp_path):
+    from _serving_helpers import state_policy_checkpoint
+
+    from eval.libero_env import LiberoEnv
+    from eval.serving.client import RemotePolicy
+    from wam.policy import load_checkpoint_policy
+
+    spec = task_spec("libero_spatial", 0)
+    with LiberoEnv("libero_spatial", 0, cameras=(), environment_state=True) as env:
+        obs = env.reset(0)
+    ckpt = str(
+        state_policy_checkpoint(
+            tmp_path / "ckpt", obs.environment_objects, spec.language, "libero_spatial", 0
+        )
+    )
+    local = load_checkpoint_policy(ckpt)
+    with ServerThread(PolicyServer(ckpt, port=0)) as srv:
+        client = RemotePolicy(srv.url, connect_timeout=5)
+        assert client.environment_state is True and client.cameras == () and client.horizon == 8
+        for p in (local, client):
+            p.reset(spec.language)
+        for _ in range(2):  # the scene state travels bit for bit: the same chunks as in-process
+            np.testing.assert_array_equal(client.infer(obs), local.infer(obs))
+        client.close()
+        # through the runner: the env fills the scene state because the server's policy asks for it
+        served = evaluate(
+            cfg(tmp_path / "served", srv.url, trials=1, execution="sync:4"), show_progress=False
+        )
+        assert srv.server.policies[0].generator is not None
+        with pytest.raises(ValueError, match="suite.*libero_goal.*not trained on; its server lists 1 task"):
+            cfg(tmp_path / "goal", srv.url, suites=("libero_goal",)).validated()
+    assert served["n_errors"] == 0 and episodes(served)[0]["n_queries"] == 3
+    assert served["config"]["served_policy"] == ckpt

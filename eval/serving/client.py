@@ -147,6 +147,12 @@ def check_metadata(meta, url: str) -> dict:
         raise ServerMetadataError(f"server {url} declares cameras {cams!r}; known: {list(CAMERAS)}")
     if meta.get("image_size") is not None:
         _size(meta["image_size"], "image_size", url)
+    tasks = meta.get("tasks")
+    if tasks is not None and not (
+        isinstance(tasks, list)
+        and all(isinstance(t, list | tuple) and len(t) >= 2 and isinstance(t[1], int) for t in tasks)
+    ):
+        raise ServerMetadataError(f"server {url}: metadata tasks must be [[suite, task_id, ...], ...]")
     return meta
 
 

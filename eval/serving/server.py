@@ -132,6 +132,10 @@ class PolicyServer:
         self.environment_state = bool(getattr(first, "environment_state", False))
         size = image_size or tuple(getattr(first, "image_size", DEFAULT_IMAGE_SIZE))
         self.image_size = (int(size[0]), int(size[1]))
+        from eval.policies import trained_tasks
+
+        trained = trained_tasks(spec) if not spec.startswith(("ws://", "wss://")) else None
+        self.tasks = [list(t) for t in trained] if trained else None  # what a checkpoint was trained on
         self._free: asyncio.Queue | None = None
 
     def metadata(self) -> dict:
@@ -152,6 +156,7 @@ class PolicyServer:
             "requires_whole_chunks": bool(getattr(first, "requires_whole_chunks", False)),
             "slots": len(self.policies),
             "max_frame_bytes": self.max_frame_bytes,
+            "tasks": self.tasks,
         }
 
     # ------------------------------------------------------------------ connections
