@@ -9,9 +9,10 @@ server, reply), the median server-side ``infer_ms``, the median per-call overhea
 server infer) and the ratio round trip / in-process.
 
 Policies: ``null`` (both views in, zeros out: the transport alone), ``tiny`` (the tiny world-action
-model, joint variant, random weights) and ``geometry`` (the model benchmarks' larger preset: the
-paper's 160 x 320 token geometry at a CPU-sized width). Both models resize the views to their own
-input size themselves.
+model, joint variant, random weights), ``geometry`` (the model benchmarks' larger preset: the paper's
+160 x 320 token geometry at a CPU-sized width) and ``state`` (the privileged-state flow policy at its
+default size, random weights, a scene of 8 objects: no images travel, only the (8, 10) environment state,
+so it is measured once). Both world-action models resize the views to their own input size themselves.
 
     nice -n 10 .venv/bin/python benchmarks/serving_roundtrip.py --repeats 20
 """
@@ -35,11 +36,12 @@ from data.normalize import FeatureStats, save_stats
 from eval.policies import load_policy
 from eval.serving.client import RemotePolicy
 from wam.models import WorldActionModel, get_config
-from wam.policy import Observation
+from wam.policy import ENV_STATE_FIELDS, Observation
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 TASK = "put the black bowl on the plate"
+STATE_OBJECTS = [f"object_{i}" for i in range(8)]
 
 
 class NullPolicy:
@@ -63,6 +65,24 @@ def make_null() -> NullPolicy:
 def _stats(dim: int) -> FeatureStats:
     lo, hi = np.full(dim, -1.0), np.full(dim, 1.0)
     return FeatureStats(mean=lo * 0, std=hi - lo, min=lo, max=hi, q01=lo, q99=hi, count=1)
+
+
+def make_state_checkpoint(folder: Path) -> str:
+    from wam.state_policy.config import StatePolicyConfig
+    from wam.state_policy.features import SCENE_JOINTS, SCENE_POSITION
+    from wam.state_policy.model import StateFlowModel
+
+    torch.manual_seed(0)
+    cfg = StatePolicyConfig().with_vocabulary(STATE_OBJECTS, [TASK], [("libero_spatial", 0, TASK)])
+    StateFlowModel(cfg).save_pretrained(folder)
+    stats = {
+        "observation.state": _stats(8),
+        "action": _stats(7),
+        SCENE_POSITION: _stats(3),
+        SCENE_JOINTS: _stats(3),
+    }
+    save_stats(stats, folder / "norm_stats.json")
+    return str(folder)
 
 
 def make_checkpoint(preset: str, folder: Path) -> str:
@@ -106,7 +126,15 @@ def start_server(spec: str, size: int, threads: int) -> tuple[subprocess.Popen, 
 def observation(size: int) -> Observation:
     rng = np.random.default_rng(0)
     images = {c: rng.integers(0, 256, (size, size, 3), dtype=np.uint8) for c in ("agentview", "wrist")}
-    return Observation(images=images, state=np.zeros(8, np.float32), task=TASK)
+    scene = rng.normal(0, 0.2, (len(STATE_OBJECTS), len(ENV_STATE_FIELDS))).astype(np.float32)
+    scene[:, 3:7] = [1, 0, 0, 0]  # identity orientations
+    return Observation(
+        images=images,
+        state=np.zeros(8, np.float32),
+        task=TASK,
+        environment_state=scene,
+        environment_objects=tuple(STATE_OBJECTS),
+    )
 
 
 def measure(spec: str, size: int, repeats: int, warmup: int, threads: int) -> dict:
@@ -147,7 +175,7 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1, help="torch threads, here and in the server")
     ap.add_argument("--sizes", nargs="+", type=int, default=[128, 224])
-    ap.add_argument("--policies", nargs="+", default=["null", "tiny", "geometry"])
+    ap.add_argument("--policies", nargs="+", default=["null", "tiny", "geometry", "state"])
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     print(f"repeats={args.repeats} (median) warmup={args.warmup} threads={args.threads} clock=wall")
@@ -160,11 +188,14 @@ def main() -> None:
         for preset in ("tiny", "geometry"):
             if preset in args.policies:
                 specs[preset] = make_checkpoint(preset, Path(tmp) / preset)
+        if "state" in args.policies:
+            specs["state"] = make_state_checkpoint(Path(tmp) / "state")
         for name in args.policies:
-            for size in args.sizes:
+            for size in args.sizes[:1] if name == "state" else args.sizes:
                 r = measure(specs[name], size, args.repeats, args.warmup, args.threads)
+                image = "-" if name == "state" else f"{size}^2"
                 print(
-                    f"{name:<9} {size:>4}^2 {r['inproc']:>10.2f} {r['roundtrip']:>13.2f} {r['server']:>9.2f} "
+                    f"{name:<9} {image:>7} {r['inproc']:>10.2f} {r['roundtrip']:>13.2f} {r['server']:>9.2f} "
                     f"{r['overhead']:>11.2f} {r['ratio']:>6.2f}",
                     flush=True,
                 )
