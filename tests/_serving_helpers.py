@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import asyncio
 import os
+import select
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from pathlib import Path
@@ -164,24 +166,30 @@ def env_with_tests_on_path(**extra) -> dict:
 
 
 def start_wam_serve(spec: str, port: int, *args: str, env: dict | None = None, timeout: float = 60.0):
-    """``wam-serve`` as a subprocess on 127.0.0.1:port; returns the process once it prints its line."""
+    """``wam-serve`` as a subprocess on 127.0.0.1:port; returns the process once it prints its line.
+
+    Its log (stderr) goes to a temporary file, never to a pipe nobody reads (which could block it).
+    """
+    log = tempfile.TemporaryFile(mode="w+")  # noqa: SIM115 -- lives as long as the server process
     proc = subprocess.Popen(
         [sys.executable, "-m", "eval.serving.cli", "--policy", spec, "--port", str(port), *args],
         stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+        stderr=log,
         text=True,
         env=env or env_with_tests_on_path(),
         cwd=ROOT,
     )
     deadline = time.monotonic() + timeout
     line = ""
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
+    while (left := deadline - time.monotonic()) > 0:
+        if select.select([proc.stdout], [], [], left)[0]:  # a bounded wait for the ready line
+            line = proc.stdout.readline()
         if "serving" in line or proc.poll() is not None:
             break
     if "serving" not in line:
         proc.kill()
-        raise RuntimeError(f"wam-serve did not start: {line!r} {proc.stderr.read()[-2000:]}")
+        log.seek(0)
+        raise RuntimeError(f"wam-serve did not start: {line!r} {log.read()[-2000:]}")
     return proc
 
 

@@ -17,7 +17,7 @@ import subprocess
 
 import numpy as np
 import pytest
-from _serving_helpers import Echo, tiny_checkpoint
+from _serving_helpers import Echo, free_port, start_wam_serve, tiny_checkpoint
 
 from eval.serving.server import PolicyServer, ServerThread
 from wam.policy import Observation, load_checkpoint_policy
@@ -92,8 +92,13 @@ def observations(sent, n: int) -> list[Observation]:
 
 
 def test_openpi_client_gets_the_in_process_actions(tmp_path):
-    with ServerThread(PolicyServer("_serving_helpers:echo", port=0)) as srv:
-        doc, sent = drive(tmp_path, srv.port, n=3, size=32)
+    port = free_port()
+    server = start_wam_serve("_serving_helpers:echo", port)  # the wam-serve command itself
+    try:
+        doc, sent = drive(tmp_path, port, n=3, size=32)
+    finally:
+        server.terminate()
+        assert server.wait(30) == 0  # SIGTERM: a clean exit
     meta = doc["metadata"]
     assert meta["action_dim"] == 7 and meta["image_size"] == [32, 32] and meta["server"] == "wam-serve"
     reference = Echo()

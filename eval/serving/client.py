@@ -52,6 +52,8 @@ DEFAULT_REQUEST_TIMEOUT_S = 300.0
 OPENPI_RENDER_SIZE = (256, 256)
 OPENPI_IMAGE_SIZE = (224, 224)
 _RETRY_S = 0.2
+#: Metadata that may change when a server restarts without it serving another policy.
+_SERVER_SETTINGS = ("slots", "max_frame_bytes")
 
 
 class RemotePolicyError(RuntimeError):
@@ -177,7 +179,6 @@ class RemotePolicy:
         self._connect()
         meta = self.metadata
         self.extensions = wire.PROTOCOL_KEY in meta
-        self.max_frame_bytes = int(meta.get("max_frame_bytes") or wire.DEFAULT_MAX_FRAME_BYTES)
         cams = meta.get("cameras")
         self.cameras: tuple[str, ...] = tuple(cams) if cams is not None else CAMERAS
         if meta.get("image_size") is not None:
@@ -242,14 +243,19 @@ class RemotePolicy:
         except ServerMetadataError:
             ws.close()
             raise
-        if self.metadata and meta != self.metadata:
+        changed = sorted(
+            k
+            for k in set(meta) | set(self.metadata)
+            if k not in _SERVER_SETTINGS and meta.get(k) != self.metadata.get(k)
+        )
+        if self.metadata and changed:
             ws.close()
-            changed = sorted(k for k in set(meta) | set(self.metadata) if meta.get(k) != self.metadata.get(k))
             raise ServerMetadataError(
                 f"server {self.url} came back with different metadata ({', '.join(changed)} changed): "
                 "it serves another policy now"
             )
         self.metadata, self._ws = meta, ws
+        self.max_frame_bytes = int(meta.get("max_frame_bytes") or wire.DEFAULT_MAX_FRAME_BYTES)
 
     def _drop(self) -> None:
         if self._ws is not None:
