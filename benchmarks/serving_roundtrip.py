@@ -13,6 +13,8 @@ model, joint variant, random weights), ``geometry`` (the model benchmarks' large
 160 x 320 token geometry at a CPU-sized width) and ``state`` (the privileged-state flow policy at its
 default size, random weights, a scene of 8 objects: no images travel, only the (8, 10) environment state,
 so it is measured once). Both world-action models resize the views to their own input size themselves.
+``busy`` / ``sleepy`` spin the CPU / sleep ``--spin-ms`` per call and return zeros: they separate what a
+compute burst costs the round trip (thread wake-ups on a loaded CPU) from the transport.
 
     nice -n 10 .venv/bin/python benchmarks/serving_roundtrip.py --repeats 20
 """
@@ -60,6 +62,35 @@ class NullPolicy:
 
 def make_null() -> NullPolicy:
     return NullPolicy()
+
+
+class BusyPolicy(NullPolicy):
+    """Spins the CPU for ``ms`` milliseconds per call (a model's compute, without the model)."""
+
+    def __init__(self, ms: float):
+        self.ms = ms
+
+    def infer(self, obs: Observation) -> np.ndarray:
+        t0 = time.perf_counter()
+        while (time.perf_counter() - t0) * 1e3 < self.ms:
+            pass
+        return super().infer(obs)
+
+
+class SleepyPolicy(BusyPolicy):
+    """Sleeps ``ms`` milliseconds per call (a wait that leaves the CPU to others, e.g. a GPU kernel)."""
+
+    def infer(self, obs: Observation) -> np.ndarray:
+        time.sleep(self.ms / 1e3)
+        return NullPolicy.infer(self, obs)
+
+
+def make_busy(ms: str = "50") -> BusyPolicy:
+    return BusyPolicy(float(ms))
+
+
+def make_sleepy(ms: str = "50") -> SleepyPolicy:
+    return SleepyPolicy(float(ms))
 
 
 def _stats(dim: int) -> FeatureStats:
@@ -158,7 +189,7 @@ def measure(spec: str, size: int, repeats: int, warmup: int, threads: int) -> di
         remote.close()
     finally:
         proc.terminate()
-        proc.wait(30)
+        proc.wait(120)  # the server imported the model stack: its exit can take a while
     med = statistics.median
     return {
         "inproc": med(inproc),
@@ -175,7 +206,13 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--threads", type=int, default=1, help="torch threads, here and in the server")
     ap.add_argument("--sizes", nargs="+", type=int, default=[128, 224])
-    ap.add_argument("--policies", nargs="+", default=["null", "tiny", "geometry", "state"])
+    ap.add_argument(
+        "--policies",
+        nargs="+",
+        default=["null", "tiny", "geometry", "state"],
+        help="null tiny geometry state busy sleepy",
+    )
+    ap.add_argument("--spin-ms", type=float, default=50.0, help="per-call time of busy / sleepy")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     print(f"repeats={args.repeats} (median) warmup={args.warmup} threads={args.threads} clock=wall")
@@ -184,7 +221,11 @@ def main() -> None:
         f"{'overhead ms':>11} {'ratio':>6}"
     )
     with tempfile.TemporaryDirectory() as tmp:
-        specs = {"null": "serving_roundtrip:make_null"}
+        specs = {
+            "null": "serving_roundtrip:make_null",
+            "busy": f"serving_roundtrip:make_busy:{args.spin_ms}",
+            "sleepy": f"serving_roundtrip:make_sleepy:{args.spin_ms}",
+        }
         for preset in ("tiny", "geometry"):
             if preset in args.policies:
                 specs[preset] = make_checkpoint(preset, Path(tmp) / preset)
