@@ -6,7 +6,11 @@ A spec is one of
 * ``zero``: holds still, gripper open (:class:`wam.policy.ZeroPolicy`);
 * a checkpoint folder (holds ``model_config.json``): :func:`wam.policy.load_checkpoint_policy`;
 * ``module:factory``: ``factory()`` (``module:factory:ARG`` passes the string ``ARG``) returns any
-  object with ``reset(task)`` and ``infer(obs) -> (H, 7)``.
+  object with ``reset(task)`` and ``infer(obs) -> (H, 7)``;
+* ``ws://HOST:PORT`` (or ``wss://``): a policy server speaking openpi's protocol (``wam-serve`` or
+  openpi's own), through :class:`eval.serving.client.RemotePolicy`. Checking the spec connects and
+  validates the server's metadata (bounded wait), so an unreachable or incompatible server is an
+  error before any episode runs.
 
 Specs are plain strings so that each worker process can build its own policy.
 """
@@ -21,6 +25,19 @@ from wam.policy import Policy, ZeroPolicy, load_checkpoint_policy
 BUILTINS = ("oracle", "zero")
 
 
+def _is_remote(spec: str) -> bool:
+    return spec.startswith(("ws://", "wss://"))
+
+
+def policy_metadata(spec: str) -> dict:
+    """What a policy declares without being built: a ``ws://`` server's metadata (checked), else ``{}``."""
+    if not _is_remote(spec):
+        return {}
+    from eval.serving.client import fetch_metadata
+
+    return fetch_metadata(spec)
+
+
 def _is_checkpoint(spec: str) -> bool:
     return (Path(spec) / "model_config.json").is_file()
 
@@ -31,6 +48,14 @@ def check_policy_spec(spec: str) -> str:
     Raises ``ValueError`` naming the spec and what is wrong with it.
     """
     if spec in BUILTINS:
+        return spec
+    if _is_remote(spec):
+        from eval.serving.client import RemotePolicyError, ServerMetadataError, fetch_metadata
+
+        try:
+            fetch_metadata(spec)
+        except (RemotePolicyError, ServerMetadataError) as e:
+            raise ValueError(f"policy {spec!r}: {e}") from None
         return spec
     if _is_checkpoint(spec):
         return str(Path(spec).resolve())
@@ -52,33 +77,48 @@ def check_policy_spec(spec: str) -> str:
     return spec
 
 
-def check_policy_tasks(spec: str, tasks: list[tuple[str, int]]) -> None:
-    """Refuse, before any episode runs, ``(suite, task_id)`` pairs a checkpoint says it was not trained on.
+def trained_tasks(spec: str) -> list[tuple[str, int]] | None:
+    """The ``(suite, task_id)`` pairs a policy says it was trained on, or None when it says nothing.
 
     A checkpoint whose ``model_config.json`` lists ``tasks`` (``[suite, task_id, instruction]`` rows, as the
-    privileged-state policy writes) can run only those; other checkpoints and policy specs are not checked.
+    privileged-state policy writes) declares them; so does a policy server whose metadata has ``tasks``
+    (``wam-serve`` serving such a checkpoint). Other policies declare nothing.
     """
-    if not _is_checkpoint(spec):
-        return
-    import json
+    if _is_remote(spec):
+        trained = policy_metadata(spec).get("tasks")
+    elif _is_checkpoint(spec):
+        import json
 
-    cfg_file = Path(spec) / "model_config.json"
-    trained = json.loads(cfg_file.read_text()).get("tasks")
-    if not trained:
+        trained = json.loads((Path(spec) / "model_config.json").read_text()).get("tasks")
+    else:
+        return None
+    return [(str(s), int(t)) for s, t, *_ in trained] if trained else None
+
+
+def check_policy_tasks(spec: str, tasks: list[tuple[str, int]]) -> None:
+    """Refuse, before any episode runs, ``(suite, task_id)`` pairs a policy says it was not trained on
+    (:func:`trained_tasks`); policies that declare nothing are not checked."""
+    trained = trained_tasks(spec)
+    if trained is None:
         return
-    known = {(str(s), int(t)) for s, t, *_ in trained}
+    known = set(trained)
     missing = [(s, t) for s, t in tasks if (s, t) not in known]
     if missing:
         suites = sorted({s for s, _ in known})
         bad_suites = sorted({s for s, _ in missing} - set(suites))
         what = f"suite(s) {bad_suites}" if bad_suites else f"tasks {missing[:6]}"
+        where = "its server" if _is_remote(spec) else Path(spec) / "model_config.json"
         raise ValueError(
-            f"policy {spec}: {what} not trained on; {cfg_file} lists {len(known)} tasks of {suites}"
+            f"policy {spec}: {what} not trained on; {where} lists {len(known)} tasks of {suites}"
         )
 
 
 def load_policy(spec: str) -> Policy:
     """Build the policy named by ``spec`` (see the module docstring)."""
+    if _is_remote(spec):  # connecting is the check
+        from eval.serving.client import RemotePolicy
+
+        return RemotePolicy(spec)
     spec = check_policy_spec(spec)
     if spec == "zero":
         return ZeroPolicy()
