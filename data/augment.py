@@ -9,7 +9,6 @@ are skipped and listed in ``OUT/augment_report.json``.
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import asdict
 from pathlib import Path
@@ -21,6 +20,7 @@ from data.mirror import LIBERO, MirrorSpec, mirror_episode
 from data.reader import LeRobotDataset
 from data.timescale import timescale_episode
 from data.writer import DatasetWriter
+from wam.fileio import write_json_atomic
 
 log = logging.getLogger(__name__)
 
@@ -63,5 +63,5 @@ def augment_dataset(
                 report["clipped_steps"] += rep.clipped_steps
             ep.meta["source_episode"] = e
             report["episodes"].append({"source": e, "output": w.add(ep), "length": ep.length})
-    (out / "augment_report.json").write_text(json.dumps(report, indent=2))
+    write_json_atomic(out / "augment_report.json", report)
     return report

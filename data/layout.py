@@ -13,21 +13,20 @@
     videos/{video_key}/chunk-XXX/file-XXX.mp4  frames of many episodes, one camera
     .staging/                              this project's write journal (ignored by readers)
 
-Every writer here replaces files atomically (write a temp file in the same folder, fsync, rename).
+Every writer here replaces files atomically through :func:`wam.fileio.atomic_write` (a temp file in the
+same folder, fsync, rename, the permissions of a normal file: a shared dataset stays readable by others).
 """
 
 from __future__ import annotations
 
 import json
-import os
-import tempfile
-from collections.abc import Callable
 from pathlib import Path
 
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from data.features import BOOKKEEPING, FeatureSpec, Schema
+from wam.fileio import atomic_write
 
 CODEBASE_VERSION = "v3.0"
 CHUNK_FILE = "chunk-{chunk_index:03d}/file-{file_index:03d}"
@@ -42,8 +41,6 @@ STAGING = ".staging"
 DEFAULT_CHUNK_SIZE = 1000
 DEFAULT_DATA_MB = 100
 DEFAULT_VIDEO_MB = 200
-_UMASK = os.umask(0)
-os.umask(_UMASK)
 
 
 class DatasetError(RuntimeError):
@@ -55,28 +52,15 @@ class DatasetError(RuntimeError):
         self.path = None if path is None else str(path)
 
 
-def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
-    """Call ``write(tmp)`` on a temp path beside ``path``, then rename it over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    tmp_path = Path(tmp)
-    try:
-        write(tmp_path)
-        with open(tmp_path, "rb+") as f:
-            os.fsync(f.fileno())
-        os.chmod(tmp_path, 0o666 & ~_UMASK)  # mkstemp creates 0600; datasets are meant to be shared
-        os.replace(tmp_path, path)
-    finally:
-        if tmp_path.exists():
-            tmp_path.unlink()
-
-
 def write_json(path: Path, obj: object) -> None:
-    atomic_write(path, lambda p: p.write_text(json.dumps(obj, indent=2, ensure_ascii=False)))
+    """``obj`` as indented UTF-8 JSON at ``path`` (atomically; the folder is created if needed)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, json.dumps(obj, indent=2, ensure_ascii=False))
 
 
 def write_table(path: Path, table: pa.Table) -> None:
+    """``table`` as a snappy-compressed parquet file at ``path`` (atomically; folder created if needed)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(path, lambda p: pq.write_table(table, p, compression="snappy"))
 
 
@@ -187,15 +171,8 @@ def write_tasks(root: Path, tasks: list[str]) -> None:
         ).encode()
     }
     write_table(root / TASKS_PARQUET, table.replace_schema_metadata(meta))
-    atomic_write(
-        root / TASKS_JSONL,
-        lambda p: p.write_text(
-            "".join(
-                json.dumps({"task_index": i, "task": t}, ensure_ascii=False) + "\n"
-                for i, t in enumerate(tasks)
-            )
-        ),
-    )
+    lines = (json.dumps({"task_index": i, "task": t}, ensure_ascii=False) + "\n" for i, t in enumerate(tasks))
+    atomic_write(root / TASKS_JSONL, "".join(lines))
 
 
 def episodes_files(root: Path) -> list[Path]:

@@ -13,13 +13,13 @@ Statistics file (``meta/stats.json`` in a dataset, ``norm_stats.json`` in a chec
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from wam.fileio import write_json_atomic
 
 EPS = 1e-6
 STAT_KEYS = ("mean", "std", "min", "max", "q01", "q99")
@@ -171,14 +171,10 @@ def compute_stats(batches: Mapping[str, Iterable[np.ndarray]], bins: int = 10_00
 
 
 def save_stats(stats: Mapping[str, FeatureStats], path: str | Path) -> None:
-    """Write a statistics file atomically (temp file + rename)."""
+    """Write a statistics file atomically (:func:`wam.fileio.write_json_atomic`; folder created if needed)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    payload = json.dumps({k: v.to_json() for k, v in stats.items()}, indent=2)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        f.write(payload)
-    os.replace(tmp, path)
+    write_json_atomic(path, {k: v.to_json() for k, v in stats.items()})
 
 
 def load_stats(path: str | Path) -> dict[str, FeatureStats]:

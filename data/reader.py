@@ -30,6 +30,7 @@ from data.layout import DatasetError
 from data.normalize import FeatureStats, RunningStats
 from data.video import ReaderCache, VideoError, probe_video
 from data.writer import Episode, _column_numpy
+from wam.fileio import write_json_atomic
 
 log = logging.getLogger(__name__)
 
@@ -174,7 +175,7 @@ class LeRobotDataset:
 
     def write_bad_report(self, path: str | Path) -> None:
         """The skipped episodes as JSON (``[{"episode", "path", "reason"}, ...]``)."""
-        Path(path).write_text(json.dumps([asdict(b) for b in self.bad], indent=2))
+        write_json_atomic(path, [asdict(b) for b in self.bad])
 
     # ------------------------------------------------------------------------------------ access
     def __len__(self) -> int:

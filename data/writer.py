@@ -34,6 +34,7 @@ from data.features import FeatureSpec, Schema
 from data.layout import DatasetError
 from data.normalize import RunningStats, save_stats
 from data.video import DEFAULT_CODEC, append_video, encode_video, probe_video
+from wam.fileio import atomic_write, publish_dir
 
 MB = 1024 * 1024
 
@@ -246,7 +247,7 @@ class DatasetWriter:
             if f.is_file():
                 with open(f, "rb") as fh:
                     os.fsync(fh.fileno())
-        tmp.rename(self.staging / f"episode-{index:06d}")  # the episode is durable from here on
+        publish_dir(tmp, self.staging / f"episode-{index:06d}")  # the episode is durable from here on
         if len(self._staged_dirs()) >= self.publish_every:
             self.flush()
         return index
@@ -383,7 +384,8 @@ class DatasetWriter:
                 path = self.root / self.info["video_path"].format(video_key=k, chunk_index=c, file_index=f)
                 keep = float(rows[idx[0]][f"videos/{k}/from_timestamp"])
                 srcs = [dirs[i] / "videos" / f"{k}.mp4" for i in idx]
-                layout.atomic_write(
+                path.parent.mkdir(parents=True, exist_ok=True)
+                atomic_write(
                     path,
                     lambda tmp, p=path, keep=keep, srcs=srcs: append_video(
                         p if p.exists() else None, keep, srcs, tmp

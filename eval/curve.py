@@ -15,6 +15,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from wam import checkpoint as layout
+from wam.fileio import atomic_write, write_json_atomic
 
 EVAL_DIR = "eval"
 # Figure 2: action-only gray, alignment blue, joint red, self-feedback orange; conditioning solid.
@@ -116,7 +117,7 @@ def plot(curves: dict[str, list[Point]], variants: dict[str, str | None], out: P
     axes[1].legend(loc="best", fontsize=8)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
+    atomic_write(out, lambda tmp: fig.savefig(tmp, format="png", dpi=120))
     plt.close(fig)
     return out
 
@@ -133,7 +134,7 @@ def curve(
     variants = {name: variant_of(r) for name, r in zip(names, runs, strict=True)}
     out = Path(out) if out else runs[0] / EVAL_DIR / "curve.png"
     plot(curves, variants, out)
-    layout.write_json_atomic(
+    write_json_atomic(
         out.with_suffix(".json"),
         {
             name: {"variant": variants[name], "points": [asdict(p) for p in pts]}

@@ -100,6 +100,7 @@ def plot_training(run: Path) -> None:
     import matplotlib.pyplot as plt
 
     from eval.curve import curve
+    from wam.fileio import atomic_write
     from wam.training.metrics import read_metrics
 
     curve([run], out=OUT / "eval" / "curve.png", labels=["tiny joint"])
@@ -111,7 +112,7 @@ def plot_training(run: Path) -> None:
     ax.set_ylabel("flow-matching loss")
     ax.legend()
     fig.tight_layout()
-    fig.savefig(OUT / "train" / "loss.png", dpi=120)
+    atomic_write(OUT / "train" / "loss.png", lambda tmp: fig.savefig(tmp, format="png", dpi=120))
     plt.close(fig)
     print(f"wrote {OUT / 'train' / 'loss.png'}")
 

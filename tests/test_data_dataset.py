@@ -213,3 +213,23 @@ def test_unknown_feature_names(dataset):
         LeRobotDataset(root, FeatureNames(state="observation.joint_state"))
     names = FeatureNames(views=(WRIST,))
     assert LeRobotDataset(root, names).names.views == (WRIST,)
+
+
+def test_dataset_files_are_readable_by_other_users(tmp_path):
+    """Every file of a written dataset (``meta/stats.json`` included) gets the mode a normally created file
+    gets under the writer's umask (0644 under umask 022), not ``mkstemp``'s 0600: a shared dataset stays
+    readable by others. The umask is fixed in a fresh interpreter, before anything is imported."""
+    import subprocess
+    import sys
+
+    code = (
+        "import os, sys; os.umask(0o022)\n"
+        "from data.synthetic import write_synthetic_dataset\n"
+        "write_synthetic_dataset(sys.argv[1], [5, 4])\n"
+    )
+    root = tmp_path / "shared"
+    subprocess.run([sys.executable, "-c", code, str(root)], check=True)
+    files = [p for p in root.rglob("*") if p.is_file()]
+    assert root / layout.STATS in files and root / layout.INFO in files
+    modes = {str(p.relative_to(root)): oct(p.stat().st_mode & 0o777) for p in files}
+    assert set(modes.values()) == {"0o644"}, modes

@@ -16,10 +16,7 @@ into ``RUN/.checkpoint-STEP.tmp/`` and renames it, so a reader never sees a half
 from __future__ import annotations
 
 import json
-import os
 import re
-import shutil
-import tempfile
 from pathlib import Path
 
 CHECKPOINT_RE = re.compile(r"^checkpoint-(\d+)$")
@@ -65,45 +62,6 @@ def checkpoint_step(path: str | Path) -> int:
 def has_weights(folder: str | Path) -> bool:
     folder = Path(folder)
     return (folder / WEIGHTS).is_file() or (folder / WEIGHTS_INDEX).is_file()
-
-
-def write_json_atomic(path: str | Path, obj: object) -> None:
-    """Write JSON to ``path`` through a temp file in the same folder + rename."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(obj, f, indent=2)
-        f.flush()
-        os.fsync(f.fileno())
-    os.chmod(tmp, 0o644)
-    os.replace(tmp, path)
-
-
-def publish_dir(tmp: Path, final: Path) -> None:
-    """Atomically move a finished folder into place, replacing an older folder of the same name."""
-    old = None
-    if final.exists():
-        old = final.with_name(f".{final.name}.old")
-        if old.exists():
-            shutil.rmtree(old)
-        os.replace(final, old)
-    os.replace(tmp, final)
-    _fsync_dir(final.parent)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def load_weights(folder: str | Path) -> dict:

@@ -26,11 +26,12 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+from wam.fileio import write_json_atomic
 from wam.merge import registry, tasks
 from wam.merge.candidates import GROUP_BYTES, MergeInputError
 from wam.merge.pipeline import NEEDS_VALIDATION, REPORT, run_merge
 from wam.merge.search import METHODS
-from wam.merge.writer import check_output_folder, write_json_atomic
+from wam.merge.writer import check_output_folder
 
 
 def build_parser() -> argparse.ArgumentParser:

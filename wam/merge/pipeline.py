@@ -22,6 +22,7 @@ from safetensors import safe_open
 from torch import nn
 
 from data.normalize import save_stats
+from wam.fileio import write_json_atomic
 from wam.merge import search
 from wam.merge.candidates import (
     GROUP_BYTES,
@@ -34,7 +35,7 @@ from wam.merge.candidates import (
     check_weights,
 )
 from wam.merge.objective import LossFn, ValidationObjective, compute_loss
-from wam.merge.writer import StreamingSafetensorsWriter, check_output_folder, staged_folder, write_json_atomic
+from wam.merge.writer import StreamingSafetensorsWriter, check_output_folder, staged_folder
 
 REPORT = "merge_report.json"
 NEEDS_VALIDATION = ("inverse-loss", "greedy", "gradient")

@@ -24,6 +24,7 @@ from typing import BinaryIO
 
 import torch
 
+from wam.fileio import publish_dir
 from wam.merge.candidates import TensorInfo, dtype_tag
 
 
@@ -98,18 +99,5 @@ def staged_folder(out: str | Path, overwrite: bool = False) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
-    if out.exists():
-        old = out.parent / f".{out.name}.old-{os.getpid()}"
-        os.replace(out, old)
-        os.replace(stage, out)
-        shutil.rmtree(old)
-    else:
-        os.replace(stage, out)
+    publish_dir(stage, out)
 
-
-def write_json_atomic(path: str | Path, obj: object) -> None:
-    """Write ``obj`` as indented JSON through a temporary file and a rename."""
-    path = Path(path)
-    tmp = path.parent / f".{path.name}.tmp-{os.getpid()}"
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
-    os.replace(tmp, path)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import torch
 
+from wam.fileio import atomic_write
 from wam.models.layout import Kind, TokenLayout
 
 _LETTER = {Kind.CTX: "ctx", Kind.HIST: "h", Kind.STATE: "s", Kind.VIDEO: "v", Kind.ACTION: "a"}
@@ -66,6 +67,6 @@ def save_mask_png(mask: torch.Tensor, layout: TokenLayout, path: str | Path, tit
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png"))
     plt.close(fig)
     return path

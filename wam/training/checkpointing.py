@@ -28,6 +28,7 @@ import torch
 from torch import nn
 
 from wam import checkpoint as layout
+from wam.fileio import publish_dir, write_json_atomic
 from wam.training.data import DataPosition
 from wam.training.ema import EMA
 from wam.training.metrics import LossWindow, RunWriters
@@ -136,7 +137,7 @@ def write_model_folder(task: Task, recipe: Recipe, model: nn.Module, folder: Pat
         raise RuntimeError(
             f"task {task.name!r}: save_model wrote no {layout.WEIGHTS} / {layout.MODEL_CONFIG} in {folder}"
         )
-    layout.write_json_atomic(folder / layout.RECIPE, recipe.to_dict())
+    write_json_atomic(folder / layout.RECIPE, recipe.to_dict())
     stats = task.norm_stats()
     if stats:
         from data.normalize import save_stats
@@ -172,7 +173,7 @@ def save_checkpoint(acc, task: Task, recipe: Recipe, step: int, position: DataPo
         save_torch(ts.scheduler.state_dict(), state_dir / "scheduler.pt")
         if acc.scaler is not None:
             save_torch(acc.scaler.state_dict(), state_dir / "grad_scaler.pt")
-        layout.write_json_atomic(state_dir / STATE_FILE, {
+        write_json_atomic(state_dir / STATE_FILE, {
             "step": step, "epoch": position.epoch, "batch": position.batch,
             "world_size": acc.num_processes, "deepspeed": ts.deepspeed,
             "window": ts.window.state_dict(), "ema": ts.ema.state_dict() if ts.ema is not None else None,
@@ -182,7 +183,7 @@ def save_checkpoint(acc, task: Task, recipe: Recipe, step: int, position: DataPo
             writers.sync()
     acc.wait_for_everyone()
     if acc.is_main_process:
-        layout.publish_dir(tmp, final)
+        publish_dir(tmp, final)
         rotate(out, recipe.keep_last, recipe.keep_old_weights)
     acc.wait_for_everyone()
     return final

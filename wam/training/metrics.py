@@ -17,7 +17,7 @@ from typing import Any
 
 import torch
 
-from wam.checkpoint import write_json_atomic
+from wam.fileio import atomic_write, write_json_atomic
 
 
 class LossWindow:
@@ -67,9 +67,7 @@ def truncate_metrics(path: Path, last_step: int) -> int:
             continue
         if isinstance(rec, dict) and isinstance(rec.get("step"), int) and rec["step"] <= last_step:
             kept.append(line)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text("".join(line + "\n" for line in kept))
-    os.replace(tmp, path)
+    atomic_write(path, "".join(line + "\n" for line in kept))
     return len(kept)
 
 

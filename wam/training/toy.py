@@ -16,6 +16,7 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
+from wam.fileio import atomic_write
 from wam.training.schema import input_path
 from wam.training.task import Datasets, Task
 
@@ -75,7 +76,7 @@ def write_toy_dataset(folder: str | Path, n: int, in_dim: int = 16, out_dim: int
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     x, y = make_toy_tensors(n, in_dim, out_dim, seed)
-    torch.save({"x": x, "y": y}, folder / "toy.pt")
+    atomic_write(folder / "toy.pt", lambda tmp: torch.save({"x": x, "y": y}, tmp))
     return folder
 
 
