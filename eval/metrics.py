@@ -32,7 +32,6 @@ counts as a failure with the progress it reached; a resumed run re-runs it.
 from __future__ import annotations
 
 import json
-import os
 from functools import cache
 from pathlib import Path
 
@@ -63,18 +62,6 @@ def task_subgoals(suite: str, task_id: int) -> tuple[Subgoal, ...]:
     problem = robosuite_parse_problem(spec.bddl_file)
     instruction = " ".join(problem["language_instruction"])
     return tuple(Subgoal(tuple(c), subgoal_family(c, instruction)) for c in problem["goal_state"])
-
-
-def write_json_atomic(path: Path, obj: dict) -> None:
-    """Write ``obj`` to ``path`` through a temporary file and ``os.replace`` (never a torn file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _std_over_trials(values_by_trial: dict[int, list[float]]) -> float:

@@ -16,12 +16,13 @@ from pathlib import Path
 
 from eval.episode import run_episode
 from eval.libero_env import DEFAULT_SEED, LiberoEnv
-from eval.metrics import aggregate, load_episodes, write_json_atomic
+from eval.metrics import aggregate, load_episodes
 from eval.policies import check_policy_spec, check_policy_tasks, load_policy
 from eval.pool import imap_unordered
 from eval.progress import APPROACH_DIST, PLACE_DIST, ProgressTracker
 from eval.suites import MAIN_SUITES, check_suite, resolve_tasks, task_spec
 from wam.execution import make_execution
+from wam.fileio import write_json_atomic
 from wam.policy import CAMERAS
 
 #: Config fields a resumed run must share with the metrics.json it extends.
@@ -181,6 +182,7 @@ def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
 
     cfg = cfg.validated()
     path = Path(cfg.out) / "metrics.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
     config_doc = cfg.to_json()
     episodes: dict[tuple[str, int, int], dict] = {}
     if path.exists():
@@ -190,7 +192,7 @@ def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
     wanted = cfg.episodes()
     todo = [k for k in wanted if k not in episodes]
     doc = aggregate(config_doc, episodes)
-    write_json_atomic(path, doc)
+    write_json_atomic(path, doc, indent=1)
     done_here = [episodes[k] for k in wanted if k in episodes]
     bar = tqdm(
         total=len(wanted), initial=len(done_here), unit="ep", disable=not show_progress, dynamic_ncols=True
@@ -201,7 +203,7 @@ def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
             episodes[todo[index]] = result
             done_here.append(result)
             doc = aggregate(config_doc, episodes)
-            write_json_atomic(path, doc)
+            write_json_atomic(path, doc, indent=1)
             bar.update(1)
             _postfix(bar, done_here)
             if result["error"]:

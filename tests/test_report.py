@@ -4,8 +4,9 @@ import json
 
 import pytest
 
-from eval.metrics import aggregate, load_episodes, write_json_atomic
+from eval.metrics import aggregate, load_episodes
 from eval.report import format_tables, load_runs, reach_distribution, stage_reach, write_plots
+from wam.fileio import write_json_atomic
 
 
 def ep(trial, stages, progress, success=False, error=None):

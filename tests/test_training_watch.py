@@ -13,10 +13,11 @@ from pathlib import Path
 import pytest
 
 from eval.curve import collect, curve, variant_of
-from eval.metrics import aggregate, write_json_atomic
+from eval.metrics import aggregate
 from eval.runner import EvalConfig
 from eval.watch import eval_dir, watch
 from wam import checkpoint as layout
+from wam.fileio import write_json_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = EvalConfig(policy="zero", suites=("libero_spatial",), tasks=(0,), trials=2, max_steps=5)
@@ -49,6 +50,7 @@ def scorer(seen: list):
             for t in range(cfg.trials)
         }
         doc = aggregate(cfg.to_json(), episodes)
+        Path(cfg.out).mkdir(parents=True, exist_ok=True)
         write_json_atomic(Path(cfg.out) / "metrics.json", doc)
         return doc
 
