@@ -19,6 +19,7 @@ import numpy as np
 
 from eval.progress import PICK_AND_PLACE, STAGES
 from eval.suites import MAIN_SUITES
+from wam.fileio import atomic_write
 
 SUITE_LABEL = {
     "libero_spatial": "SPATIAL",
@@ -217,9 +218,7 @@ def write_plots(runs: list[tuple[str, dict]], out_dir: str | Path | None = None)
 def _save(fig, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
-    tmp = path.with_name(f".{path.stem}.tmp.png")
     fig.tight_layout()
-    fig.savefig(tmp, dpi=110)
+    atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
     plt.close(fig)
-    tmp.replace(path)
     return path
