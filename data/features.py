@@ -9,7 +9,8 @@ bookkeeping columns (:data:`BOOKKEEPING`).
 action) onto feature names; the default is LeRobot's LIBERO naming, so a public LIBERO dataset in
 LeRobot format is read without renaming. The extra per-frame columns this project writes (episode
 success, stage index per goal conjunct, DAgger intervention flag and failure type, advantage labels)
-are declared by the helpers at the bottom.
+are named by the constants below and declared by the helpers at the bottom: every module takes a
+feature name from here, never from a string literal of its own.
 """
 
 from __future__ import annotations
@@ -37,6 +38,17 @@ BOOKKEEPING: dict[str, dict] = {
     "index": {"dtype": "int64", "shape": [1], "names": None},
     "task_index": {"dtype": "int64", "shape": [1], "names": None},
 }
+
+#: Per-frame columns written by collection / DAgger (:func:`episode_success_feature`, :func:`stage_feature`,
+#: :func:`stage_max_feature`, :func:`dagger_features`) and by the stage-advantage labeller
+#: (:func:`advantage_feature`).
+EPISODE_SUCCESS = "episode_success"
+STAGE_INDEX = "stage_index"
+STAGE_MAX = "stage_max"
+INTERVENTION = "intervention"
+FAILURE_TYPE = "failure_type"
+ADVANTAGE = "advantage"
+ADVANTAGE_VALUE = "advantage_value"
 
 #: Maximum number of goal conjuncts a ``stage_index`` row holds (LIBERO's four suites need <= 3).
 MAX_CONJUNCTS = 4
@@ -133,22 +145,27 @@ def libero_features(
 
 def episode_success_feature() -> FeatureSpec:
     """Per-frame copy of the episode's success flag (so frame-level loaders can filter on it)."""
-    return FeatureSpec("episode_success", "bool", (1,))
+    return FeatureSpec(EPISODE_SUCCESS, "bool", (1,))
 
 
 def stage_feature(max_conjuncts: int = MAX_CONJUNCTS) -> FeatureSpec:
-    """Instantaneous latched stage per goal conjunct (``ProgressTracker`` maxima); -1 = no conjunct."""
+    """Instantaneous stage sigma_j per goal conjunct (``ProgressTracker.update``); -1 = no conjunct."""
     return FeatureSpec(
-        "stage_index", "int64", (max_conjuncts,), [f"conjunct_{j}" for j in range(max_conjuncts)]
+        STAGE_INDEX, "int64", (max_conjuncts,), [f"conjunct_{j}" for j in range(max_conjuncts)]
     )
+
+
+def stage_max_feature(max_conjuncts: int = MAX_CONJUNCTS) -> FeatureSpec:
+    """Latched stage M_j per goal conjunct (``ProgressTracker.stage_maxima``); -1 = no conjunct."""
+    return FeatureSpec(STAGE_MAX, "int64", (max_conjuncts,), [f"conjunct_{j}" for j in range(max_conjuncts)])
 
 
 def dagger_features() -> dict[str, FeatureSpec]:
     """``intervention``: True on frames where the corrective (oracle) controller acts;
     ``failure_type``: one of :data:`FAILURE_TYPES`, constant over an episode."""
     return {
-        "intervention": FeatureSpec("intervention", "bool", (1,)),
-        "failure_type": FeatureSpec("failure_type", "string", (1,)),
+        INTERVENTION: FeatureSpec(INTERVENTION, "bool", (1,)),
+        FAILURE_TYPE: FeatureSpec(FAILURE_TYPE, "string", (1,)),
     }
 
 
@@ -195,8 +212,9 @@ def unpack_environment_state(flat: np.ndarray, n_objects: int) -> np.ndarray:
     return flat.reshape(*flat.shape[:-1], -1, f)[..., :n_objects, :]
 
 
-def advantage_feature(name: str = "advantage") -> FeatureSpec:
-    """Binary stage-advantage indicator in {0, 1} per frame (written later by the labeller)."""
+def advantage_feature(name: str = ADVANTAGE) -> FeatureSpec:
+    """A per-frame float32 stage-advantage column written by the labeller: ``advantage`` (the indicator
+    I in {0, 1}) or ``advantage_value`` (A in [-1, 1])."""
     return FeatureSpec(name, "float32", (1,))
 
 
