@@ -14,7 +14,7 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from wam import checkpoint as layout
+from wam import checkpoint
 from wam.fileio import atomic_write, write_json_atomic
 
 EVAL_DIR = "eval"
@@ -38,9 +38,9 @@ class Point:
 
 def variant_of(run: Path) -> str | None:
     """The WAM variant named by the switches in the run's newest recipe (None for other tasks)."""
-    for _, ckpt in reversed(layout.list_checkpoints(run)):
+    for _, ckpt in reversed(checkpoint.list_checkpoints(run)):
         try:
-            m = json.loads((ckpt / layout.RECIPE).read_text())["model"]
+            m = json.loads((ckpt / checkpoint.RECIPE).read_text())["model"]
             align, condition, feedback = float(m["align"]), bool(m["condition"]), bool(m["self_feedback"])
         except (OSError, KeyError, TypeError, ValueError):
             continue
@@ -63,7 +63,7 @@ def collect(run: str | Path, ema: bool = False) -> list[Point]:
         name = folder.name.removesuffix(suffix) if suffix else folder.name
         if (suffix and not folder.name.endswith(suffix)) or (not suffix and name.endswith("-ema")):
             continue
-        m = layout.CHECKPOINT_RE.match(name)
+        m = checkpoint.CHECKPOINT_RE.match(name)
         f = folder / "metrics.json"
         if not (m and f.is_file()):
             continue

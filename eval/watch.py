@@ -20,13 +20,13 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from wam import checkpoint as layout
+from wam import checkpoint
 
 EVAL_DIR = "eval"
 
 
 def eval_dir(run: Path, step: int, ema: bool = False) -> Path:
-    return run / EVAL_DIR / (layout.checkpoint_name(step) + ("-ema" if ema else ""))
+    return run / EVAL_DIR / (checkpoint.checkpoint_name(step) + ("-ema" if ema else ""))
 
 
 def is_complete(metrics_file: Path, expected: int) -> bool:
@@ -43,7 +43,7 @@ def is_complete(metrics_file: Path, expected: int) -> bool:
 def final_step(ckpt: Path) -> int | None:
     """``max_steps`` of the recipe a checkpoint was trained with (None if unreadable)."""
     try:
-        return int(json.loads((ckpt / layout.RECIPE).read_text())["max_steps"])
+        return int(json.loads((ckpt / checkpoint.RECIPE).read_text())["max_steps"])
     except (OSError, KeyError, ValueError, TypeError):
         return None
 
@@ -72,18 +72,18 @@ def watch(
     last_new = time.monotonic()
     while True:
         finished = False
-        for step, ckpt in layout.list_checkpoints(run):
+        for step, ckpt in checkpoint.list_checkpoints(run):
             if every and step % every:
                 continue
-            target = ckpt / layout.EMA if ema else ckpt
+            target = ckpt / checkpoint.EMA if ema else ckpt
             out = eval_dir(run, step, ema)
             metrics = out / "metrics.json"
             if final_step(ckpt) == step:
                 finished = True
             if is_complete(metrics, expected) or (step, metrics) in done:
                 continue
-            if not (target / layout.MODEL_CONFIG).is_file():
-                log(f"wam-eval watch: {target} has no {layout.MODEL_CONFIG} (pruned or no EMA), skipped")
+            if not (target / checkpoint.MODEL_CONFIG).is_file():
+                log(f"wam-eval watch: {target} has no {checkpoint.MODEL_CONFIG} (pruned or no EMA), skipped")
                 continue
             log(f"wam-eval watch: evaluating {target} -> {out}")
             try:

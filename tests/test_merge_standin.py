@@ -144,7 +144,7 @@ def save_candidate(model: TinyFlowPolicy, folder: Path, data: dict, recipe: dict
 
 def build_batches(val_data: Path, checkpoint: Path, batch_size: int, max_batches: int,
                   seed: int) -> list[dict]:
-    """Batch builder for the CLI (registry contract): ``val_data/val.pt`` holds one dict of tensors."""
+    """Batch builder for the CLI's ``--batches``: ``val_data/val.pt`` holds one dict of tensors."""
     data = torch.load(Path(val_data) / "val.pt")
     return as_batches(data, batch_size)[:max_batches]
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from wam import checkpoint as layout
+from wam import checkpoint
 from wam.training.metrics import read_metrics
 
 pytest.importorskip("deepspeed")
@@ -43,7 +43,7 @@ def launch(out: Path, *overrides: str, deepspeed: bool = False, until: int | Non
 
 
 def losses(out: Path) -> list[tuple[int, float]]:
-    return [(r["step"], r["loss"]) for r in read_metrics(out / layout.METRICS)]
+    return [(r["step"], r["loss"]) for r in read_metrics(out / checkpoint.METRICS)]
 
 
 @pytest.fixture(scope="module")
@@ -56,11 +56,11 @@ def ddp_run(tmp_path_factory) -> Path:
 
 
 def test_two_process_gloo_ranks_identical(ddp_run):
-    state = json.loads((ddp_run / "checkpoint-8" / layout.TRAINER_STATE / "state.json").read_text())
+    state = json.loads((ddp_run / "checkpoint-8" / checkpoint.TRAINER_STATE / "state.json").read_text())
     assert state["world_size"] == 2
-    assert (ddp_run / "checkpoint-8" / layout.TRAINER_STATE / "rng" / "rank_1.pt").is_file()
+    assert (ddp_run / "checkpoint-8" / checkpoint.TRAINER_STATE / "rng" / "rank_1.pt").is_file()
     # the global batch is 2 x 8: one epoch of 256 samples is 16 steps
-    assert read_metrics(ddp_run / layout.METRICS)[-1]["epoch"] == pytest.approx(0.5)
+    assert read_metrics(ddp_run / checkpoint.METRICS)[-1]["epoch"] == pytest.approx(0.5)
 
 
 @pytest.mark.slow
@@ -78,10 +78,10 @@ def test_zero2_on_cpu_matches_ddp(ddp_run, tmp_path):
     out = tmp_path / "zero2"
     ranks = launch(out, deepspeed=True)
     assert all(r["deepspeed"] for r in ranks) and ranks[0]["sha256"] == ranks[1]["sha256"]
-    ds_state = out / "checkpoint-8" / layout.TRAINER_STATE / "deepspeed" / "state"
+    ds_state = out / "checkpoint-8" / checkpoint.TRAINER_STATE / "deepspeed" / "state"
     assert sorted(p.name for p in ds_state.glob("zero_pp_rank_*_optim_states.pt")) == [
         "zero_pp_rank_0_mp_rank_00_optim_states.pt", "zero_pp_rank_1_mp_rank_00_optim_states.pt"]
-    assert (out / "checkpoint-8" / layout.WEIGHTS).is_file()
+    assert (out / "checkpoint-8" / checkpoint.WEIGHTS).is_file()
     for (sa, la), (sb, lb) in zip(losses(out), losses(ddp_run), strict=True):
         assert sa == sb and la == pytest.approx(lb, rel=1e-6)
 

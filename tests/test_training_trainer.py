@@ -11,7 +11,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from wam import checkpoint as layout
+from wam import checkpoint
 from wam.training.metrics import read_metrics
 from wam.training.recipe import load_recipe
 from wam.training.schema import RecipeError
@@ -39,11 +39,11 @@ def train(out: Path, *overrides: str, until: int | None = None, task=None):
 
 
 def losses(out: Path) -> list[tuple[int, float, float]]:
-    return [(r["step"], r["loss"], r["loss_l1"]) for r in read_metrics(out / layout.METRICS)]
+    return [(r["step"], r["loss"], r["loss_l1"]) for r in read_metrics(out / checkpoint.METRICS)]
 
 
 def weights(ckpt: Path) -> dict[str, torch.Tensor]:
-    return load_file(str(ckpt / layout.WEIGHTS))
+    return load_file(str(ckpt / checkpoint.WEIGHTS))
 
 
 def assert_same_weights(a: Path, b: Path) -> None:
@@ -59,7 +59,7 @@ def test_resume_is_exact_across_worker_counts(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     train(a, "num_workers=0")
     _, partial = train(b, "num_workers=2", until=6)
-    assert partial.step == 6 and [s for s, _ in layout.list_checkpoints(b)] == [4]
+    assert partial.step == 6 and [s for s, _ in checkpoint.list_checkpoints(b)] == [4]
     assert [r[0] for r in losses(b)] == [1, 2, 3, 4, 5, 6]
     train(b, "num_workers=0", "resume_from=latest")
     assert [r[0] for r in losses(b)] == list(range(1, 13))  # steps 5, 6 rewritten, not duplicated
@@ -81,31 +81,31 @@ def test_resume_continues_a_partial_log_window(tmp_path):
 def test_checkpoint_layout_and_rotation(tmp_path):
     out = tmp_path / "run"
     train(out, "keep_last=2")
-    assert [s for s, _ in layout.list_checkpoints(out)] == [8, 12]
+    assert [s for s, _ in checkpoint.list_checkpoints(out)] == [8, 12]
     ckpt = out / "checkpoint-12"
-    for name in (layout.WEIGHTS, layout.MODEL_CONFIG, layout.NORM_STATS, layout.RECIPE):
+    for name in (checkpoint.WEIGHTS, checkpoint.MODEL_CONFIG, checkpoint.NORM_STATS, checkpoint.RECIPE):
         assert (ckpt / name).is_file(), name
-    ts = ckpt / layout.TRAINER_STATE
+    ts = ckpt / checkpoint.TRAINER_STATE
     for name in ("state.json", "optimizer.pt", "scheduler.pt", "rng/rank_0.pt"):
         assert (ts / name).is_file(), name
     state = json.loads((ts / "state.json").read_text())
     assert state["step"] == 12 and state["world_size"] == 1
-    assert json.loads((ckpt / layout.MODEL_CONFIG).read_text())["model_type"] == "toy_mlp"
-    recipe = json.loads((ckpt / layout.RECIPE).read_text())
+    assert json.loads((ckpt / checkpoint.MODEL_CONFIG).read_text())["model_type"] == "toy_mlp"
+    recipe = json.loads((ckpt / checkpoint.RECIPE).read_text())
     assert recipe["output_dir"] == str(out) and recipe["model"]["hidden"] == 64
     from data.normalize import load_stats
 
-    assert load_stats(ckpt / layout.NORM_STATS)["action"].q99.shape == (7,)
+    assert load_stats(ckpt / checkpoint.NORM_STATS)["action"].q99.shape == (7,)
     assert not list(out.glob(".checkpoint-*"))
 
 
 def test_keep_old_weights_prunes_only_trainer_state(tmp_path):
     out = tmp_path / "run"
     train(out, "keep_last=1", "keep_old_weights=true")
-    assert [s for s, _ in layout.list_checkpoints(out)] == [4, 8, 12]
-    assert not (out / "checkpoint-4" / layout.TRAINER_STATE).exists()
-    assert (out / "checkpoint-4" / layout.WEIGHTS).is_file()
-    assert (out / "checkpoint-12" / layout.TRAINER_STATE).is_dir()
+    assert [s for s, _ in checkpoint.list_checkpoints(out)] == [4, 8, 12]
+    assert not (out / "checkpoint-4" / checkpoint.TRAINER_STATE).exists()
+    assert (out / "checkpoint-4" / checkpoint.WEIGHTS).is_file()
+    assert (out / "checkpoint-12" / checkpoint.TRAINER_STATE).is_dir()
 
 
 class FailingSaveTask(ToyTask):
@@ -125,7 +125,7 @@ def test_crash_during_save_leaves_no_partial_checkpoint(tmp_path):
     FailingSaveTask.saves = 0
     with pytest.raises(OSError, match="disk full"):
         train(out, task=FailingSaveTask)
-    assert [s for s, _ in layout.list_checkpoints(out)] == [4]
+    assert [s for s, _ in checkpoint.list_checkpoints(out)] == [4]
     assert (out / ".checkpoint-8.tmp").is_dir()  # the half-written one, never renamed
     trainer, result = train(out, "resume_from=latest")
     assert result.step == 12 and not (out / ".checkpoint-8.tmp").exists()
@@ -169,9 +169,9 @@ def test_ema_folder_and_exact_resume_with_ema(tmp_path):
     train(a, "ema.enabled=true", "ema.decay=0.9")
     train(b, "ema.enabled=true", "ema.decay=0.9", until=6)
     train(b, "ema.enabled=true", "ema.decay=0.9", "resume_from=latest")
-    ema = a / "checkpoint-12" / layout.EMA
-    assert (ema / layout.MODEL_CONFIG).is_file() and (ema / layout.RECIPE).is_file()
-    assert_same_weights(ema, b / "checkpoint-12" / layout.EMA)
+    ema = a / "checkpoint-12" / checkpoint.EMA
+    assert (ema / checkpoint.MODEL_CONFIG).is_file() and (ema / checkpoint.RECIPE).is_file()
+    assert_same_weights(ema, b / "checkpoint-12" / checkpoint.EMA)
     raw, avg = weights(a / "checkpoint-12"), weights(ema)
     assert any(not torch.equal(raw[k], avg[k]) for k in raw)
     with pytest.raises(FileNotFoundError, match="without EMA"):
@@ -182,7 +182,7 @@ def test_ema_folder_and_exact_resume_with_ema(tmp_path):
 def test_validation_loss_is_logged_and_deterministic(tmp_path):
     out = tmp_path / "run"
     train(out, "eval_every=4", "eval_batches=2", "optim.lr=1e-12", "optim.warmup_ratio=0.0")
-    recs = [r for r in read_metrics(out / layout.METRICS) if "val/loss" in r]
+    recs = [r for r in read_metrics(out / checkpoint.METRICS) if "val/loss" in r]
     assert [r["step"] for r in recs] == [4, 8, 12]
     # lr ~ 0: the weights barely move, the fixed evaluation seed gives the same validation loss
     assert recs[0]["val/loss"] == pytest.approx(recs[-1]["val/loss"], rel=1e-6)
@@ -191,7 +191,7 @@ def test_validation_loss_is_logged_and_deterministic(tmp_path):
 def test_lr_follows_warmup_then_cosine(tmp_path):
     out = tmp_path / "run"
     train(out, "max_steps=20", "save_every=20", "optim.warmup_ratio=0.1", "optim.lr=1.0e-3")
-    lrs = [r["lr"] for r in read_metrics(out / layout.METRICS)]
+    lrs = [r["lr"] for r in read_metrics(out / checkpoint.METRICS)]
     assert lrs[0] == pytest.approx(1e-3 / 3) and lrs[1] == pytest.approx(2e-3 / 3)  # warm-up over 2 steps
     assert lrs[2] == pytest.approx(1e-3)
     assert all(x >= y for x, y in zip(lrs[2:], lrs[3:], strict=False))  # cosine: non-increasing
@@ -222,7 +222,7 @@ def test_non_finite_loss_stops_training(tmp_path):
 def test_metrics_file_drops_a_torn_last_line_on_resume(tmp_path):
     out = tmp_path / "run"
     train(out, until=6)
-    with open(out / layout.METRICS, "a") as f:
+    with open(out / checkpoint.METRICS, "a") as f:
         f.write('{"step": 7, "loss": 0.')  # a crash mid-write
     train(out, "resume_from=latest")
     assert [r[0] for r in losses(out)] == list(range(1, 13))
@@ -273,14 +273,14 @@ def test_sigterm_saves_the_current_step_and_resume_matches(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
-    metrics = out / layout.METRICS
+    metrics = out / checkpoint.METRICS
     deadline = time.monotonic() + 120
     while not (metrics.is_file() and metrics.read_text().count("\n") >= 3) and time.monotonic() < deadline:
         time.sleep(0.01)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 143, err[-2000:]
-    [(step, _)] = layout.list_checkpoints(out)
+    [(step, _)] = checkpoint.list_checkpoints(out)
     assert 3 <= step < 400
     train(out, *args[1:], "resume_from=latest")
     train(tmp_path / "ref", *args[1:])

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from wam import checkpoint as layout
+from wam import checkpoint
 from wam.models.config import VARIANTS
 from wam.training.metrics import read_metrics
 from wam.training.recipe import load_recipe
@@ -82,7 +82,7 @@ def test_every_tiny_variant_trains_and_saves_a_policy(variant, dataset, tmp_path
 
     out = tmp_path / variant
     result = Trainer(tiny(variant, dataset, out, "max_steps=2", "save_every=2", "num_workers=0")).fit()
-    recs = read_metrics(out / layout.METRICS)
+    recs = read_metrics(out / checkpoint.METRICS)
     assert [r["step"] for r in recs] == [1, 2]
     assert all(np.isfinite(r["loss"]) and "loss_action" in r and "loss_video" in r for r in recs)
     if variant == "action_only":
@@ -107,9 +107,9 @@ def test_wam_resume_is_exact(dataset, tmp_path):
     Trainer(tiny("self_feedback", dataset, a, *common)).fit()
     Trainer(tiny("self_feedback", dataset, b, *common)).fit(until_step=3)
     Trainer(tiny("self_feedback", dataset, b, *common, "resume_from=latest")).fit()
-    la = [(r["step"], r["loss"], r["loss_video"]) for r in read_metrics(a / layout.METRICS)]
-    assert la == [(r["step"], r["loss"], r["loss_video"]) for r in read_metrics(b / layout.METRICS)]
-    wa, wb = (layout.load_weights(x / "checkpoint-4") for x in (a, b))
+    la = [(r["step"], r["loss"], r["loss_video"]) for r in read_metrics(a / checkpoint.METRICS)]
+    assert la == [(r["step"], r["loss"], r["loss_video"]) for r in read_metrics(b / checkpoint.METRICS)]
+    wa, wb = (checkpoint.load_weights(x / "checkpoint-4") for x in (a, b))
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
 
 
@@ -130,9 +130,9 @@ def test_validation_split_and_stats_in_checkpoint(dataset, tmp_path):
             "num_workers=0",
         )
     ).fit()
-    rec = read_metrics(out / layout.METRICS)[-1]
+    rec = read_metrics(out / checkpoint.METRICS)[-1]
     assert np.isfinite(rec["val/loss"]) and np.isfinite(rec["val/loss_action"])
-    stats = load_stats(out / "checkpoint-2" / layout.NORM_STATS)
+    stats = load_stats(out / "checkpoint-2" / checkpoint.NORM_STATS)
     assert sorted(stats) == ["action", "observation.state"]
     with pytest.raises(ValueError, match="val_episodes=3: .* has only 3 episodes"):
         Trainer(tiny("joint", dataset, tmp_path / "x", "data.val_episodes=3")).fit()
@@ -161,7 +161,7 @@ def test_train_script_writes_checkpoints_wam_eval_loads(dataset, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert f"last checkpoint {out / 'checkpoint-3'}" in proc.stdout
     ckpt = out / "checkpoint-3"
-    for name in (layout.WEIGHTS, layout.MODEL_CONFIG, layout.NORM_STATS, layout.RECIPE):
+    for name in (checkpoint.WEIGHTS, checkpoint.MODEL_CONFIG, checkpoint.NORM_STATS, checkpoint.RECIPE):
         assert (ckpt / name).is_file()
     from eval.policies import check_policy_spec
 
@@ -185,7 +185,7 @@ def test_gradient_checkpointing_changes_memory_not_maths(dataset, tmp_path):
         )
         trainer.fit()
         assert trainer.model.gradient_checkpointing == (flag == "true")
-        runs[flag] = [r["loss"] for r in read_metrics(out / layout.METRICS)]
+        runs[flag] = [r["loss"] for r in read_metrics(out / checkpoint.METRICS)]
     assert runs["true"] == pytest.approx(runs["false"], rel=1e-6)
 
 

@@ -16,7 +16,7 @@ from eval.curve import collect, curve, variant_of
 from eval.metrics import aggregate
 from eval.runner import EvalConfig
 from eval.watch import eval_dir, watch
-from wam import checkpoint as layout
+from wam import checkpoint
 from wam.fileio import write_json_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -31,8 +31,8 @@ def scorer(seen: list):
 
     def evaluate(cfg: EvalConfig) -> dict:
         ckpt = Path(cfg.policy)
-        assert layout.has_weights(ckpt) and (ckpt / layout.MODEL_CONFIG).is_file()  # complete when seen
-        step = layout.checkpoint_step(ckpt)
+        assert checkpoint.has_weights(ckpt) and checkpoint.is_model_folder(ckpt)  # complete when seen
+        step = checkpoint.checkpoint_step(ckpt)
         seen.append(step)
         stage = min(4, step // 10)
         episodes = {

@@ -1,23 +1,55 @@
-"""The checkpoint folder layout, shared by the trainer (writer), ``wam-eval`` and ``wam-merge`` (readers).
+"""The checkpoint folder: its file names, reading and writing its model files, the ``model_type`` registry.
 
+Written by the trainer, read by ``wam-eval`` (a checkpoint is a policy), merged by ``wam-merge`` and
+labelled with by the stage-advantage labeller; this module is the one place that knows the layout.
 A run folder ``RUN/`` holds ``checkpoint-STEP/`` folders, each complete or absent: the trainer writes
-into ``RUN/.checkpoint-STEP.tmp/`` and renames it, so a reader never sees a half-written checkpoint::
+into ``RUN/.checkpoint-STEP.tmp/`` and publishes it with :func:`wam.fileio.publish_dir`, so a reader
+never sees a half-written checkpoint::
 
     checkpoint-STEP/
-        model.safetensors      weights (the model's own save_pretrained; shards + index allowed)
-        model_config.json      the model's config + "model_type"
-        norm_stats.json        data/normalize format
+        model.safetensors      the weights (or shards model-0000k-of-0000m.safetensors + an index,
+                               model.safetensors.index.json)
+        model_config.json      the model's own config + "model_type"
+        norm_stats.json        normalisation statistics (data.normalize format)
         config.json            the full resolved training recipe
-        ema/                   optional: the EMA weights as a policy folder of the same layout
+        ema/                   optional: the EMA weights as a model folder of the same layout
         trainer_state/         optimizer, scheduler, RNG of every rank, data position (state.json)
     metrics.jsonl              one JSON object per logged step (at least "step" and "loss")
+
+A *model folder* is the first two files (what ``Class.save_pretrained`` writes and
+``Class.from_pretrained`` reads); with ``norm_stats.json`` it is all that ``wam-eval`` needs.
+
+**Model types.** ``model_config.json["model_type"]`` names the model class, and for policies the callable
+that builds the :class:`wam.policy.Policy` ``wam-eval`` runs. :data:`MODEL_TYPES` maps each type to
+import strings (resolved only on use, so importing this module loads no model code). Adding a model
+type is one line in :data:`MODEL_TYPES`, e.g.::
+
+    "act": ModelType("wam.act.model:ACTModel", policy="wam.act.policy:ACTPolicy.from_checkpoint"),
+
+or, from a package outside this repository, one call before the checkpoint is loaded:
+``register_model_type("my_type", "mypkg.model:MyModel", policy="mypkg.policy:MyPolicy.from_checkpoint")``.
+The model class needs ``from_pretrained(folder)`` (``wam-merge`` also calls its
+``compute_loss(batch, generator=None)`` when the checkpoint carries no trainer recipe); the policy
+callable takes ``(folder, **kwargs)`` and returns a policy. A checkpoint whose type is not registered
+still merges through the task of its recipe (:mod:`wam.merge.validation`).
 """
 
 from __future__ import annotations
 
 import json
 import re
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from wam.fileio import atomic_write, write_json_atomic
+from wam.resolve import resolve
+
+if TYPE_CHECKING:
+    import torch
+
+    from wam.policy import Policy
 
 CHECKPOINT_RE = re.compile(r"^checkpoint-(\d+)$")
 WEIGHTS = "model.safetensors"
@@ -30,6 +62,7 @@ EMA = "ema"
 METRICS = "metrics.jsonl"
 
 
+# ---------------------------------------------------------------------------------------- run folders
 def checkpoint_name(step: int) -> str:
     return f"checkpoint-{step}"
 
@@ -59,23 +92,140 @@ def checkpoint_step(path: str | Path) -> int:
     return int(m.group(1))
 
 
+# ---------------------------------------------------------------------------------------- model folders
 def has_weights(folder: str | Path) -> bool:
     folder = Path(folder)
     return (folder / WEIGHTS).is_file() or (folder / WEIGHTS_INDEX).is_file()
 
 
-def load_weights(folder: str | Path) -> dict:
-    """State dict of ``folder``'s ``model.safetensors`` (or its shards named by the index file)."""
+def is_model_folder(folder: str | Path) -> bool:
+    """True when ``folder`` holds a ``model_config.json`` (what makes a folder a checkpoint to load)."""
+    return (Path(folder) / MODEL_CONFIG).is_file()
+
+
+def load_weights(folder: str | Path, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
+    """Every tensor of ``folder`` on ``device``: its ``model.safetensors``, or the shards its index names."""
     from safetensors.torch import load_file
 
     folder = Path(folder)
     if (folder / WEIGHTS).is_file():
-        return load_file(str(folder / WEIGHTS))
+        return load_file(str(folder / WEIGHTS), device=str(device))
     index = folder / WEIGHTS_INDEX
     if index.is_file():
-        shards = sorted(set(json.loads(index.read_text())["weight_map"].values()))
-        state: dict = {}
+        try:
+            shards = sorted(set(json.loads(index.read_text())["weight_map"].values()))
+        except (json.JSONDecodeError, KeyError) as e:
+            raise ValueError(f"{index}: not a safetensors index with a 'weight_map' ({e})") from e
+        state: dict[str, torch.Tensor] = {}
         for shard in shards:
-            state.update(load_file(str(folder / shard)))
+            state.update(load_file(str(folder / shard), device=str(device)))
         return state
     raise FileNotFoundError(f"{folder}: no {WEIGHTS} (or {WEIGHTS_INDEX}) in this checkpoint folder")
+
+
+def read_model_config(folder: str | Path, model_type: str | None = None) -> dict[str, Any]:
+    """``folder/model_config.json`` as a dict (``"model_type"`` included).
+
+    ``model_type``: the type the caller can load; another type (or none) is a ``ValueError`` naming the
+    file. A missing file is a ``FileNotFoundError`` saying the folder is not a checkpoint folder.
+    """
+    path = Path(folder) / MODEL_CONFIG
+    if not path.is_file():
+        raise FileNotFoundError(f"{folder} is not a checkpoint folder: {MODEL_CONFIG} is missing")
+    try:
+        raw = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from e
+    if not isinstance(raw, dict):
+        raise ValueError(f"{path}: expected a JSON object, got {type(raw).__name__}")
+    if model_type is not None and raw.get("model_type") != model_type:
+        raise ValueError(f"{path}: model_type {raw.get('model_type')!r}; expected {model_type!r}")
+    return raw
+
+
+def model_type_of(folder: str | Path) -> str:
+    """The ``model_type`` of ``folder/model_config.json`` (``ValueError`` naming the file if absent)."""
+    raw = read_model_config(folder)
+    mt = raw.get("model_type")
+    if not isinstance(mt, str) or not mt:
+        raise ValueError(f"{Path(folder) / MODEL_CONFIG}: no 'model_type'")
+    return mt
+
+
+def write_model_folder(
+    folder: str | Path, state_dict: Mapping[str, torch.Tensor], config: Mapping[str, Any], model_type: str
+) -> None:
+    """Write a model folder: ``model.safetensors`` (tensors moved to CPU) + ``model_config.json``.
+
+    ``config``: the model's own config as JSON-ready values; the file holds ``{"model_type": model_type,
+    **config}``. Each file is replaced atomically; the folder is created if needed.
+    """
+    from safetensors.torch import save_file
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    tensors = {k: v.detach().contiguous().cpu() for k, v in state_dict.items()}
+    metadata = {"format": "pt", "model_type": model_type}
+    atomic_write(folder / WEIGHTS, lambda tmp: save_file(tensors, str(tmp), metadata=metadata))
+    write_json_atomic(folder / MODEL_CONFIG, {"model_type": model_type, **config})
+
+
+# ---------------------------------------------------------------------------------------- model types
+@dataclass(frozen=True)
+class ModelType:
+    """How to load one ``model_type``: import strings, resolved on use.
+
+    model: ``"module:Class"`` with ``from_pretrained(folder)``.
+    policy: ``"module:callable"`` taking ``(folder, **kwargs)`` and returning a :class:`wam.policy.Policy`;
+        None for models that are not policies (the stage-advantage estimator).
+    """
+
+    model: str
+    policy: str | None = None
+
+
+#: model_type -> how to load it (see the module docstring for adding one).
+MODEL_TYPES: dict[str, ModelType] = {
+    "world_action_model": ModelType(
+        "wam.models.model:WorldActionModel", policy="wam.models.policy:WAMPolicy.from_checkpoint"
+    ),
+    "stage_advantage_estimator": ModelType("wam.advantage.model:AdvantageEstimator"),
+    "state_flow_policy": ModelType(
+        "wam.state_policy.model:StateFlowModel",
+        policy="wam.state_policy.policy:StateFlowPolicy.from_checkpoint",
+    ),
+}
+
+
+def register_model_type(name: str, model: str, policy: str | None = None) -> None:
+    """Add ``name`` to :data:`MODEL_TYPES` (a second registration must name the same import strings)."""
+    entry = ModelType(model, policy)
+    old = MODEL_TYPES.get(name)
+    if old is not None and old != entry:
+        raise ValueError(f"model_type {name!r} is already registered as {old}; refusing {entry}")
+    MODEL_TYPES[name] = entry
+
+
+def model_type_entry(folder: str | Path) -> tuple[str, ModelType]:
+    """``(model_type, ModelType)`` of checkpoint ``folder``; ``ValueError`` naming the file if unknown."""
+    mt = model_type_of(folder)
+    if mt not in MODEL_TYPES:
+        raise ValueError(
+            f"{Path(folder) / MODEL_CONFIG}: unknown model_type {mt!r}; known: {sorted(MODEL_TYPES)} "
+            "(register a new one in wam.checkpoint.MODEL_TYPES)"
+        )
+    return mt, MODEL_TYPES[mt]
+
+
+def load_model(folder: str | Path, **kwargs: Any) -> Any:
+    """The model stored in ``folder``: ``Class.from_pretrained(folder, **kwargs)`` of its ``model_type``."""
+    mt, entry = model_type_entry(folder)
+    return resolve(entry.model, f"model class of model_type {mt!r}").from_pretrained(folder, **kwargs)
+
+
+def load_checkpoint_policy(folder: str | Path, **kwargs: Any) -> Policy:
+    """The policy in checkpoint ``folder`` (dispatch on ``model_type``); ``kwargs`` go to its loader."""
+    mt, entry = model_type_entry(folder)
+    if entry.policy is None:
+        raise ValueError(f"{Path(folder) / MODEL_CONFIG}: model_type {mt!r} is not a policy")
+    return resolve(entry.policy, f"policy loader of model_type {mt!r}")(Path(folder), **kwargs)

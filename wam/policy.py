@@ -6,23 +6,27 @@ gripper -1 = open, +1 = close), unnormalised. The runner decides how much of eac
 (see :mod:`wam.execution`).
 
 Built-in policies live where their dependencies live: the scripted ``oracle`` needs the simulator
-and so lives in ``eval`` (``wam`` never touches the simulator); checkpoint policies are found
-through :func:`load_checkpoint_policy`, which dispatches on the ``model_type`` field of the
-checkpoint's ``model_config.json``.
+and so lives in ``eval`` (``wam`` never touches the simulator); checkpoint policies are built by
+:func:`load_checkpoint_policy` (defined in :mod:`wam.checkpoint`, which dispatches on the ``model_type``
+field of the checkpoint's ``model_config.json``; re-exported here as part of the policy interface).
 """
 
 from __future__ import annotations
 
-import importlib
-import json
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
+from wam.checkpoint import load_checkpoint_policy
+
 if TYPE_CHECKING:
     import torch
+
+__all__ = [
+    "ACTION_DIM", "CAMERAS", "ENV_STATE_FIELDS", "MAX_ENV_OBJECTS", "STATE_DIM", "FlowPolicy", "FlowSampler",
+    "Observation", "Policy", "ZeroPolicy", "load_checkpoint_policy", "sample_flow",
+]
 
 ACTION_DIM = 7
 STATE_DIM = 8
@@ -141,29 +145,3 @@ class ZeroPolicy:
         chunk = np.zeros((self.horizon, ACTION_DIM), dtype=np.float32)
         chunk[:, -1] = -1.0
         return chunk
-
-
-# model_type (in a checkpoint's model_config.json) -> "module:callable(path) -> Policy"
-CHECKPOINT_LOADERS: dict[str, str] = {
-    "world_action_model": "wam.models.policy:WAMPolicy.from_checkpoint",
-    "state_flow_policy": "wam.state_policy.policy:StateFlowPolicy.from_checkpoint",
-}
-
-
-def load_checkpoint_policy(path: str | Path, **kwargs) -> Policy:
-    """Build the policy stored in checkpoint folder ``path`` (dispatch on ``model_type``)."""
-    path = Path(path)
-    cfg_file = path / "model_config.json"
-    if not cfg_file.is_file():
-        raise FileNotFoundError(f"{path} is not a checkpoint folder: {cfg_file} is missing")
-    model_type = json.loads(cfg_file.read_text()).get("model_type")
-    if model_type not in CHECKPOINT_LOADERS:
-        raise ValueError(
-            f"{cfg_file}: unknown model_type {model_type!r}; known: {sorted(CHECKPOINT_LOADERS)}"
-        )
-    target = CHECKPOINT_LOADERS[model_type]
-    module_name, attr_path = target.split(":")
-    obj = importlib.import_module(module_name)
-    for attr in attr_path.split("."):
-        obj = getattr(obj, attr)
-    return obj(path, **kwargs)

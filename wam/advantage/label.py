@@ -31,15 +31,14 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from data import layout
-from data.features import advantage_feature
+from data.features import ADVANTAGE, ADVANTAGE_VALUE, STAGE_INDEX, STATE, advantage_feature
 from data.layout import DatasetError
 from data.normalize import compute_stats, load_stats
 from data.reader import LeRobotDataset
 
 DEFAULT_DELTA = 24  # frames: one action chunk at 20 Hz
-INDICATOR = "advantage"
-VALUE = "advantage_value"
-STATE_KEY = "observation.state"
+INDICATOR = ADVANTAGE  # the per-frame columns written (names from data.features)
+VALUE = ADVANTAGE_VALUE
 
 
 @dataclass
@@ -57,7 +56,7 @@ class LabelReport:
     frames: int
     positive_fraction: float
     thresholds: dict[str, float] = field(default_factory=dict)  # "task | stage k" -> threshold
-    stage_key: str = "stage_index"
+    stage_key: str = STAGE_INDEX
     min_stage_frames: int = 1
     columns: tuple[str, str] = (INDICATOR, VALUE)
     time: str = ""
@@ -113,10 +112,10 @@ def predict_dataset(
             f"{ckpt} has no norm_stats.json (the state statistics the estimator was trained with)"
         )
     stats = load_stats(stats_file)
-    if STATE_KEY not in stats:
-        raise KeyError(f"{stats_file}: no {STATE_KEY!r} statistics")
+    if STATE not in stats:
+        raise KeyError(f"{stats_file}: no {STATE!r} statistics")
     check_lengths(stages, delta, what="delta")
-    source = PairSource(ds, stages, stats[STATE_KEY], model.config.image_size, cache_frames=False)
+    source = PairSource(ds, stages, stats[STATE], model.config.image_size, cache_frames=False)
     values = {e: episode_advantage(model, source, e, delta, batch_size) for e in sorted(stages)}
     return values, model.config.objective
 
@@ -193,7 +192,7 @@ def _stage_reading(checkpoint: str | Path, stage_key: str | None, min_run: int |
     """The stage column and flicker merge the estimator was trained with (its config.json), unless given."""
     recipe = Path(checkpoint) / "config.json"
     data = (json.loads(recipe.read_text()).get("data") or {}) if recipe.is_file() else {}
-    key = stage_key if stage_key is not None else data.get("stage_key", "stage_index")
+    key = stage_key if stage_key is not None else data.get("stage_key", STAGE_INDEX)
     run = min_run if min_run is not None else int(data.get("min_stage_frames", 1))
     return key, run
 

@@ -17,9 +17,6 @@ is off). Checkpoints: :meth:`AdvantageEstimator.save_pretrained` / :meth:`~Advan
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
-import tempfile
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,12 +24,11 @@ from typing import Any, Literal
 
 import torch
 import torch.nn.functional as F
-from safetensors.torch import load_file, save_file
 from torch import nn
 
+from wam import checkpoint
+
 MODEL_TYPE = "stage_advantage_estimator"
-WEIGHTS = "model.safetensors"
-MODEL_CONFIG = "model_config.json"
 
 
 @dataclass(frozen=True)
@@ -188,36 +184,13 @@ class AdvantageEstimator(nn.Module):
     # ------------------------------------------------------------------ checkpoints
     def save_pretrained(self, folder: str | Path) -> None:
         """Write ``model.safetensors`` and ``model_config.json`` (each atomically)."""
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
-        _atomic(folder / WEIGHTS, lambda p: save_file(tensors, str(p), metadata={"model_type": MODEL_TYPE}))
-        text = json.dumps({"model_type": MODEL_TYPE, **self.config.to_dict()}, indent=2)
-        _atomic(folder / MODEL_CONFIG, lambda p: p.write_text(text))
+        checkpoint.write_model_folder(folder, self.state_dict(), self.config.to_dict(), MODEL_TYPE)
 
     @classmethod
     def from_pretrained(cls, folder: str | Path, device: str | torch.device = "cpu") -> AdvantageEstimator:
         """Load a folder written by :meth:`save_pretrained` (strict: every weight must match)."""
         folder = Path(folder)
-        cfg_file = folder / MODEL_CONFIG
-        if not cfg_file.is_file():
-            raise FileNotFoundError(f"{folder} has no {MODEL_CONFIG} (not an estimator checkpoint?)")
-        raw = json.loads(cfg_file.read_text())
-        if raw.get("model_type") != MODEL_TYPE:
-            raise ValueError(f"{cfg_file}: model_type {raw.get('model_type')!r}; expected {MODEL_TYPE!r}")
-        model = cls(EstimatorConfig.from_dict(raw, where=str(cfg_file)))
-        if not (folder / WEIGHTS).is_file():
-            raise FileNotFoundError(f"{folder} has no {WEIGHTS}")
-        model.load_state_dict(load_file(str(folder / WEIGHTS)), strict=True)
+        raw = checkpoint.read_model_config(folder, MODEL_TYPE)
+        model = cls(EstimatorConfig.from_dict(raw, where=str(folder / checkpoint.MODEL_CONFIG)))
+        model.load_state_dict(checkpoint.load_weights(folder), strict=True)
         return model.to(device).eval()
-
-
-def _atomic(path: Path, write) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(Path(tmp))
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)

@@ -40,15 +40,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from data.features import EPISODE_SUCCESS, STAGE_INDEX
 from data.layout import DatasetError
 from data.reader import LeRobotDataset
 
 log = logging.getLogger(__name__)
 
-STAGE_KEY = "stage_index"
+STAGE_KEY = STAGE_INDEX  # the default stage column
 STAGE_COUNTS_KEY = "stage_counts"
 SUCCESS_META = "success"
-SUCCESS_COLUMN = "episode_success"
+SUCCESS_COLUMN = EPISODE_SUCCESS
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from data.features import AGENTVIEW, WRIST, Schema, libero_features, stage_feature
+from data.features import ACTION, AGENTVIEW, STAGE_INDEX, STATE, WRIST, Schema, libero_features, stage_feature
 from data.writer import DatasetWriter, Episode
 
 K_PICK_PLACE = 4
@@ -163,7 +163,7 @@ def toy_episode(
     return Episode(
         task=TASK,
         frames=views,
-        columns={"observation.state": states, "action": actions, "stage_index": stage_rows},
+        columns={STATE: states, ACTION: actions, STAGE_INDEX: stage_rows},
         meta={
             "success": True,
             "stage_counts": [K_PICK_PLACE, K_PICK_PLACE],
@@ -203,7 +203,7 @@ def render(
 
 def toy_schema(size: tuple[int, int] = (32, 32)) -> Schema:
     feats = libero_features(size)
-    feats["stage_index"] = stage_feature()
+    feats[STAGE_INDEX] = stage_feature()
     return Schema(feats)
 
 

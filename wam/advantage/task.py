@@ -18,37 +18,31 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from data.features import STAGE_INDEX, STATE
 from wam.advantage.model import MODEL_TYPE, AdvantageEstimator, EstimatorConfig
-from wam.training.schema import input_path
-from wam.training.task import Datasets, Task
-
-STATE_KEY = "observation.state"
+from wam.training.task import DatasetConfig, Datasets, Task
 
 
 @dataclass(frozen=True)
-class AdvantageDataConfig:
-    path: str = input_path("", "dir")  # LeRobot dataset root with a stage_index column
-    val_episodes: int = 0  # the last N episodes are held out (0: no validation)
+class AdvantageDataConfig(DatasetConfig):
+    """A recipe's ``data`` section: the dataset keys of :class:`DatasetConfig` (the dataset needs a
+    per-frame stage column) plus how pairs are drawn."""
+
     val_pairs: int = 256  # fixed validation pairs drawn from the held-out episodes
     delta_min: int = 1  # smallest |Δ| between the two frames of a pair (frames)
     delta_max: int = 0  # largest |Δ| (0: any frame of the episode, as in the χ0 code)
     stage_counts: tuple[int, ...] | None = None  # K_j per conjunct (default: from the dataset)
-    stage_key: str = (
-        "stage_index"  # per-frame stage column: instantaneous (stage_index) or latched (stage_max)
-    )
+    stage_key: str = STAGE_INDEX  # per-frame stage column: instantaneous (stage_index) or latched (stage_max)
     min_stage_frames: int = 1  # stage runs shorter than this are merged into the one before (flicker)
     cache_frames: bool = True  # decode each episode once and keep it in memory (small images)
-    stats: str = input_path("", "file")  # statistics file instead of the dataset's meta/stats.json
-    check_videos: bool = True  # probe every video file when opening the dataset
     seed: int = 0  # seed of the fixed validation pairs
 
     def __post_init__(self):
-        if not self.path:
-            raise ValueError("path is required: the LeRobot dataset to train on (data.path=DIR)")
+        super().__post_init__()
         if self.min_stage_frames < 1:
             raise ValueError("min_stage_frames must be >= 1 (1: keep every run)")
-        if self.val_episodes < 0 or self.val_pairs < 1:
-            raise ValueError("val_episodes must be >= 0 and val_pairs >= 1")
+        if self.val_pairs < 1:
+            raise ValueError("val_pairs must be >= 1")
         if self.delta_min < 1 or self.delta_max < 0 or (self.delta_max and self.delta_max < self.delta_min):
             raise ValueError("need 1 <= delta_min <= delta_max, or delta_max = 0 (any frame)")
 
@@ -59,49 +53,33 @@ class AdvantageTask(Task):
     ModelConfig = EstimatorConfig
     DataConfig = AdvantageDataConfig
 
-    def __init__(self, recipe):
-        super().__init__(recipe)
-        self._stats: dict | None = None
-
     def build_model(self) -> nn.Module:
         return AdvantageEstimator(self.recipe.model)
 
     def build_datasets(self) -> Datasets:
-        from data.normalize import load_stats
-        from data.reader import LeRobotDataset
         from wam.advantage.data import FixedPairs, PairDataset, PairSource
         from wam.advantage.progress import load_episode_stages
 
         d: AdvantageDataConfig = self.recipe.data
         m: EstimatorConfig = self.recipe.model
-        ds = LeRobotDataset(d.path, check_videos=d.check_videos)
+        split = self.open_dataset((STATE,))
+        ds = split.dataset
         if m.n_views != len(ds.names.views):
             raise ValueError(f"model.n_views={m.n_views}, but the dataset's views are {ds.names.views}")
-        episodes = list(ds.episode_ids)
-        if d.val_episodes >= len(episodes):
-            raise ValueError(
-                f"data.val_episodes={d.val_episodes}: {d.path} has only {len(episodes)} episodes"
-            )
-        stats = load_stats(d.stats) if d.stats else ds.stats
-        if STATE_KEY not in stats:
-            raise KeyError(f"data: no normalisation statistics for {STATE_KEY!r} in {d.stats or d.path}")
-        self._stats = {STATE_KEY: stats[STATE_KEY]}
+        episodes = split.train + split.val
         stages = load_episode_stages(ds, episodes, d.stage_counts, d.stage_key, d.min_stage_frames)
-        cut = len(episodes) - d.val_episodes
 
         def source(eps: list[int]) -> PairSource:
-            return PairSource(ds, {e: stages[e] for e in eps}, stats[STATE_KEY], m.image_size, d.cache_frames)
+            stages_of = {e: stages[e] for e in eps}
+            return PairSource(ds, stages_of, split.stats[STATE], m.image_size, d.cache_frames)
 
-        train = PairDataset(source(episodes[:cut]), d.delta_min, d.delta_max)
+        train = PairDataset(source(split.train), d.delta_min, d.delta_max)
         val = None
-        if d.val_episodes:
-            val = FixedPairs(source(episodes[cut:]), d.val_pairs, d.delta_min, d.delta_max, seed=d.seed)
+        if split.val:
+            val = FixedPairs(source(split.val), d.val_pairs, d.delta_min, d.delta_max, seed=d.seed)
         return Datasets(train=train, val=val)
 
     def compute_losses(
         self, model: nn.Module, batch: Mapping[str, torch.Tensor]
     ) -> Mapping[str, torch.Tensor]:
         return model.compute_loss(batch)
-
-    def norm_stats(self):
-        return self._stats

@@ -1,6 +1,6 @@
 """Candidate checkpoints for merging: validation, lazy tensor access, and the streaming weighted sum.
 
-A candidate is a checkpoint folder (see notes/HELPERS.md): ``model.safetensors`` (or shards
+A candidate is a checkpoint folder (:mod:`wam.checkpoint`): ``model.safetensors`` (or shards
 ``model-0000k-of-0000m.safetensors`` listed in ``model.safetensors.index.json``), ``model_config.json``,
 ``norm_stats.json`` and ``config.json``. Tensors are never all held at once: :meth:`Candidates.iter_mixed`
 walks the tensors in groups of at most ``group_bytes`` (source bytes of one candidate), and for each
@@ -24,12 +24,8 @@ import torch
 from safetensors import safe_open
 
 from data.normalize import FeatureStats, load_stats
-
-SINGLE_FILE = "model.safetensors"
-INDEX_FILE = "model.safetensors.index.json"
-MODEL_CONFIG = "model_config.json"
-NORM_STATS = "norm_stats.json"
-RECIPE = "config.json"
+from wam import checkpoint
+from wam.checkpoint import MODEL_CONFIG, NORM_STATS, WEIGHTS, WEIGHTS_INDEX
 
 # safetensors dtype tag -> bytes per element (the tags safe_open's slices report)
 DTYPE_BYTES = {
@@ -63,7 +59,7 @@ class TensorInfo:
 
 def _weight_map(folder: Path) -> dict[str, str]:
     """Tensor name -> file name inside ``folder`` (one file, or the shards of the index)."""
-    index, single = folder / INDEX_FILE, folder / SINGLE_FILE
+    index, single = folder / WEIGHTS_INDEX, folder / WEIGHTS
     if index.is_file():
         try:
             wm = json.loads(index.read_text())["weight_map"]
@@ -75,8 +71,8 @@ def _weight_map(folder: Path) -> dict[str, str]:
         return dict(wm)
     if single.is_file():
         with safe_open(single, framework="pt") as f:
-            return {k: SINGLE_FILE for k in f.keys()}  # noqa: SIM118 (safe_open is not a dict)
-    raise MergeInputError(f"{folder} is not a checkpoint folder: neither {SINGLE_FILE} nor {INDEX_FILE}")
+            return {k: WEIGHTS for k in f.keys()}  # noqa: SIM118 (safe_open is not a dict)
+    raise MergeInputError(f"{folder} is not a checkpoint folder: neither {WEIGHTS} nor {WEIGHTS_INDEX}")
 
 
 def _read_infos(folder: Path, weight_map: dict[str, str]) -> dict[str, TensorInfo]:
@@ -146,18 +142,15 @@ class Candidates:
 
     @property
     def sharded(self) -> bool:
-        return (self.folders[0] / INDEX_FILE).is_file()
+        return (self.folders[0] / WEIGHTS_INDEX).is_file()
 
     def _check_model_configs(self) -> dict:
         configs = []
         for f in self.folders:
-            path = f / MODEL_CONFIG
-            if not path.is_file():
-                raise MergeInputError(f"{f} is not a checkpoint folder: {MODEL_CONFIG} is missing")
             try:
-                configs.append(json.loads(path.read_text()))
-            except json.JSONDecodeError as e:
-                raise MergeInputError(f"{path}: not valid JSON ({e})") from e
+                configs.append(checkpoint.read_model_config(f))
+            except (FileNotFoundError, ValueError) as e:
+                raise MergeInputError(str(e)) from e
         for f, cfg in zip(self.folders[1:], configs[1:], strict=True):
             key = _first_difference(configs[0], cfg)
             if key is not None:

@@ -27,11 +27,12 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from wam.fileio import write_json_atomic
-from wam.merge import registry, tasks
+from wam.merge import tasks
 from wam.merge.candidates import GROUP_BYTES, MergeInputError
 from wam.merge.pipeline import NEEDS_VALIDATION, REPORT, run_merge
 from wam.merge.search import METHODS
 from wam.merge.writer import check_output_folder
+from wam.resolve import ResolveError, resolve
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -55,7 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=0.05, help="gradient: initial step (cosine to 1%%)")
     p.add_argument("--group-mb", type=float, default=GROUP_BYTES / 2**20,
                    help="tensors mixed per group, MiB per candidate (peak memory ~5x this)")
-    p.add_argument("--model-class", help="module:Class (from_pretrained + compute_loss) over the registry")
+    p.add_argument("--model-class", help="module:Class with from_pretrained + compute_loss (checkpoints "
+                   "without a trainer recipe)")
     p.add_argument("--batches", help="module:function building the validation batches (with --model-class)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
     p.add_argument("--eval-suites", nargs="+", help="after merging, evaluate OUT on these LIBERO suites")
@@ -98,8 +100,8 @@ def validation_source(args: argparse.Namespace, scratch: Path) -> dict:
     if args.model_class or args.batches:
         if not (args.model_class and args.batches):
             raise MergeInputError("--model-class and --batches go together")
-        cls = registry.resolve(args.model_class)
-        build = registry.resolve(args.batches)
+        cls = resolve(args.model_class, "--model-class")
+        build = resolve(args.batches, "--batches")
         return {"load_model": cls.from_pretrained, "validation_info": info,
                 "batches": lambda: build(val_data, first, args.batch_size, args.val_batches, args.seed)}
     if not tasks.has_recipe(first):
@@ -142,7 +144,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 device=args.device, iterations=args.iterations, lr=args.lr, overwrite=args.overwrite,
                 group_bytes=int(args.group_mb * 2**20), log=_log, **validation,
             )
-    except (MergeInputError, FileExistsError, FileNotFoundError, ValueError) as e:
+    except (MergeInputError, ResolveError, FileExistsError, FileNotFoundError, ValueError) as e:
         print(f"wam-merge: error: {e}", file=sys.stderr)
         return 2
     if args.eval_suites:

@@ -22,18 +22,10 @@ from safetensors import safe_open
 from torch import nn
 
 from data.normalize import save_stats
+from wam.checkpoint import MODEL_CONFIG, NORM_STATS, RECIPE, WEIGHTS_INDEX
 from wam.fileio import write_json_atomic
 from wam.merge import search
-from wam.merge.candidates import (
-    GROUP_BYTES,
-    INDEX_FILE,
-    MODEL_CONFIG,
-    NORM_STATS,
-    RECIPE,
-    Candidates,
-    MergeInputError,
-    check_weights,
-)
+from wam.merge.candidates import GROUP_BYTES, Candidates, MergeInputError, check_weights
 from wam.merge.objective import LossFn, ValidationObjective, compute_loss
 from wam.merge.writer import StreamingSafetensorsWriter, check_output_folder, staged_folder
 
@@ -58,7 +50,7 @@ def write_merged(candidates: Candidates, weights: Sequence[float], out: Path,
             writer.close()
     if candidates.sharded:
         index = {"metadata": {"total_size": candidates.total_bytes}, "weight_map": wm}
-        write_json_atomic(out / INDEX_FILE, index)
+        write_json_atomic(out / WEIGHTS_INDEX, index)
     shutil.copyfile(candidates.folders[0] / MODEL_CONFIG, out / MODEL_CONFIG)
     stats = candidates.mixed_norm_stats(weights)
     if stats is not None:

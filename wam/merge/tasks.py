@@ -3,8 +3,8 @@
 Every trainer checkpoint carries its resolved recipe (``config.json``), which names the task
 (:mod:`wam.training.task`). From it this module rebuilds, for any task the trainer trains:
 
-- the model: ``Class.from_pretrained(checkpoint)`` when the ``model_type`` is registered in
-  :data:`wam.merge.registry.MODEL_CLASSES`, else ``task.build_model()`` + the checkpoint's weights;
+- the model: ``Class.from_pretrained(checkpoint)`` when its ``model_type`` is registered in
+  :data:`wam.checkpoint.MODEL_TYPES`, else ``task.build_model()`` + the checkpoint's weights;
 - the held-out batches: ``task.build_datasets()`` on the recipe with ``overrides`` applied (e.g. the
   data path pointed at the validation set, normalised with the candidates' statistics:
   :func:`val_stats_override`). With ``use_all`` (a dedicated held-out dataset) the
@@ -32,26 +32,34 @@ from torch import nn
 from torch.utils.data import ConcatDataset, default_collate
 
 from data.normalize import FeatureStats, load_stats, save_stats
-from wam.merge import registry
-from wam.merge.candidates import NORM_STATS, RECIPE, MergeInputError
+from wam import checkpoint
+from wam.checkpoint import NORM_STATS, RECIPE
+from wam.merge.candidates import MergeInputError
 from wam.merge.objective import LossFn, compute_loss
 
+# Tasks whose ``DataConfig`` derives from wam.training.task.DatasetConfig take --val-data as ``data.path``
+# and are normalised through ``data.stats`` (a held-out dataset must be normalised like the candidates'
+# training data, not with its own statistics). Other tasks name their keys here:
 # task name -> the recipe key of its dataset location (what --val-data sets)
 VAL_DATA_KEYS: dict[str, str] = {
     "toy": "data.path",
-    "wam": "data.path",
 }
-
-# task name -> the recipe key of the normalisation statistics its dataset is normalised with. A
-# held-out dataset must be normalised like the candidates' training data, not with its own stats.
-VAL_STATS_KEYS: dict[str, str] = {
-    "wam": "data.stats",
-}
+# task name -> the recipe key of the statistics its dataset is normalised with
+VAL_STATS_KEYS: dict[str, str] = {}
 
 
-def has_recipe(checkpoint: str | Path) -> bool:
-    """True when ``checkpoint/config.json`` is a trainer recipe (it names a ``task``)."""
-    path = Path(checkpoint) / RECIPE
+def _dataset_keys(task: Any) -> tuple[str | None, str | None]:
+    """``(dataset key, statistics key)`` of ``task``'s recipe (None where it has none)."""
+    from wam.training.task import DatasetConfig
+
+    if issubclass(task.DataConfig, DatasetConfig):
+        return "data.path", "data.stats"
+    return VAL_DATA_KEYS.get(task.name), VAL_STATS_KEYS.get(task.name)
+
+
+def has_recipe(folder: str | Path) -> bool:
+    """True when ``folder/config.json`` is a trainer recipe (it names a ``task``)."""
+    path = Path(folder) / RECIPE
     if not path.is_file():
         return False
     try:
@@ -60,12 +68,12 @@ def has_recipe(checkpoint: str | Path) -> bool:
         return False
 
 
-def load_task(checkpoint: str | Path, overrides: Sequence[str] = ()) -> Any:
-    """The :class:`~wam.training.task.Task` of ``checkpoint``'s recipe, with ``key=value`` overrides."""
+def load_task(folder: str | Path, overrides: Sequence[str] = ()) -> Any:
+    """The :class:`~wam.training.task.Task` of ``folder``'s recipe, with ``key=value`` overrides applied."""
     from wam.training.recipe import apply_overrides, build_recipe, parse_overrides
     from wam.training.task import resolve_task
 
-    path = Path(checkpoint) / RECIPE
+    path = Path(folder) / RECIPE
     raw = json.loads(path.read_text())
     recipe = build_recipe(apply_overrides(raw, parse_overrides(list(overrides))), str(path))
     return resolve_task(recipe.task)(recipe)
@@ -73,11 +81,11 @@ def load_task(checkpoint: str | Path, overrides: Sequence[str] = ()) -> Any:
 
 def val_data_override(task: Any, val_data: str | Path) -> str:
     """``"KEY=VAL_DATA"`` for the task's dataset-location key (error if the task has none registered)."""
-    key = VAL_DATA_KEYS.get(task.name)
+    key = _dataset_keys(task)[0]
     if key is None:
         raise MergeInputError(
-            f"task {task.name!r} has no registered dataset key for --val-data "
-            f"(known: {sorted(VAL_DATA_KEYS)}); set the recipe key directly with --val-set KEY=VALUE"
+            f"task {task.name!r} has no dataset key for --val-data (its DataConfig is not a DatasetConfig "
+            f"and it is not in {sorted(VAL_DATA_KEYS)}); set the recipe key with --val-set KEY=VALUE"
         )
     return f"{key}={val_data}"
 
@@ -88,7 +96,7 @@ def val_stats_override(task: Any, checkpoints: Sequence[str | Path], folder: Pat
     All candidates' ``norm_stats.json`` equal: the first one's. Otherwise their uniform mix, written
     to ``folder`` (one fixed yardstick for every candidate and every weight vector).
     """
-    key = VAL_STATS_KEYS.get(task.name)
+    key = _dataset_keys(task)[1]
     files = [Path(c) / NORM_STATS for c in checkpoints]
     if key is None or not all(f.is_file() for f in files):
         return [], "the dataset's own"
@@ -107,18 +115,16 @@ def val_stats_override(task: Any, checkpoints: Sequence[str | Path], folder: Pat
     return [f"{key}={path}"], "uniform mix of the candidates' (they differ)"
 
 
-def load_model(task: Any, checkpoint: str | Path) -> nn.Module:
-    """``checkpoint``'s model: the registered class's ``from_pretrained``, else ``build_model`` + weights."""
-    mt = registry.model_type(checkpoint)
-    if mt in registry.MODEL_CLASSES:
-        return registry.resolve(registry.MODEL_CLASSES[mt]).from_pretrained(checkpoint)
-    from wam.checkpoint import load_weights
-
+def load_model(task: Any, folder: str | Path) -> nn.Module:
+    """The model in checkpoint ``folder``: its registered class's ``from_pretrained``, else the task's
+    ``build_model`` + the folder's weights."""
+    if checkpoint.model_type_of(folder) in checkpoint.MODEL_TYPES:
+        return checkpoint.load_model(folder)
     model = task.build_model()
-    res = model.load_state_dict(load_weights(checkpoint), strict=False)
+    res = model.load_state_dict(checkpoint.load_weights(folder), strict=False)
     if res.missing_keys or res.unexpected_keys:
         raise MergeInputError(
-            f"{checkpoint}: weights do not fit task {task.name!r}'s model: missing {res.missing_keys[:3]}, "
+            f"{folder}: weights do not fit task {task.name!r}'s model: missing {res.missing_keys[:3]}, "
             f"unexpected {res.unexpected_keys[:3]}"
         )
     return model

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from wam import checkpoint as layout
+from wam import checkpoint
 from wam.fileio import publish_dir, write_json_atomic
 from wam.training.data import DataPosition
 from wam.training.ema import EMA
@@ -67,11 +67,11 @@ def restore_rng(state: dict[str, Any]) -> None:
 
 
 def rng_file(folder: Path, rank: int) -> Path:
-    return folder / layout.TRAINER_STATE / "rng" / f"rank_{rank}.pt"
+    return folder / checkpoint.TRAINER_STATE / "rng" / f"rank_{rank}.pt"
 
 
 def tmp_checkpoint_dir(out: Path, step: int) -> Path:
-    return out / f".{layout.checkpoint_name(step)}.tmp"
+    return out / f".{checkpoint.checkpoint_name(step)}.tmp"
 
 
 def clean_stale_tmp(out: Path) -> list[Path]:
@@ -86,10 +86,10 @@ def rotate(out: Path, keep_last: int, keep_old_weights: bool) -> list[Path]:
     """Keep the newest ``keep_last`` full checkpoints; older ones lose trainer_state/ or everything."""
     if keep_last <= 0:
         return []
-    full = [(s, p) for s, p in layout.list_checkpoints(out) if (p / layout.TRAINER_STATE).is_dir()]
+    full = [(s, p) for s, p in checkpoint.list_checkpoints(out) if (p / checkpoint.TRAINER_STATE).is_dir()]
     pruned = []
     for _, p in full[:-keep_last]:
-        shutil.rmtree(p / layout.TRAINER_STATE if keep_old_weights else p, ignore_errors=True)
+        shutil.rmtree(p / checkpoint.TRAINER_STATE if keep_old_weights else p, ignore_errors=True)
         pruned.append(p)
     return pruned
 
@@ -130,27 +130,29 @@ class TrainingState:
     deepspeed: bool
 
 
-def write_model_folder(task: Task, recipe: Recipe, model: nn.Module, folder: Path) -> None:
-    """Weights + model_config.json (the task), config.json (the recipe), norm_stats.json."""
+def save_model_files(task: Task, recipe: Recipe, model: nn.Module, folder: Path) -> None:
+    """What a loader of the checkpoint needs: the model folder (weights + ``model_config.json``, written by
+    the task), ``config.json`` (the recipe) and ``norm_stats.json`` (the task's statistics, if any)."""
     task.save_model(model, folder)
-    if not layout.has_weights(folder) or not (folder / layout.MODEL_CONFIG).is_file():
+    if not checkpoint.has_weights(folder) or not checkpoint.is_model_folder(folder):
         raise RuntimeError(
-            f"task {task.name!r}: save_model wrote no {layout.WEIGHTS} / {layout.MODEL_CONFIG} in {folder}"
+            f"task {task.name!r}: save_model wrote no {checkpoint.WEIGHTS} / {checkpoint.MODEL_CONFIG} "
+            f"in {folder}"
         )
-    write_json_atomic(folder / layout.RECIPE, recipe.to_dict())
+    write_json_atomic(folder / checkpoint.RECIPE, recipe.to_dict())
     stats = task.norm_stats()
     if stats:
         from data.normalize import save_stats
 
-        save_stats(stats, folder / layout.NORM_STATS)
+        save_stats(stats, folder / checkpoint.NORM_STATS)
 
 
 def save_checkpoint(acc, task: Task, recipe: Recipe, step: int, position: DataPosition, ts: TrainingState,
                     writers: RunWriters | None) -> Path:
     """Write ``OUTPUT_DIR/checkpoint-STEP`` (every rank takes part), rotate older ones; returns it."""
     out = Path(recipe.output_dir)
-    tmp, final = tmp_checkpoint_dir(out, step), out / layout.checkpoint_name(step)
-    state_dir = tmp / layout.TRAINER_STATE
+    tmp, final = tmp_checkpoint_dir(out, step), out / checkpoint.checkpoint_name(step)
+    state_dir = tmp / checkpoint.TRAINER_STATE
     if acc.is_main_process:
         if tmp.exists():
             shutil.rmtree(tmp)
@@ -160,11 +162,11 @@ def save_checkpoint(acc, task: Task, recipe: Recipe, step: int, position: DataPo
     if ts.deepspeed:
         ts.engine.save_checkpoint(str(state_dir / "deepspeed"), tag=DS_TAG)
     if acc.is_main_process:
-        write_model_folder(task, recipe, ts.model, tmp)
+        save_model_files(task, recipe, ts.model, tmp)
         if ts.ema is not None:
-            (tmp / layout.EMA).mkdir()
+            (tmp / checkpoint.EMA).mkdir()
             swap_weights_and_save(ts.model, ts.ema.shadow,
-                                  lambda m: write_model_folder(task, recipe, m, tmp / layout.EMA))
+                                  lambda m: save_model_files(task, recipe, m, tmp / checkpoint.EMA))
             from safetensors.torch import save_file
 
             save_file({k: v.contiguous().cpu() for k, v in ts.ema.shadow.items()}, str(state_dir / EMA_FILE))
@@ -191,7 +193,7 @@ def save_checkpoint(acc, task: Task, recipe: Recipe, step: int, position: DataPo
 
 def read_state(ckpt: Path) -> dict:
     """``trainer_state/state.json`` of a checkpoint folder."""
-    f = ckpt / layout.TRAINER_STATE / STATE_FILE
+    f = ckpt / checkpoint.TRAINER_STATE / STATE_FILE
     if not f.is_file():
         raise FileNotFoundError(f"{ckpt} cannot be resumed: {f} is missing")
     return json.loads(f.read_text())
@@ -200,7 +202,7 @@ def read_state(ckpt: Path) -> dict:
 def load_checkpoint(acc, ckpt: Path, state: dict, ts: TrainingState) -> int:
     """Restore optimizer, scheduler, EMA, metrics window and this rank's RNG; returns the step.
     (The weights were loaded into the model before ``prepare``.)"""
-    state_dir = ckpt / layout.TRAINER_STATE
+    state_dir = ckpt / checkpoint.TRAINER_STATE
     if state["deepspeed"] != ts.deepspeed:
         saved, now = ("with" if state["deepspeed"] else "without"), ("with" if ts.deepspeed else "without")
         raise RecipeError(f"resume_from={ckpt}: saved {saved} DeepSpeed, now {now}; launch with the same "

@@ -5,15 +5,19 @@ A task owns everything model- and data-specific: its config dataclasses (the rec
 normalisation statistics to carry into each checkpoint, and how to write a loadable model folder.
 The trainer owns the rest (devices, precision, optimisation, logging, checkpoints, resume).
 
+A task that trains on a LeRobot dataset derives its ``DataConfig`` from :class:`DatasetConfig` (the
+keys every such task shares: ``path``, ``val_episodes``, ``stats``, ``check_videos``) and calls
+:meth:`Task.open_dataset` in ``build_datasets``: it opens the dataset, holds out the last
+``val_episodes`` episodes, picks the normalisation statistics the task needs (a ``KeyError`` naming the
+missing features and the file) and keeps them for every checkpoint's ``norm_stats.json``.
+
 Register a task by name in :data:`TASKS`, or name it in a recipe as ``package.module:ClassName``.
 """
 
 from __future__ import annotations
 
-import importlib
-import json
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -22,8 +26,11 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
+from wam.training.schema import input_path
+
 if TYPE_CHECKING:
     from data.normalize import FeatureStats
+    from data.reader import LeRobotDataset
     from wam.training.recipe import Recipe
 
 # task name -> "module:ClassName"
@@ -38,6 +45,37 @@ TASKS: dict[str, str] = {
 @dataclass(frozen=True)
 class EmptyConfig:
     """A task without a ``model`` / ``data`` section."""
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """The ``data`` keys of every task that trains on a LeRobot dataset (subclass it to add a task's own;
+    a subclass's ``__post_init__`` calls ``super().__post_init__()``)."""
+
+    path: str = input_path("", "dir")  # LeRobot dataset root
+    val_episodes: int = 0  # the last N episodes are held out for the validation loss (0: none)
+    stats: str = input_path("", "file")  # statistics file to use instead of the dataset's meta/stats.json
+    check_videos: bool = True  # probe every video file when opening the dataset
+
+    def __post_init__(self) -> None:
+        if not self.path:
+            raise ValueError("path is required: the LeRobot dataset to train on (data.path=DIR)")
+        if self.val_episodes < 0:
+            raise ValueError(f"val_episodes must be >= 0, got {self.val_episodes}")
+
+
+@dataclass
+class EpisodeSplit:
+    """An opened dataset cut into training and held-out episodes (:meth:`Task.open_dataset`).
+
+    stats: every feature's statistics (the dataset's ``meta/stats.json`` or ``data.stats``), for the
+    loaders; the task's checkpoints carry only the features it asked for.
+    """
+
+    dataset: LeRobotDataset
+    train: list[int]
+    val: list[int]
+    stats: dict[str, FeatureStats]
 
 
 @dataclass
@@ -59,6 +97,7 @@ class Task(ABC):
 
     def __init__(self, recipe: Recipe):
         self.recipe = recipe
+        self._norm_stats: dict[str, FeatureStats] | None = None
 
     @abstractmethod
     def build_model(self) -> nn.Module:
@@ -74,19 +113,47 @@ class Task(ABC):
         every other entry is logged. ``model`` is the bare model (not a DDP / DeepSpeed wrapper)."""
 
     def norm_stats(self) -> Mapping[str, FeatureStats] | None:
-        """Normalisation statistics written to ``norm_stats.json`` in every checkpoint (None: none)."""
-        return None
+        """Normalisation statistics written to ``norm_stats.json`` in every checkpoint (None: none);
+        by default those :meth:`open_dataset` picked."""
+        return self._norm_stats
+
+    def open_dataset(self, stats_keys: Sequence[str]) -> EpisodeSplit:
+        """Open ``data.path`` (a :class:`DatasetConfig`) and split off the last ``data.val_episodes``.
+
+        stats_keys: the features whose statistics the task normalises with and writes into every
+        checkpoint; one missing from the statistics is a ``KeyError`` naming it and the file. Too many
+        held-out episodes is a ``ValueError`` naming the dataset.
+        """
+        from data.normalize import load_stats
+        from data.reader import LeRobotDataset
+
+        d = self.recipe.data
+        if not isinstance(d, DatasetConfig):
+            raise TypeError(f"task {self.name!r}: open_dataset needs a DataConfig derived from DatasetConfig")
+        ds = LeRobotDataset(d.path, check_videos=d.check_videos)
+        episodes = list(ds.episode_ids)
+        if d.val_episodes >= len(episodes):
+            raise ValueError(
+                f"data.val_episodes={d.val_episodes}: {d.path} has only {len(episodes)} episodes"
+            )
+        stats = load_stats(d.stats) if d.stats else ds.stats
+        missing = [k for k in stats_keys if k not in stats]
+        if missing:
+            raise KeyError(f"data: no normalisation statistics for {missing} in {d.stats or d.path}")
+        self._norm_stats = {k: stats[k] for k in stats_keys}
+        cut = len(episodes) - d.val_episodes
+        return EpisodeSplit(ds, episodes[:cut], episodes[cut:], dict(stats))
 
     def save_model(self, model: nn.Module, folder: Path) -> None:
-        """Write ``model.safetensors`` + ``model_config.json`` (through ``save_pretrained`` if any)."""
+        """Write the model folder: ``save_pretrained`` if the model has one, else
+        :func:`wam.checkpoint.write_model_folder` with :meth:`model_config_dict`."""
         if hasattr(model, "save_pretrained"):
             model.save_pretrained(folder)
             return
-        from safetensors.torch import save_file
+        from wam.checkpoint import write_model_folder
 
-        state = {k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}
-        save_file(state, str(folder / "model.safetensors"))
-        (folder / "model_config.json").write_text(json.dumps(self.model_config_dict(), indent=2))
+        config = {k: v for k, v in self.model_config_dict().items() if k != "model_type"}
+        write_model_folder(folder, model.state_dict(), config, self.model_type)
 
     def model_config_dict(self) -> dict:
         """``model_config.json`` content for models without ``save_pretrained``."""
@@ -118,12 +185,13 @@ class LossModule(nn.Module):
 
 
 def resolve_task(name: str) -> type[Task]:
-    """A registered task name or ``"module:Class"`` -> the Task subclass."""
+    """A registered task name or ``"module:Class"`` -> the Task subclass (``ValueError`` naming it)."""
+    from wam.resolve import resolve
+
     target = TASKS.get(name, name)
     if ":" not in target:
         raise ValueError(f"unknown task {name!r}; registered: {sorted(TASKS)} (or give 'module:Class')")
-    module_name, cls_name = target.split(":", 1)
-    cls = getattr(importlib.import_module(module_name), cls_name)
+    cls = resolve(target, f"task {name!r}")
     if not (isinstance(cls, type) and issubclass(cls, Task)):
         raise ValueError(f"task {name!r}: {target} is not a wam.training.task.Task subclass")
     return cls

@@ -119,7 +119,8 @@ class ToyTask(Task):
         return {"loss": err.pow(2).mean(), "loss_l1": err.abs().mean()}
 
     def norm_stats(self):
+        from data.features import ACTION
         from data.normalize import compute_stats
 
         _, y = self._tensors()
-        return compute_stats({"action": [np.asarray(y, dtype=np.float64)]}, bins=256)
+        return compute_stats({ACTION: [np.asarray(y, dtype=np.float64)]}, bins=256)

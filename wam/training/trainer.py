@@ -26,7 +26,7 @@ from accelerate.state import AcceleratorState, GradientState
 from accelerate.utils import DistributedType, InitProcessGroupKwargs, set_seed
 from tqdm.auto import tqdm
 
-from wam import checkpoint as layout
+from wam import checkpoint
 from wam.training import checkpointing as ck
 from wam.training.data import BatchStream, DataPosition, make_loader, to_device
 from wam.training.ema import EMA
@@ -115,7 +115,7 @@ class Trainer:
     # ------------------------------------------------------------------ set-up
     def _resolve_resume(self) -> Path | None:
         r = self.recipe.resume_from
-        existing = layout.list_checkpoints(self.out)
+        existing = checkpoint.list_checkpoints(self.out)
         if r is None:
             if existing:
                 raise RecipeError(
@@ -124,13 +124,13 @@ class Trainer:
                 )
             return None
         if r in ("latest", "auto"):
-            full = [p for _, p in existing if (p / layout.TRAINER_STATE).is_dir()]
+            full = [p for _, p in existing if (p / checkpoint.TRAINER_STATE).is_dir()]
             if not full and r == "latest":
                 raise RecipeError(f"resume_from=latest: no checkpoint with trainer_state/ in {self.out}")
             return full[-1] if full else None
         path = Path(r)
         if path.resolve().parent == self.out.resolve():
-            later = [p.name for s, p in existing if s > layout.checkpoint_step(path)]
+            later = [p.name for s, p in existing if s > checkpoint.checkpoint_step(path)]
             if later:
                 raise RecipeError(
                     f"resume_from={r}: output_dir also holds later checkpoints {later}; remove them or "
@@ -175,7 +175,7 @@ class Trainer:
         set_seed(r.seed)  # identical init on every rank
         model = self.task.build_model()
         if resume is not None:
-            model.load_state_dict(layout.load_weights(resume), strict=True)
+            model.load_state_dict(checkpoint.load_weights(resume), strict=True)
         if r.gradient_checkpointing:
             self.task.enable_gradient_checkpointing(model)
         datasets = self.task.build_datasets()

@@ -22,14 +22,12 @@ from typing import Any
 import torch
 from torch import nn
 
+from data.features import ACTION, STATE
 from wam.models.config import MODEL_TYPE, WAMConfig
 from wam.training.schema import input_path
-from wam.training.task import Datasets, Task
+from wam.training.task import DatasetConfig, Datasets, Task
 
 log = logging.getLogger(__name__)
-
-STATE_KEY = "observation.state"
-ACTION_KEY = "action"
 
 
 @dataclass(frozen=True)
@@ -46,20 +44,17 @@ class WAMModelSection(WAMConfig):
 
 
 @dataclass(frozen=True)
-class WAMDataConfig:
-    path: str = input_path("", "dir")  # LeRobot dataset root
+class WAMDataConfig(DatasetConfig):
+    """A recipe's ``data`` section: the dataset keys of :class:`DatasetConfig` plus the clip sampling."""
+
     frame_stride: int = 3  # action steps between consecutive video frames
     start_stride: int = 1  # spacing of clip starts within an episode
-    val_episodes: int = 0  # the last N episodes form the validation set (0: none)
-    stats: str = input_path("", "file")  # statistics file to use instead of the dataset's meta/stats.json
     advantage_key: str | None = None  # per-frame column with the stage-advantage indicator
-    check_videos: bool = True  # probe every video file when opening the dataset
 
     def __post_init__(self):
-        if not self.path:
-            raise ValueError("path is required: the LeRobot dataset to train on (data.path=DIR)")
-        if self.frame_stride < 1 or self.start_stride < 1 or self.val_episodes < 0:
-            raise ValueError("frame_stride and start_stride must be >= 1, val_episodes >= 0")
+        super().__post_init__()
+        if self.frame_stride < 1 or self.start_stride < 1:
+            raise ValueError("frame_stride and start_stride must be >= 1")
 
 
 class WAMTask(Task):
@@ -68,12 +63,8 @@ class WAMTask(Task):
     ModelConfig = WAMModelSection
     DataConfig = WAMDataConfig
 
-    def __init__(self, recipe):
-        super().__init__(recipe)
-        self._stats: dict | None = None
-
     def build_model(self) -> nn.Module:
-        from wam import checkpoint as layout
+        from wam import checkpoint
         from wam.models.model import WorldActionModel
 
         sec: WAMModelSection = self.recipe.model
@@ -96,28 +87,17 @@ class WAMTask(Task):
         else:
             model = WorldActionModel(cfg)
         if sec.init_from:
-            state = layout.load_weights(sec.init_from)
+            state = checkpoint.load_weights(sec.init_from)
             model.load_state_dict(state, strict=True)
         return model
 
     def build_datasets(self) -> Datasets:
         from data.clips import ClipConfig, WAMClipDataset, collate_clips
-        from data.normalize import load_stats
         from data.reader import LeRobotDataset
 
         d: WAMDataConfig = self.recipe.data
         cfg = self.recipe.model.model_config()
-        full = LeRobotDataset(d.path, check_videos=d.check_videos)
-        episodes = list(full.episode_ids)
-        if d.val_episodes >= len(episodes):
-            raise ValueError(f"data.val_episodes={d.val_episodes}: {d.path} has only {len(episodes)} "
-                             "episodes")
-        cut = len(episodes) - d.val_episodes
-        stats = load_stats(d.stats) if d.stats else full.stats
-        missing = [k for k in (STATE_KEY, ACTION_KEY) if k not in stats]
-        if missing:
-            raise KeyError(f"data: no normalisation statistics for {missing} in {d.stats or d.path}")
-        self._stats = {k: stats[k] for k in (STATE_KEY, ACTION_KEY)}
+        split = self.open_dataset((STATE, ACTION))
         clip = ClipConfig(
             n_blocks=cfg.n_blocks, n_video_blocks=cfg.n_video_blocks, frames_per_block=cfg.frames_per_block,
             action_horizon=cfg.action_horizon, frame_stride=d.frame_stride, height=cfg.image_size[0],
@@ -125,13 +105,10 @@ class WAMTask(Task):
         )
 
         def clips(eps: list[int]) -> WAMClipDataset:
-            return WAMClipDataset(LeRobotDataset(d.path, episodes=eps, check_videos=False), clip, stats)
+            return WAMClipDataset(LeRobotDataset(d.path, episodes=eps, check_videos=False), clip, split.stats)
 
-        val = clips(episodes[cut:]) if d.val_episodes else None
-        return Datasets(train=clips(episodes[:cut]), val=val, collate_fn=collate_clips)
+        val = clips(split.val) if split.val else None
+        return Datasets(train=clips(split.train), val=val, collate_fn=collate_clips)
 
     def compute_losses(self, model: nn.Module, batch: Mapping[str, Any]) -> Mapping[str, torch.Tensor]:
         return model.compute_loss(dict(batch))
-
-    def norm_stats(self):
-        return self._stats
