@@ -11,6 +11,9 @@ GPU memory).
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import torch
 from torch import nn
 
@@ -60,3 +63,24 @@ def _device_of(module: nn.Module) -> torch.device | None:
     for t in module.buffers():
         return t.device
     return None
+
+
+def check_component_configs(cfg: WAMConfig) -> None:
+    """Read the VAE / text-encoder ``config.json`` under ``components_path`` and check their widths."""
+    if cfg.components_path is None:
+        return
+    root = Path(cfg.components_path)
+    if cfg.codec == "wan_vae" and (root / "vae" / "config.json").is_file():
+        z = json.loads((root / "vae" / "config.json").read_text()).get("z_dim")
+        if z != cfg.backbone.in_channels:
+            raise ValueError(
+                f"{root / 'vae' / 'config.json'}: z_dim={z} latent channels, but the backbone "
+                f"expects in_channels={cfg.backbone.in_channels}"
+            )
+    if cfg.text_encoder == "umt5" and (root / "text_encoder" / "config.json").is_file():
+        d = json.loads((root / "text_encoder" / "config.json").read_text()).get("d_model")
+        if d != cfg.backbone.text_dim:
+            raise ValueError(
+                f"{root / 'text_encoder' / 'config.json'}: d_model={d}, but the backbone "
+                f"expects text_dim={cfg.backbone.text_dim}"
+            )

@@ -26,21 +26,15 @@ import torch
 from diffusers import WanTransformer3DModel
 from torch import nn
 
+from wam import checkpoint
 from wam import flow_matching as fm
 from wam.models import backbone as bb
 from wam.models.batch import check_batch, latent_mask_from_video_mask, split_clip
-from wam.models.components import FrozenComponents
-from wam.models.config import WAMConfig, WanBackboneConfig
+from wam.models.components import FrozenComponents, check_component_configs
+from wam.models.config import MODEL_TYPE, WAMConfig, WanBackboneConfig
 from wam.models.heads import ActionDecoder, ActionEncoder, StateEncoder
 from wam.models.layout import TokenLayout, inference_layout, training_layout
 from wam.models.masks import MaskRules, attention_mask, key_validity, mask_padded_keys, prefix_is_closed
-from wam.models.weights_io import (
-    WEIGHTS,
-    check_component_configs,
-    load_weights,
-    read_model_config,
-    write_model_folder,
-)
 
 log = logging.getLogger(__name__)
 
@@ -415,7 +409,8 @@ class WorldActionModel(nn.Module):
 
         ``state_dict``: weights gathered by a launcher (e.g. ``accelerator.get_state_dict``); default: ours.
         """
-        write_model_folder(folder, self.state_dict() if state_dict is None else state_dict, self.config)
+        state = self.state_dict() if state_dict is None else state_dict
+        checkpoint.write_model_folder(folder, state, self.config.to_dict(), MODEL_TYPE)
 
     @classmethod
     def from_pretrained(
@@ -433,15 +428,17 @@ class WorldActionModel(nn.Module):
         from accelerate import init_empty_weights
 
         folder = Path(folder)
-        cfg = read_model_config(folder)
+        raw = checkpoint.read_model_config(folder, MODEL_TYPE)
+        cfg = WAMConfig.from_dict(raw, where=str(folder / checkpoint.MODEL_CONFIG))
         if components_path is not None:
             cfg = cfg.replace(components_path=str(components_path))
         with init_empty_weights():
             model = cls(cfg)
-        res = model.load_state_dict(load_weights(folder, device), strict=False, assign=True)
+        res = model.load_state_dict(checkpoint.load_weights(folder, device), strict=False, assign=True)
         if res.missing_keys or res.unexpected_keys:
             raise KeyError(
-                f"{folder / WEIGHTS}: {len(res.missing_keys)} missing keys (e.g. {res.missing_keys[:3]}), "
+                f"{folder / checkpoint.WEIGHTS}: {len(res.missing_keys)} missing keys "
+                f"(e.g. {res.missing_keys[:3]}), "
                 f"{len(res.unexpected_keys)} unexpected (e.g. {res.unexpected_keys[:3]})"
             )
         model.to(device)

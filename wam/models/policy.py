@@ -19,14 +19,13 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from data.features import ACTION as ACTION_KEY
+from data.features import STATE as STATE_KEY
 from data.normalize import FeatureStats, load_stats, normalize, unnormalize
+from wam.checkpoint import NORM_STATS
 from wam.models.model import WorldActionModel
 from wam.models.sampling import ChunkSample, ClosedLoopSession
 from wam.policy import Observation
-
-STATE_KEY = "observation.state"
-ACTION_KEY = "action"
-NORM_STATS = "norm_stats.json"
 
 
 class WAMPolicy:
