@@ -14,9 +14,10 @@ imports inside the handlers.
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from collections.abc import Sequence
+
+from wam.resolve import resolve
 
 #: subcommand -> "module:setup"; other areas add theirs here (e.g. ``watch``, ``curve``).
 COMMANDS: dict[str, str] = {
@@ -114,9 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="{" + ",".join(COMMANDS) + "}")
     for name, target in COMMANDS.items():
-        module_name, fn = target.split(":")
-        p = sub.add_parser(name, help=_HELP.get(name))
-        getattr(importlib.import_module(module_name), fn)(p)
+        setup = resolve(target, f"wam-eval subcommand {name!r}")
+        setup(sub.add_parser(name, help=_HELP.get(name)))
     return parser
 
 

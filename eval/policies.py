@@ -4,7 +4,7 @@ A spec is one of
 
 * ``oracle``: the scripted privileged-state policy (:class:`eval.oracle.OraclePolicy`);
 * ``zero``: holds still, gripper open (:class:`wam.policy.ZeroPolicy`);
-* a checkpoint folder (holds ``model_config.json``): :func:`wam.policy.load_checkpoint_policy`;
+* a checkpoint folder (holds ``model_config.json``): :func:`wam.checkpoint.load_checkpoint_policy`;
 * ``module:factory``: ``factory()`` (``module:factory:ARG`` passes the string ``ARG``) returns any
   object with ``reset(task)`` and ``infer(obs) -> (H, 7)``.
 
@@ -13,16 +13,17 @@ Specs are plain strings so that each worker process can build its own policy.
 
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
 
-from wam.policy import Policy, ZeroPolicy, load_checkpoint_policy
+from wam.checkpoint import MODEL_CONFIG, is_model_folder, load_checkpoint_policy
+from wam.policy import Policy, ZeroPolicy
+from wam.resolve import resolve, split_spec
 
 BUILTINS = ("oracle", "zero")
 
 
 def _is_checkpoint(spec: str) -> bool:
-    return (Path(spec) / "model_config.json").is_file()
+    return is_model_folder(spec)
 
 
 def check_policy_spec(spec: str) -> str:
@@ -36,18 +37,15 @@ def check_policy_spec(spec: str) -> str:
         return str(Path(spec).resolve())
     if Path(spec).exists():
         raise ValueError(
-            f"policy {spec!r}: folder has no model_config.json, so it is not a checkpoint folder"
+            f"policy {spec!r}: folder has no {MODEL_CONFIG}, so it is not a checkpoint folder"
         )
     if ":" not in spec:
         raise ValueError(
             f"policy {spec!r}: not a built-in ({', '.join(BUILTINS)}), a checkpoint folder nor module:factory"
         )
-    module_name, attr, _ = (spec.split(":", 2) + [""])[:3]
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as e:
-        raise ValueError(f"policy {spec!r}: cannot import module {module_name!r}: {e}") from None
-    if not callable(getattr(module, attr, None)):
+    module_name, attr, _ = split_spec(spec)
+    factory = resolve(f"{module_name}:{attr}", "policy")  # ResolveError (a ValueError) names the spec
+    if not callable(factory):
         raise ValueError(f"policy {spec!r}: module {module_name!r} has no callable {attr!r}")
     return spec
 
@@ -88,8 +86,9 @@ def load_policy(spec: str) -> Policy:
         return OraclePolicy()
     if _is_checkpoint(spec):
         return load_checkpoint_policy(spec)
-    module_name, attr, *arg = spec.split(":", 2)
-    policy = getattr(importlib.import_module(module_name), attr)(*arg)
+    module_name, attr, arg = split_spec(spec)
+    factory = resolve(f"{module_name}:{attr}", "policy")
+    policy = factory() if arg is None else factory(arg)
     for method in ("reset", "infer"):
         if not callable(getattr(policy, method, None)):
             raise ValueError(
