@@ -1,10 +1,8 @@
-"""MP4 encode, lossless append (remux) and random-access decode with PyAV.
+"""Dataset MP4 files with PyAV: probe, lossless append (remux) and random-access decode.
 
-Encoding: H.264 (libx264, ``yuv420p``, no B-frames, ``tune=fastdecode``, a key frame every
-:data:`DEFAULT_GOP` frames, CRF :data:`DEFAULT_CRF`): a single frame costs at most ``GOP`` decodes
-and a 97-frame clip window one seek (measured in ``benchmarks/data_clip_loading.py``). Frames have
-constant duration ``1/fps`` and pts ``i / fps`` seconds; the episodes of one file follow each other,
-so episode ``e`` frame ``i`` sits at ``from_timestamp(e) + i / fps`` (LeRobot v3 convention).
+Files are encoded by :func:`wam.video.encode_video` (the project's one encoder: H.264 with a short GOP,
+constant frame duration ``1/fps``, pts ``i / fps`` seconds). The episodes of one file follow each
+other, so episode ``e`` frame ``i`` sits at ``from_timestamp(e) + i / fps`` (LeRobot v3 convention).
 
 Decoding any codec FFmpeg decodes (LeRobot's default AV1 through libdav1d included).
 :class:`VideoReader` seeks to the key frame before the first requested frame and decodes forward
@@ -23,10 +21,6 @@ from pathlib import Path
 
 import av
 import numpy as np
-
-DEFAULT_CODEC = "libx264"
-DEFAULT_GOP = 8
-DEFAULT_CRF = 20
 
 
 class VideoError(RuntimeError):
@@ -57,42 +51,6 @@ class VideoInfo:
             "video.channels": 3,
             "has_audio": False,
         }
-
-
-def encode_video(
-    frames: np.ndarray,
-    path: str | Path,
-    fps: int,
-    *,
-    codec: str = DEFAULT_CODEC,
-    gop: int = DEFAULT_GOP,
-    crf: int = DEFAULT_CRF,
-) -> None:
-    """Encode ``(T, H, W, 3) uint8`` RGB frames into ``path`` (H, W even)."""
-    frames = np.asarray(frames)
-    if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
-        raise ValueError(f"{path}: frames must be (T, H, W, 3) uint8, got {frames.shape} {frames.dtype}")
-    t, h, w, _ = frames.shape
-    if t == 0:
-        raise ValueError(f"{path}: no frames to encode")
-    opts = {"g": str(gop), "crf": str(crf)}
-    if codec == "libx264":
-        opts.update({"bf": "0", "preset": "veryfast", "tune": "fastdecode"})
-    elif codec == "libsvtav1":
-        opts.update({"preset": "12"})
-    with av.open(str(path), "w", format="mp4") as out:
-        stream = out.add_stream(codec, rate=fps, options=opts)
-        stream.width, stream.height, stream.pix_fmt = w, h, "yuv420p"
-        stream.thread_type = "NONE"
-        stream.codec_context.time_base = Fraction(1, fps)
-        for i, img in enumerate(frames):
-            frame = av.VideoFrame.from_ndarray(img, format="rgb24")
-            frame.pts = i
-            frame.time_base = Fraction(1, fps)
-            for packet in stream.encode(frame):
-                out.mux(packet)
-        for packet in stream.encode():
-            out.mux(packet)
 
 
 def probe_video(path: str | Path) -> VideoInfo:
@@ -130,7 +88,7 @@ def append_video(existing: Path | None, keep_seconds: float, new: Sequence[Path]
 
     ``keep_seconds`` drops frames that an interrupted earlier append may have left behind, which makes
     publishing idempotent. All inputs must share codec, size and time base, and have constant frame
-    duration (as :func:`encode_video` writes them).
+    duration (as :func:`wam.video.encode_video` writes them).
     """
     if not new:
         raise ValueError("append_video: nothing to append")

@@ -33,8 +33,9 @@ from data import layout
 from data.features import FeatureSpec, Schema
 from data.layout import DatasetError
 from data.normalize import RunningStats, save_stats
-from data.video import DEFAULT_CODEC, append_video, encode_video, probe_video
+from data.video import append_video, probe_video
 from wam.fileio import atomic_write, publish_dir
+from wam.video import DEFAULT_CODEC, encode_video
 
 MB = 1024 * 1024
 
