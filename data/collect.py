@@ -32,12 +32,18 @@ import numpy as np
 from tqdm import tqdm
 
 from data.features import (
+    ACTION,
     AGENTVIEW,
     ENVIRONMENT_OBJECTS,
     ENVIRONMENT_STATE,
+    EPISODE_SUCCESS,
+    FAILURE_TYPE,
+    INTERVENTION,
     MAX_CONJUNCTS,
+    STAGE_INDEX,
+    STAGE_MAX,
+    STATE,
     WRIST,
-    FeatureSpec,
     Schema,
     dagger_features,
     environment_state_feature,
@@ -45,6 +51,7 @@ from data.features import (
     libero_features,
     pack_environment_state,
     stage_feature,
+    stage_max_feature,
 )
 from data.writer import DatasetWriter, Episode
 
@@ -68,11 +75,9 @@ def collection_schema(
         if cam not in cameras:
             del feats[key]
     feats[ENVIRONMENT_STATE] = environment_state_feature()
-    feats["episode_success"] = episode_success_feature()
-    feats["stage_index"] = stage_feature()
-    feats["stage_max"] = FeatureSpec(
-        "stage_max", "int64", (MAX_CONJUNCTS,), [f"conjunct_{j}" for j in range(MAX_CONJUNCTS)]
-    )
+    feats[EPISODE_SUCCESS] = episode_success_feature()
+    feats[STAGE_INDEX] = stage_feature()
+    feats[STAGE_MAX] = stage_max_feature()
     feats.update(dagger_features())
     return Schema(feats, fps=20, robot_type="panda", extras={"source": "LIBERO simulator (wam-data)"})
 
@@ -137,14 +142,14 @@ class EpisodeRecorder:
             task=task,
             frames={CAMERA_FEATURE[c]: np.stack(v) for c, v in self.images.items() if v},
             columns={
-                "observation.state": np.stack(self.states),
+                STATE: np.stack(self.states),
                 ENVIRONMENT_STATE: np.stack(self.scene),
-                "action": np.stack(self.actions),
-                "episode_success": np.full(n, success),
-                "stage_index": pad(self.stages),
-                "stage_max": pad(self.maxima),
-                "intervention": np.asarray(self.flags),
-                "failure_type": np.full(n, failure, dtype=object),
+                ACTION: np.stack(self.actions),
+                EPISODE_SUCCESS: np.full(n, success),
+                STAGE_INDEX: pad(self.stages),
+                STAGE_MAX: pad(self.maxima),
+                INTERVENTION: np.asarray(self.flags),
+                FAILURE_TYPE: np.full(n, failure, dtype=object),
             },
             meta={**meta, ENVIRONMENT_OBJECTS: list(self.objects)},
         )

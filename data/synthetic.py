@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from data.features import AGENTVIEW, WRIST, Schema, libero_features
+from data.features import ACTION, AGENTVIEW, STATE, WRIST, Schema, libero_features
 from data.writer import DatasetWriter, Episode
 
 STEP, BASE, MOD = 16, 20, 14
@@ -55,7 +55,7 @@ def synthetic_episode(
     return Episode(
         task=task or f"synthetic task {episode % 3}",
         frames=views,
-        columns={"observation.state": state, "action": action},
+        columns={STATE: state, ACTION: action},
         meta={"success": bool(episode % 2 == 0)},
     )
 
