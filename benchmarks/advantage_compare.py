@@ -36,8 +36,10 @@ import statistics
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
+
+from wam.advantage.evaluate import measure_estimator
+from wam.fileio import write_json_atomic
 
 VARIANTS = {
     "direct": ["model.objective=direct", "model.use_stage=true"],
@@ -70,64 +72,6 @@ def train(variant: str, data: Path, out: Path, steps: int, seed: int, extra: lis
         ],
     )
     return Trainer(recipe).fit().checkpoint
-
-
-def evaluate(ckpt: Path, eval_dir: Path, delta: int, gap: int, n_pairs: int = 1024) -> dict:
-    from data.normalize import load_stats
-    from data.reader import LeRobotDataset
-    from wam.advantage import evaluate as ev
-    from wam.advantage.data import FixedPairs, PairSource
-    from wam.advantage.model import AdvantageEstimator
-    from wam.advantage.progress import load_episode_stages
-
-    model = AdvantageEstimator.from_pretrained(ckpt)
-    stats = load_stats(ckpt / "norm_stats.json")["observation.state"]
-    ds = LeRobotDataset(eval_dir)
-    stages = load_episode_stages(ds)
-    source = PairSource(ds, stages, stats, model.config.image_size)
-    nominal = {e: s for e, s in stages.items() if ds.row(e).get("failure_start", -1) < 0}
-    pairs = ev.predict_pairs(
-        model, FixedPairs(PairSource(ds, nominal, stats, model.config.image_size), n_pairs, seed=123)
-    )
-    err = pairs["pred"] - pairs["target"]
-    out = {
-        "pair_mae": float(np.abs(err).mean()),
-        "pair_rmse": float(np.sqrt((err**2).mean())),
-        "pair_pearson": ev.pearson(pairs["pred"], pairs["target"]),
-    }
-    mae, jit, jit_true, jit_err = [], [], [], []
-    for e in stages:
-        a = ev.episode_advantage(model, source, e, delta)
-        t = ev.true_episode_advantage(source, e, delta)
-        mae.append(np.abs(a - t).mean())
-        jit.append(ev.jitter(a))
-        jit_true.append(ev.jitter(t))
-        jit_err.append(ev.jitter(a - t))
-    out.update(
-        curve_mae=float(np.mean(mae)),
-        jitter=float(np.mean(jit)),
-        jitter_true=float(np.mean(jit_true)),
-        jitter_excess=float(np.mean(jit_err)),
-    )
-    scores, labels, seg = [], [], []
-    for e in stages:
-        r = ds.row(e)
-        fs, fe, re = r.get("failure_start", -1), r.get("failure_end", -1), r.get("recovery_end", -1)
-        if fs is None or fs < 0:
-            continue
-        fail = [(a, b) for a in range(fs, fe + 1) for b in range(a + gap, fe + 1)]
-        rec = [(a, b) for a in range(fe, re + 1) for b in range(a + gap, re + 1)]
-        batch = torch.utils.data.default_collate([source.item(e, a, b) for a, b in [*fail, *rec, (fs, fe)]])
-        with torch.no_grad():
-            s = model.predict(batch).numpy()
-        scores += list(s[:-1])
-        labels += [False] * len(fail) + [True] * len(rec)
-        seg.append(float(s[-1]))
-    if seg and any(labels) and not all(labels):
-        out.update(
-            auroc=ev.auroc(scores, labels), failure_segments_negative=f"{sum(v < 0 for v in seg)}/{len(seg)}"
-        )
-    return out
 
 
 def toy_data(out: Path) -> Path:
@@ -164,12 +108,12 @@ def main() -> None:
             t0 = time.perf_counter()
             ckpt = train(v, root / "train", out, a.steps, seed, extra)
             t1 = time.perf_counter()
-            r = {"seed": seed, "train_s": round(t1 - t0, 1), **evaluate(ckpt, root / "eval", a.delta, a.gap)}
+            measured = measure_estimator(ckpt, root / "eval", a.delta, a.gap)
+            r = {"seed": seed, "train_s": round(t1 - t0, 1), **measured}
             results.setdefault(v, []).append(r)
             print(v, json.dumps(r), flush=True)
-    (out / "results.json").write_text(
-        json.dumps({"args": vars(a) | {"out": str(a.out)}, "results": results}, indent=1, default=str)
-    )
+    doc = {"args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(a).items()}, "results": results}
+    write_json_atomic(out / "results.json", doc, indent=1)
     keys = ["pair_mae", "pair_pearson", "curve_mae", "jitter", "jitter_excess", "auroc"]
     print(f"\n| variant | {' | '.join(keys)} | failure segments A<0 |")
     print("|---" * (len(keys) + 2) + "|")

@@ -1,10 +1,9 @@
 """``wam-data``: dataset tools. Subcommands register themselves.
 
 Every module in the :mod:`data.commands` package that defines ``register(subparsers)`` becomes a
-subcommand, and so does every entry point in the ``wam.data_commands`` group (a callable taking
-the subparsers object), so another package (the stage-advantage labeller, for example) adds
-``wam-data advantage ...`` without editing this file. ``register`` adds a parser and sets
-``func=callable(args) -> int`` as its default.
+subcommand: a new command is a new module there, with no edit of this file. ``register`` adds a
+parser and sets ``func=callable(args) -> int`` as its default. (Tools of other layers have CLIs of
+their own, e.g. ``wam-advantage label``, so ``data`` never imports model code.)
 """
 
 from __future__ import annotations
@@ -14,11 +13,8 @@ import importlib
 import logging
 import pkgutil
 import sys
-from importlib.metadata import entry_points
 
 import data.commands
-
-ENTRY_POINT_GROUP = "wam.data_commands"
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,8 +25,6 @@ def build_parser() -> argparse.ArgumentParser:
         module = importlib.import_module(f"data.commands.{info.name}")
         if hasattr(module, "register"):
             module.register(sub)
-    for ep in entry_points(group=ENTRY_POINT_GROUP):
-        ep.load()(sub)
     return parser
 
 

@@ -1,4 +1,4 @@
-"""Labelling round trip (wam-data advantage label) and consumption of the labels by the WAM trainer."""
+"""Labelling round trip (wam-advantage label) and consumption of the labels by the WAM trainer."""
 
 from __future__ import annotations
 
@@ -10,10 +10,10 @@ import pytest
 import torch
 from _advantage_helpers import annotated_episode, stage_rows, write_dataset
 
-from data.cli import main as wam_data
 from data.layout import DatasetError
 from data.normalize import save_stats
 from data.reader import LeRobotDataset
+from wam.advantage.cli import main as wam_advantage
 from wam.advantage.label import INDICATOR, VALUE, label_dataset, predict_dataset
 from wam.advantage.model import AdvantageEstimator, EstimatorConfig
 from wam.advantage.progress import load_episode_stages
@@ -69,9 +69,8 @@ def test_per_stage_percentile(toy, tmp_path):
 
 def test_cli_copy_leaves_the_source_alone(toy, tmp_path):
     out = tmp_path / "labelled"
-    rc = wam_data(
+    rc = wam_advantage(
         [
-            "advantage",
             "label",
             "--checkpoint",
             str(toy[1]),
@@ -102,11 +101,11 @@ def test_cli_bad_input_names_the_episode(toy, tmp_path, capsys):
             annotated_episode(stage_rows([0, 0, 1, 1]), meta={"stage_counts": [1]}, seed=1),
         ],
     )
-    args = ["advantage", "label", "--checkpoint", str(toy[1]), "--data", str(short), "--delta", "24"]
-    assert wam_data(args) == 1
+    args = ["label", "--checkpoint", str(toy[1]), "--data", str(short), "--delta", "24"]
+    assert wam_advantage(args) == 1
     assert "episode 1: 4 frames, shorter than delta + 1 = 25" in capsys.readouterr().err
     bare = write_dataset(tmp_path / "bare", [annotated_episode(None, length=30)], with_stages=False)
-    assert wam_data(["advantage", "label", "--checkpoint", str(toy[1]), "--data", str(bare)]) == 1
+    assert wam_advantage(["label", "--checkpoint", str(toy[1]), "--data", str(bare)]) == 1
     assert (
         "no stage annotations" in capsys.readouterr().err
         and INDICATOR not in LeRobotDataset(bare).schema.features

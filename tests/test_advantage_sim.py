@@ -2,14 +2,13 @@
 
 Oracle demonstrations of libero_spatial task 0 plus DAgger-style recovery episodes train the estimator;
 held-out episodes with an injected partial drop (gripper forced open while carrying, then the oracle
-re-plans and recovers) test it (``benchmarks/advantage_libero_data.py``). Set ``WAM_ADVANTAGE_LIBERO`` to a
-folder that script built to skip the ~15 minutes of simulation.
+re-plans and recovers) test it (:mod:`data.failure_rollouts`). Set ``WAM_ADVANTAGE_LIBERO`` to a folder
+``benchmarks/advantage_libero_data.py`` built to skip the ~15 minutes of simulation.
 """
 
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +17,7 @@ import torch
 
 pytestmark = [pytest.mark.slow, pytest.mark.sim]
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +25,7 @@ def libero(tmp_path_factory) -> Path:
     cached = os.environ.get("WAM_ADVANTAGE_LIBERO")
     if cached:
         return Path(cached)
-    from advantage_libero_data import build
+    from data.failure_rollouts import build
 
     root = tmp_path_factory.mktemp("libero_adv")
     build(
@@ -45,20 +44,19 @@ def libero(tmp_path_factory) -> Path:
 
 
 def test_estimator_on_libero_ranks_failure_below_recovery(libero, tmp_path):
-    from advantage_compare import evaluate, train
+    from wam.advantage.evaluate import measure_estimator
+    from wam.training.recipe import load_recipe
+    from wam.training.trainer import Trainer
 
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
-        ckpt = train(
-            "direct",
-            libero / "train",
-            tmp_path,
-            steps=1500,
-            seed=0,
-            extra=["data.delta_max=48", "data.stage_key=stage_index"],
-        )
-        m = evaluate(ckpt, libero / "eval", delta=24, gap=12)
+        overrides = [f"data.path={libero / 'train'}", f"output_dir={tmp_path / 'direct'}", "max_steps=1500",
+                     "save_every=1500", "seed=0", "eval_every=0", "data.val_episodes=0",
+                     "model.objective=direct", "model.use_stage=true", "data.delta_max=48",
+                     "data.stage_key=stage_index"]
+        ckpt = Trainer(load_recipe(ROOT / "recipes" / "tiny" / "advantage.yaml", overrides)).fit().checkpoint
+        m = measure_estimator(ckpt, libero / "eval", delta=24, gap=12)
     finally:
         torch.set_num_threads(threads)
     print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in m.items()})

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 import torch
+from _merge_helpers import TinyFlowPolicy, cached_family, one_thread
 from safetensors.torch import load_file
-from test_merge_standin import TinyFlowPolicy, cached_family, one_thread
 
 from data.normalize import load_stats
 from wam.merge import cli

@@ -2,7 +2,7 @@
 
 import pytest
 import torch
-from test_merge_standin import TinyFlowPolicy, as_batches, concat, one_thread, task_data
+from _merge_helpers import TinyFlowPolicy, as_batches, concat, one_thread, task_data
 
 from wam.merge.objective import ValidationObjective, batch_size
 

@@ -7,7 +7,7 @@ fourth task absent from the held-out data (a poor candidate to leave out).
 import numpy as np
 import pytest
 import torch
-from test_merge_standin import TinyFlowPolicy, as_batches, cached_family, one_thread
+from _merge_helpers import TinyFlowPolicy, as_batches, cached_family, one_thread
 
 from wam.merge import search
 from wam.merge.candidates import Candidates, MergeInputError

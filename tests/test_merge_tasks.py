@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_merge_standin import one_thread
+from _merge_helpers import one_thread
 
 from wam.merge import cli, tasks
 from wam.merge.objective import ValidationObjective

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_merge_standin import one_thread
+from _merge_helpers import one_thread
 
 from wam.merge import cli
 

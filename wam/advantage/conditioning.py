@@ -49,7 +49,7 @@ class AdvantageConditioner(nn.Module):
         if "advantage" not in batch:
             raise KeyError(
                 "advantage_condition is on but the batch has no 'advantage' indicator: train on a labelled "
-                "dataset (wam-data advantage label) with data.advantage_key=advantage"
+                "dataset (wam-advantage label) with data.advantage_key=advantage"
             )
         adv = torch.as_tensor(batch["advantage"], device=self.table.weight.device).reshape(-1)
         idx = (adv > 0.5).long()

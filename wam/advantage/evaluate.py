@@ -4,19 +4,24 @@
 * :func:`episode_advantage`: ``A_t = f(s_t, s_{min(t + Δ, T - 1)} | g_t)`` for every frame of an episode —
   what the labeller writes (the last Δ frames compare against the final frame);
 * :func:`auroc` (rank statistic, ties counted half), :func:`pearson`, :func:`jitter` (mean absolute
-  frame-to-frame change of a per-frame signal).
+  frame-to-frame change of a per-frame signal);
+* :func:`measure_estimator`: all of them for one checkpoint on a held-out dataset (what
+  ``benchmarks/advantage_compare.py`` tabulates).
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
+from pathlib import Path
 
 import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from data.features import STATE
 from wam.advantage.data import PairSource
 from wam.advantage.model import AdvantageEstimator
+from wam.checkpoint import NORM_STATS
 
 
 @torch.no_grad()
@@ -81,3 +86,73 @@ def jitter(signal: np.ndarray) -> float:
 def segment_pairs(start: int, end: int, delta: int) -> list[tuple[int, int]]:
     """Pairs ``(t, t + delta)`` with both frames in ``[start, end]``."""
     return [(t, t + delta) for t in range(start, end - delta + 1)]
+
+
+def measure_estimator(
+    ckpt: str | Path, eval_dir: str | Path, delta: int, gap: int, n_pairs: int = 1024
+) -> dict:
+    """The held-out measures of the estimator checkpoint ``ckpt`` on the dataset ``eval_dir``.
+
+    * ``pair_mae`` / ``pair_rmse`` / ``pair_pearson``: A against the true ``clip(p(s') - p(s), -1, 1)`` on
+      ``n_pairs`` fixed random pairs of the nominal episodes (no ``failure_start`` in their metadata);
+    * ``curve_mae``, ``jitter``, ``jitter_true``, ``jitter_excess``: the per-frame curves
+      ``A_t = f(s_t, s_{t+delta})`` over every episode (:func:`episode_advantage`) against the true curve;
+    * with failure episodes (metadata ``failure_start`` / ``failure_end`` / ``recovery_end``, as
+      :mod:`data.failure_rollouts` writes them): ``auroc`` of the pairs spanning >= ``gap`` frames inside
+      failure segments (negatives) against those inside recovery segments (positives), and
+      ``failure_segments_negative`` = how many whole failure segments get A < 0 (``"k/n"``).
+    """
+    from data.normalize import load_stats
+    from data.reader import LeRobotDataset
+    from wam.advantage.data import FixedPairs
+    from wam.advantage.progress import load_episode_stages
+
+    ckpt = Path(ckpt)
+    model = AdvantageEstimator.from_pretrained(ckpt)
+    stats = load_stats(ckpt / NORM_STATS)[STATE]
+    ds = LeRobotDataset(eval_dir)
+    stages = load_episode_stages(ds)
+    source = PairSource(ds, stages, stats, model.config.image_size)
+    nominal = {e: s for e, s in stages.items() if ds.row(e).get("failure_start", -1) < 0}
+    pairs = predict_pairs(
+        model, FixedPairs(PairSource(ds, nominal, stats, model.config.image_size), n_pairs, seed=123)
+    )
+    err = pairs["pred"] - pairs["target"]
+    out = {
+        "pair_mae": float(np.abs(err).mean()),
+        "pair_rmse": float(np.sqrt((err**2).mean())),
+        "pair_pearson": pearson(pairs["pred"], pairs["target"]),
+    }
+    mae, jit, jit_true, jit_err = [], [], [], []
+    for e in stages:
+        a = episode_advantage(model, source, e, delta)
+        t = true_episode_advantage(source, e, delta)
+        mae.append(np.abs(a - t).mean())
+        jit.append(jitter(a))
+        jit_true.append(jitter(t))
+        jit_err.append(jitter(a - t))
+    out.update(
+        curve_mae=float(np.mean(mae)),
+        jitter=float(np.mean(jit)),
+        jitter_true=float(np.mean(jit_true)),
+        jitter_excess=float(np.mean(jit_err)),
+    )
+    scores, labels, seg = [], [], []
+    for e in stages:
+        r = ds.row(e)
+        fs, fe, re = r.get("failure_start", -1), r.get("failure_end", -1), r.get("recovery_end", -1)
+        if fs is None or fs < 0:
+            continue
+        fail = [(a, b) for a in range(fs, fe + 1) for b in range(a + gap, fe + 1)]
+        rec = [(a, b) for a in range(fe, re + 1) for b in range(a + gap, re + 1)]
+        batch = torch.utils.data.default_collate([source.item(e, a, b) for a, b in [*fail, *rec, (fs, fe)]])
+        with torch.no_grad():
+            s = model.predict(batch).numpy()
+        scores += list(s[:-1])
+        labels += [False] * len(fail) + [True] * len(rec)
+        seg.append(float(s[-1]))
+    if seg and any(labels) and not all(labels):
+        out.update(
+            auroc=auroc(scores, labels), failure_segments_negative=f"{sum(v < 0 for v in seg)}/{len(seg)}"
+        )
+    return out

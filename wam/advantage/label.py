@@ -1,4 +1,4 @@
-"""Stage-advantage labels of a dataset: per-frame A_t and indicator I_t (``wam-data advantage label``).
+"""Stage-advantage labels of a dataset: per-frame A_t and indicator I_t (``wam-advantage label``).
 
 ``A_t = f(s_t, s_{min(t + Δ, T - 1)} | g_t)`` from a trained estimator checkpoint (direct or value-difference;
 Δ defaults to one 24-step action chunk), then

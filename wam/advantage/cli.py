@@ -1,18 +1,23 @@
-"""``wam-data advantage label``: per-frame stage advantage and its indicator, written into a dataset.
+"""``wam-advantage``: the stage-advantage tools that run on a dataset.
 
-The work is in :mod:`wam.advantage.label` (imported only when the command runs, so ``data`` does not
-import the model code); see there for where the labels go and how an interrupted run recovers.
+    wam-advantage label --checkpoint RUN/checkpoint-STEP --data DATASET [--epsilon E | --percentile P]
+
+``label`` writes per-frame stage advantage ``A`` and its indicator ``I`` into a LeRobot dataset (in place,
+or into a copy with ``--out``); the work is in :mod:`wam.advantage.label`, which says where the labels go
+and how an interrupted run recovers. Exit status 1 on bad input (the message names the episode or file),
+2 on bad arguments. The estimator itself is trained with ``wam-train recipes/tiny/advantage.yaml``.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 
 
-def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("advantage", help="stage-advantage tools (label a dataset with an estimator)")
-    actions = p.add_subparsers(dest="advantage_command", required=True, metavar="ACTION")
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="wam-advantage", description=__doc__.split("\n\n")[0])
+    actions = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
     lab = actions.add_parser(
         "label", help="write per-frame advantage A and indicator I = 1[A > eps] (or per-stage percentile)"
     )
@@ -46,6 +51,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     lab.add_argument("--batch-size", type=int, default=256)
     lab.set_defaults(func=run_label)
+    return p
 
 
 def run_label(args: argparse.Namespace) -> int:
@@ -76,3 +82,12 @@ def run_label(args: argparse.Namespace) -> int:
         return 1
     print(summary(report))
     return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
