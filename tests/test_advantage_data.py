@@ -10,7 +10,7 @@ from _advantage_helpers import annotated_episode, stage_rows, write_dataset
 from data.layout import DatasetError
 from data.reader import LeRobotDataset
 from wam.advantage.data import FixedPairs, PairDataset, PairSource, partner_range
-from wam.advantage.progress import load_episode_stages
+from wam.advantage.stage_targets import load_episode_stages
 
 
 @pytest.fixture(scope="module")

@@ -16,7 +16,7 @@ from data.reader import LeRobotDataset
 from wam.advantage.cli import main as wam_advantage
 from wam.advantage.label import INDICATOR, VALUE, label_dataset, predict_dataset
 from wam.advantage.model import AdvantageEstimator, EstimatorConfig
-from wam.advantage.progress import load_episode_stages
+from wam.advantage.stage_targets import load_episode_stages
 from wam.advantage.synthetic import write_toy_dataset
 
 

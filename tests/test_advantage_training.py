@@ -17,7 +17,7 @@ from data.reader import LeRobotDataset
 from wam.advantage import evaluate as ev
 from wam.advantage.data import FixedPairs, PairSource
 from wam.advantage.model import AdvantageEstimator
-from wam.advantage.progress import load_episode_stages
+from wam.advantage.stage_targets import load_episode_stages
 from wam.advantage.synthetic import write_toy_dataset
 
 GAP = 8  # frames: the shortest span of the segment pairs compared

@@ -11,7 +11,7 @@ An item (all tensors, batched by the default collate):
 
 * ``image_a``, ``image_b``: ``(3, h, n_views * w) uint8`` the views side by side (agentview left);
 * ``state_a``, ``state_b``: ``(8,) float32`` q01/q99-normalised state;
-* ``stage_a``, ``stage_b``: ``() float32`` stage label g of each frame (:mod:`wam.advantage.progress`);
+* ``stage_a``, ``stage_b``: ``() float32`` stage label g of each frame (:mod:`wam.advantage.stage_targets`);
 * ``progress_a``, ``progress_b``: ``() float32`` stage progress in [0, 1];
 * ``target``: ``() float32`` ``clip(progress_b - progress_a, -1, 1)``;
 * ``episode``, ``t_a``, ``t_b``: ``() int64`` where the pair comes from.
@@ -29,7 +29,7 @@ from data.features import DEFAULT_NAMES, FeatureNames
 from data.layout import DatasetError
 from data.normalize import FeatureStats, normalize
 from data.reader import LeRobotDataset
-from wam.advantage.progress import EpisodeStages
+from wam.advantage.stage_targets import EpisodeStages
 
 
 class FrameStore:

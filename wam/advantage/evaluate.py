@@ -105,7 +105,7 @@ def measure_estimator(
     from data.normalize import load_stats
     from data.reader import LeRobotDataset
     from wam.advantage.data import FixedPairs
-    from wam.advantage.progress import load_episode_stages
+    from wam.advantage.stage_targets import load_episode_stages
 
     ckpt = Path(ckpt)
     model = AdvantageEstimator.from_pretrained(ckpt)

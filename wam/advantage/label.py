@@ -134,7 +134,7 @@ def label_dataset(
     min_stage_frames: int | None = None,
 ) -> LabelReport:
     """Write ``advantage`` and ``advantage_value`` into ``data`` (or a labelled copy at ``out``)."""
-    from wam.advantage.progress import load_episode_stages
+    from wam.advantage.stage_targets import load_episode_stages
 
     if epsilon is None and percentile is None:
         epsilon = 0.0

@@ -58,7 +58,7 @@ class AdvantageTask(Task):
 
     def build_datasets(self) -> Datasets:
         from wam.advantage.data import FixedPairs, PairDataset, PairSource
-        from wam.advantage.progress import load_episode_stages
+        from wam.advantage.stage_targets import load_episode_stages
 
         d: AdvantageDataConfig = self.recipe.data
         m: EstimatorConfig = self.recipe.model

@@ -6,7 +6,7 @@
         --eval-suites libero_spatial --eval-trials 10
 
 Validation (the deterministic held-out loss every method is scored on) comes from the first
-candidate's recipe (``config.json``, written by the trainer; :mod:`wam.merge.tasks`): its task
+candidate's recipe (``config.json``, written by the trainer; :mod:`wam.merge.validation`): its task
 builds the model, the loss and the batches, with ``--val-data`` pointing the task's dataset at a
 held-out set (all of it is used) and ``--val-set KEY=VALUE`` setting any recipe key; without
 either, the recipe's own val split. Checkpoints without a recipe name ``--model-class`` (with
@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from wam.fileio import write_json_atomic
-from wam.merge import tasks
+from wam.merge import validation
 from wam.merge.candidates import GROUP_BYTES, MergeInputError
 from wam.merge.pipeline import NEEDS_VALIDATION, REPORT, run_merge
 from wam.merge.search import METHODS
@@ -104,20 +104,21 @@ def validation_source(args: argparse.Namespace, scratch: Path) -> dict:
         build = resolve(args.batches, "--batches")
         return {"load_model": cls.from_pretrained, "validation_info": info,
                 "batches": lambda: build(val_data, first, args.batch_size, args.val_batches, args.seed)}
-    if not tasks.has_recipe(first):
+    if not validation.has_recipe(first):
         raise MergeInputError(f"{first / 'config.json'} is not a trainer recipe (no 'task'); name the "
                               "model and its validation data with --model-class and --batches, or pass "
                               "--no-validation")
-    task = tasks.load_task(first, args.val_set)
+    task = validation.load_task(first, args.val_set)
     if val_data is not None:
-        stats, info["stats"] = tasks.val_stats_override(task, args.checkpoints, scratch)
-        task = tasks.load_task(first, [tasks.val_data_override(task, val_data), *stats, *args.val_set])
+        stats, info["stats"] = validation.val_stats_override(task, args.checkpoints, scratch)
+        data_key = validation.val_data_override(task, val_data)
+        task = validation.load_task(first, [data_key, *stats, *args.val_set])
     info["task"] = task.name
     return {
-        "load_model": lambda folder: tasks.load_model(task, folder),
-        "batches": lambda: tasks.build_batches(task, args.batch_size, args.val_batches, args.seed,
+        "load_model": lambda folder: validation.load_model(task, folder),
+        "batches": lambda: validation.build_batches(task, args.batch_size, args.val_batches, args.seed,
                                                use_all=val_data is not None),
-        "loss_fn": tasks.task_loss(task),
+        "loss_fn": validation.task_loss(task),
         "validation_info": info,
     }
 

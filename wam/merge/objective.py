@@ -7,7 +7,7 @@ merged model see the same noise and times: the objective is a deterministic func
 
 Generic over the model: the loss is ``loss_fn(model, batch, generator) -> scalar``, by default
 :func:`compute_loss` (``model.compute_loss(batch, generator=generator)["loss"]``: ``WorldActionModel``,
-the stage-advantage estimator, a test stand-in); :mod:`wam.merge.tasks` supplies one for any trainer
+the stage-advantage estimator, a test stand-in); :mod:`wam.merge.validation` supplies one for any trainer
 task. The objective is the batch-size-weighted mean of the loss over the batches, i.e. the mean
 per-sample loss when the model's loss is a per-sample mean.
 """

@@ -1,4 +1,4 @@
-"""Merging trainer checkpoints through their recipe's task (wam/merge/tasks.py), with the real trainer.
+"""Merging trainer checkpoints through their recipe's task (wam/merge/validation.py), with the real trainer.
 
 The small experiment: the toy task (wam/training/toy.py) trained by the real Trainer from the same
 seed (same init) on three disjoint subsets of one regression problem; ``wam-merge`` on a held-out
@@ -12,7 +12,7 @@ import pytest
 import torch
 from _merge_helpers import one_thread
 
-from wam.merge import cli, tasks
+from wam.merge import cli, validation
 from wam.merge.objective import ValidationObjective
 
 TOY = Path(__file__).resolve().parents[1] / "recipes" / "tiny" / "toy.yaml"
@@ -73,11 +73,12 @@ def test_merged_checkpoint_is_a_valid_candidate_and_scores_as_reported(runs, tmp
     assert _merge(ckpts, held, tmp_path / "m", "--method", "greedy") == 0
     report = json.loads((tmp_path / "m" / "merge_report.json").read_text())
     # rebuilt from its own recipe, the merged folder scores exactly the reported merged loss
-    task = tasks.load_task(tmp_path / "m", [tasks.val_data_override(tasks.load_task(tmp_path / "m"), held)])
-    model = tasks.load_model(task, tmp_path / "m")
+    override = validation.val_data_override(validation.load_task(tmp_path / "m"), held)
+    task = validation.load_task(tmp_path / "m", [override])
+    model = validation.load_model(task, tmp_path / "m")
     with one_thread():
-        batches = tasks.build_batches(task, 64, 16, use_all=True)
-        obj = ValidationObjective(batches, loss_fn=tasks.task_loss(task))
+        batches = validation.build_batches(task, 64, 16, use_all=True)
+        obj = ValidationObjective(batches, loss_fn=validation.task_loss(task))
         assert obj(model) == pytest.approx(report["merged_loss"], rel=1e-12)
     # and it merges again like any checkpoint
     assert _merge([tmp_path / "m", ckpts[0]], held, tmp_path / "m2", "--method", "average") == 0
@@ -85,15 +86,15 @@ def test_merged_checkpoint_is_a_valid_candidate_and_scores_as_reported(runs, tmp
 
 def test_task_batches_and_loss_are_fixed(runs):
     ckpts, held = runs
-    task = tasks.load_task(ckpts[0], [f"data.path={held}"])
-    a = tasks.build_batches(task, 32, 3, use_all=True)
-    b = tasks.build_batches(task, 32, 3, use_all=True)
+    task = validation.load_task(ckpts[0], [f"data.path={held}"])
+    a = validation.build_batches(task, 32, 3, use_all=True)
+    b = validation.build_batches(task, 32, 3, use_all=True)
     assert len(a) == 3 and all(torch.equal(x["x"], y["x"]) for x, y in zip(a, b, strict=True))
     spread = torch.cat([x["x"] for x in a])
     assert spread.shape[0] == 96  # evenly spaced over all 256 held-out items
-    model = tasks.load_model(task, ckpts[0])
+    model = validation.load_model(task, ckpts[0])
     model.train()  # dropout on: the seeded global RNG must still fix the draws
-    loss = tasks.task_loss(task)
+    loss = validation.task_loss(task)
     g = torch.Generator().manual_seed(5)
     assert torch.equal(loss(model, a[0], g), loss(model, a[0], g))
     before = torch.random.get_rng_state()

@@ -1,4 +1,6 @@
-"""Per-frame stage progress from a dataset's stage annotations (χ0's Stage Advantage targets).
+"""Per-frame stage progress from a dataset's stage annotations: the *training targets* of χ0's Stage
+Advantage estimator (the evaluation metric of the same name, stage-latched episode progress in the
+simulator, is :mod:`eval.progress`).
 
 Input: a per-frame stage column (:func:`data.features.stage_feature`), written by ``wam-data collect``
 from :class:`eval.progress.ProgressTracker`: ``(MAX_CONJUNCTS,)`` int64 per frame, the stage of each goal
