@@ -190,7 +190,7 @@ class Collector:
 
     def policy(self):
         if self._policy is None:
-            from eval.policies import load_policy
+            from eval.policy_specs import load_policy
 
             self._policy = load_policy(self.policy_spec)
         return self._policy

@@ -17,7 +17,7 @@ from pathlib import Path
 from eval.episode import run_episode
 from eval.libero_env import DEFAULT_SEED, LiberoEnv
 from eval.metrics import aggregate, load_episodes
-from eval.policies import check_policy_spec, check_policy_tasks, load_policy
+from eval.policy_specs import check_policy_spec, check_policy_tasks, load_policy
 from eval.pool import imap_unordered
 from eval.progress import APPROACH_DIST, PLACE_DIST, ProgressTracker
 from eval.suites import MAIN_SUITES, check_suite, resolve_tasks, task_spec
@@ -34,7 +34,7 @@ DEFAULT_IMAGE_SIZE = (128, 128)
 class EvalConfig:
     """One evaluation run.
 
-    policy: a policy spec (:mod:`eval.policies`); suites / tasks: what to run (``tasks=None``: all
+    policy: a policy spec (:mod:`eval.policy_specs`); suites / tasks: what to run (``tasks=None``: all
     tasks of each suite); trials: trials ``0..trials-1`` per task (trial i = init state i); seed: run
     seed; workers: processes; out: run folder (``metrics.json``, ``videos/``); video: write one MP4
     per episode; execution: execution-policy spec (``sync``, ``sync:N``); approach_dist / place_dist:

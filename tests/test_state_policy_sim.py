@@ -14,7 +14,7 @@ from data.layout import DatasetError
 from data.reader import LeRobotDataset
 from data.writer import DatasetWriter, Episode
 from eval.libero_env import LiberoEnv
-from eval.policies import check_policy_tasks
+from eval.policy_specs import check_policy_tasks
 from wam.policy import ENV_STATE_FIELDS
 
 pytestmark = pytest.mark.sim

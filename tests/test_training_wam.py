@@ -163,7 +163,7 @@ def test_train_script_writes_checkpoints_wam_eval_loads(dataset, tmp_path):
     ckpt = out / "checkpoint-3"
     for name in (checkpoint.WEIGHTS, checkpoint.MODEL_CONFIG, checkpoint.NORM_STATS, checkpoint.RECIPE):
         assert (ckpt / name).is_file()
-    from eval.policies import check_policy_spec
+    from eval.policy_specs import check_policy_spec
 
     assert check_policy_spec(str(ckpt)) == str(ckpt.resolve())
 
