@@ -1,4 +1,5 @@
-"""Clip sampling for the world-action model (the WAM training batch of notes/HELPERS.md).
+"""Clip sampling for the world-action model: the WAM training batch (keys and shapes:
+:mod:`wam.models.batch`).
 
 A clip starting at action step ``t0`` of an episode of ``L`` steps (``L`` observations, ``L`` actions):
 

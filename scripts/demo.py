@@ -9,9 +9,8 @@ Stages, one function each, every one resumable (a rerun skips what is done; outp
 4. ``report``: Tables 1-3 (oracle vs the final checkpoint), bar charts, success rate and progress against
    training step (``wam-eval curve``), and the training loss curve.
 
-About 7 minutes on 2 idle CPU cores (collect ~1.2, train ~1.7, evaluate ~4). The tiny model (2 layers,
-64x128 images, 1500 steps on six demonstrations) shows the pipeline end to end and starts to approach the
-bowl; it is not expected to solve the task.
+The tiny model (2 layers, 64x128 images, 1500 steps on six demonstrations) shows the pipeline end to
+end; it is not expected to solve the task. Run times: ``benchmarks/RESULTS.md`` ("Training").
 """
 
 from __future__ import annotations

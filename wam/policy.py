@@ -72,6 +72,8 @@ class Policy(Protocol):
       ``image_size``: ``(height, width)`` per camera (default 128 x 128).
       ``environment_state``: True to receive the privileged scene state in every observation.
       ``horizon``: the chunk length H, when fixed (execution policies validate against it up front).
+      ``attach(env)``: called with the live ``eval.libero_env.LiberoEnv`` before every ``reset(task)``
+        (privileged policies such as the scripted oracle read the simulator through it).
     """
 
     def reset(self, task: str) -> None: ...

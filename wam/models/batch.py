@@ -1,4 +1,5 @@
-"""The WAM training batch (notes/HELPERS.md, "WAM training batch"): checks, masks, and an example.
+"""The WAM training batch, the contract between ``data.clips`` (which produces it) and
+:meth:`WorldActionModel.compute_loss` (which consumes it): checks, masks, and an example.
 
 Keys (B samples, n = ``n_blocks``, H_a = ``action_horizon``, T = ``video_frames``, F = ``latent_frames``):
 
@@ -10,6 +11,14 @@ Keys (B samples, n = ``n_blocks``, H_a = ``action_horizon``, T = ``video_frames`
   actions      (B, n, H_a, 7) float, normalised
   action_mask  (B, n, H_a) bool, True = real action
   task         list of B instruction strings
+  advantage    (B,) float in {0, 1}, stage-advantage indicator  (optional; with advantage_mask (B,) bool)
+
+By default T = 1 + 4 blocks x 8 frames = 33, views 160 x 320 (agentview left, wrist right), H_a = 24;
+the clip's timing (which observation each frame and state is) is :mod:`data.clips`'. Self-feedback
+has one video block more than action blocks (its video target runs one block ahead). Padded steps and
+frames (``action_mask`` / ``latent_mask`` False, a clip past its episode's end) are out of the losses
+and removed as attention keys per sample (:func:`wam.models.masks.key_validity`,
+:func:`~wam.models.masks.mask_padded_keys`), so a padded value never reaches a real token.
 
 The action-only variant reads only the context frame, so it also accepts T = 1 (F = 1).
 """

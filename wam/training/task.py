@@ -105,7 +105,12 @@ class Task(ABC):
 
     @abstractmethod
     def build_datasets(self) -> Datasets:
-        """Train (and optional validation) datasets; items are batched by ``collate_fn``."""
+        """Train (and optional validation) map-style datasets; items are batched by ``collate_fn``.
+
+        Loader workers are spawned (persistent), so datasets must pickle; randomness in ``__getitem__``
+        stays exact under resume when it draws on the global Python / NumPy / torch generators, which
+        the loader seeds per batch (:mod:`wam.training.data`).
+        """
 
     @abstractmethod
     def compute_losses(self, model: nn.Module, batch: Any) -> Mapping[str, torch.Tensor]:
