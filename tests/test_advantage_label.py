@@ -14,7 +14,7 @@ from data.layout import DatasetError
 from data.normalize import save_stats
 from data.reader import LeRobotDataset
 from wam.advantage.cli import main as wam_advantage
-from wam.advantage.label import INDICATOR, VALUE, label_dataset, predict_dataset
+from wam.advantage.label import INDICATOR, VALUE, label_dataset
 from wam.advantage.model import AdvantageEstimator, EstimatorConfig
 from wam.advantage.stage_targets import load_episode_stages
 from wam.advantage.synthetic import write_toy_dataset
@@ -33,18 +33,39 @@ def toy(tmp_path_factory):
     return data, ckpt
 
 
+def _independent_advantage(ckpt, ds, episode: int, delta: int) -> np.ndarray:
+    """A_t recomputed from the raw dataset without the labeller's code path: the frames decoded and put
+    side by side here, the state normalised with the checkpoint's own statistics, the estimator called
+    directly on every pair (t, min(t + delta, T - 1))."""
+    from data.features import AGENTVIEW, STATE, WRIST
+    from data.normalize import load_stats, normalize
+
+    model = AdvantageEstimator.from_pretrained(ckpt)
+    n = ds.length(episode)
+    h, w = model.config.image_size
+    views = [ds.frames(episode, key, np.arange(n), (h, w)) for key in (AGENTVIEW, WRIST)]
+    images = torch.from_numpy(np.concatenate(views, axis=2)).permute(0, 3, 1, 2).contiguous()
+    stats = load_stats(ckpt / "norm_stats.json")[STATE]
+    state = torch.from_numpy(normalize(ds.column(STATE, episode).astype(np.float32), stats))
+    stage = torch.from_numpy(load_episode_stages(ds)[episode].label.astype(np.float32))
+    t = torch.arange(n)
+    t2 = torch.clamp(t + delta, max=n - 1)
+    with torch.no_grad():
+        return model(images[t], state[t], images[t2], state[t2], stage[t]).numpy()
+
+
 def test_label_in_place_round_trip(toy, tmp_path):
     data = shutil.copytree(toy[0], tmp_path / "ds")
-    ds = LeRobotDataset(data)
-    want, objective = predict_dataset(toy[1], ds, load_episode_stages(ds), delta=8)
+    probe = LeRobotDataset(data)
+    want = {e: _independent_advantage(toy[1], probe, e, 8) for e in probe.episode_ids}
     eps = float(np.median(np.concatenate(list(want.values()))))
     rep = label_dataset(data, toy[1], epsilon=eps, delta=8)
     ds = LeRobotDataset(data)  # the labelled dataset still passes every reader check
     assert {INDICATOR, VALUE} <= set(ds.schema.features)
-    assert objective == "direct" and rep.frames == sum(len(v) for v in want.values())
+    assert rep.objective == "direct" and rep.frames == sum(len(v) for v in want.values()) == ds.num_frames
     for e in ds.episode_ids:
         a = ds.column(VALUE, e)[:, 0]
-        np.testing.assert_allclose(a, want[e], atol=1e-6)
+        np.testing.assert_allclose(a, want[e], atol=1e-5)
         np.testing.assert_array_equal(ds.column(INDICATOR, e)[:, 0], (a > eps).astype(np.float32))
     info = json.loads((data / "meta/info.json").read_text())["advantage"]
     assert info["delta"] == 8 and info["rule"] == "epsilon" and info["checkpoint"] == str(toy[1].resolve())

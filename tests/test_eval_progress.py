@@ -125,10 +125,14 @@ def test_articulation_uses_the_target_distance_for_approach():
     assert instantaneous_stage(ARTICULATION, StepFacts(d_src_eef=0.13, holds=False), 0) == 0
 
 
-def test_latch_is_monotone_and_bounded():
+def test_latch_keeps_the_best_stage_while_the_instantaneous_one_falls_back():
+    """Eq. 5: M_j(t) = max over t' <= t of sigma_j(t'). Over random facts the instantaneous stage does fall
+    back (a grasp lost, the object moved away) while M never does, and the target stage of
+    pick-and-place / push is reached only after the source was held / approached (strict ordering)."""
     rng = np.random.default_rng(0)
     families = [PICK_AND_PLACE, PUSH, ARTICULATION]
     maxima = [0, 0, 0]
+    sigmas, latched = [], []
     for _ in range(500):
         facts = [
             StepFacts(
@@ -139,11 +143,23 @@ def test_latch_is_monotone_and_bounded():
             )
             for _ in families
         ]
-        sigma, new = latch(families, facts, maxima)
-        assert all(n >= m for n, m in zip(new, maxima, strict=True))
-        assert all(0 <= s <= len(STAGES[f]) for s, f in zip(sigma, families, strict=True))
-        maxima = new
-    assert 0.0 <= episode_progress(maxima, [4, 3, 2]) <= 1.0
+        before = list(maxima)
+        sigma, maxima = latch(families, facts, maxima)
+        for f, x, s, m in zip(families, facts, sigma, before, strict=True):
+            assert s == instantaneous_stage(f, x, m)  # sigma is Eq. 4 given the maximum so far
+        sigmas.append(sigma)
+        latched.append(maxima)
+    sigmas, latched = np.array(sigmas), np.array(latched)
+    np.testing.assert_array_equal(latched, np.maximum.accumulate(sigmas, axis=0))
+    for j, f in enumerate(families):
+        assert (np.diff(sigmas[:, j]) < 0).any(), f"{f}: the instantaneous stage never fell back"
+        assert sigmas[:, j].max() <= len(STAGES[f]) and sigmas[:, j].min() >= 0
+    # pick-and-place: approach_tgt (3) with neither a grasp now nor a latched grasp (M >= 2) never happens
+    assert instantaneous_stage(PICK_AND_PLACE, pnp(d_tgt=0.01), 1) == 0
+    assert instantaneous_stage(PICK_AND_PLACE, pnp(d_tgt=0.01), 2) == 3
+    assert instantaneous_stage(PUSH, StepFacts(d_src_eef=FAR, d_src_tgt=0.01), 0) == 0
+    assert instantaneous_stage(PUSH, StepFacts(d_src_eef=FAR, d_src_tgt=0.01), 1) == 2
+    assert 0.0 <= episode_progress(list(latched[-1]), [4, 3, 2]) <= 1.0
 
 
 def test_worked_example_two_objects_in_basket_0125():

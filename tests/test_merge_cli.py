@@ -12,8 +12,8 @@ from safetensors.torch import load_file
 from data.normalize import load_stats
 from wam.merge import cli
 
-STANDIN = ["--model-class", "test_merge_standin:TinyFlowPolicy",
-           "--batches", "test_merge_standin:build_batches"]
+STANDIN = ["--model-class", "_merge_helpers:TinyFlowPolicy",
+           "--batches", "_merge_helpers:build_batches"]
 
 
 @pytest.fixture(scope="module")
@@ -121,3 +121,16 @@ def test_eval_flag_runs_wam_eval_on_the_merged_folder(setup, tmp_path, monkeypat
     assert report["eval"]["command"][:4] == ["wam-eval", "run", "--policy", str(out)]
     assert sorted(p.name for p in out.iterdir()) == [  # the checkpoint folder stays a checkpoint folder
         "config.json", "merge_report.json", "model.safetensors", "model_config.json", "norm_stats.json"]
+
+
+def test_a_failing_wam_eval_fails_the_merge_command(setup, tmp_path, capsys):
+    """The real wam-eval subprocess, refusing an unknown suite: the merge is kept, the report records the
+    failed evaluation, and wam-merge exits 1 (not 0)."""
+    folders, _ = setup
+    out = tmp_path / "ev"
+    rc = _run(["--checkpoints", *folders, "--method", "average", "--no-validation", "--out", str(out),
+               "--eval-suites", "libero_nope", "--eval-trials", "1"])
+    report = json.loads((out / "merge_report.json").read_text())
+    assert report["eval"]["returncode"] == 2 and report["eval"]["metrics"] is None
+    assert rc == 1 and "evaluation failed (exit 2)" in capsys.readouterr().err
+    assert (out / "model.safetensors").is_file()

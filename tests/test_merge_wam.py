@@ -115,5 +115,5 @@ def test_eval_flag_runs_wam_eval_on_the_merge_in_libero(experiment, tmp_path):
                    "--eval-args", "--tasks 0 --max-steps 4 --quiet"])
     report = json.loads((out / "merge_report.json").read_text())
     assert report["eval"]["out"] == str(tmp_path / "merged_eval")
+    assert report["eval"]["returncode"] == 0 and rc == 0
     assert report["eval"]["metrics"]["n_episodes"] == 1  # the episode ran on the merged policy
-    assert rc == (0 if report["eval"]["returncode"] == 0 else 1)

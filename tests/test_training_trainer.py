@@ -174,8 +174,8 @@ def test_ema_folder_and_exact_resume_with_ema(tmp_path):
     assert_same_weights(ema, b / "checkpoint-12" / checkpoint.EMA)
     raw, avg = weights(a / "checkpoint-12"), weights(ema)
     assert any(not torch.equal(raw[k], avg[k]) for k in raw)
+    train(tmp_path / "c", "max_steps=4", until=4)
     with pytest.raises(FileNotFoundError, match="without EMA"):
-        train(tmp_path / "c", "max_steps=4", until=4)
         train(tmp_path / "c", "max_steps=8", "ema.enabled=true", "resume_from=latest")
 
 

@@ -168,10 +168,24 @@ def test_train_script_writes_checkpoints_wam_eval_loads(dataset, tmp_path):
     assert check_policy_spec(str(ckpt)) == str(ckpt.resolve())
 
 
-def test_gradient_checkpointing_changes_memory_not_maths(dataset, tmp_path):
-    runs = {}
+def test_gradient_checkpointing_recomputes_the_blocks_and_keeps_the_losses(dataset, tmp_path, monkeypatch):
+    """``gradient_checkpointing=true`` reaches the model: every backbone block runs again in the backward
+    pass (the recomputation that trades compute for activation memory; the memory itself is measured in
+    ``benchmarks/training_memory.py --gradient-checkpointing``), and the losses do not change."""
+    from wam.models import backbone
+
+    real = backbone.block_forward
+    calls = {"n": 0}
+
+    def counting(*args, **kwargs):
+        calls["n"] += 1
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(backbone, "block_forward", counting)
+    runs, block_calls = {}, {}
     for flag in ("false", "true"):
         out = tmp_path / flag
+        calls["n"] = 0
         trainer = Trainer(
             tiny(
                 "joint",
@@ -186,6 +200,10 @@ def test_gradient_checkpointing_changes_memory_not_maths(dataset, tmp_path):
         trainer.fit()
         assert trainer.model.gradient_checkpointing == (flag == "true")
         runs[flag] = [r["loss"] for r in read_metrics(out / checkpoint.METRICS)]
+        block_calls[flag] = calls["n"]
+    layers = trainer.model.config.backbone.num_layers
+    assert block_calls["false"] == 2 * layers  # two steps, one forward per block
+    assert block_calls["true"] == 2 * block_calls["false"]  # each block recomputed in the backward pass
     assert runs["true"] == pytest.approx(runs["false"], rel=1e-6)
 
 

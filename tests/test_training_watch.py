@@ -11,6 +11,7 @@ import threading
 from pathlib import Path
 
 import pytest
+from _plot_helpers import assert_plot
 
 from eval.curve import collect, curve, variant_of
 from eval.metrics import aggregate
@@ -115,7 +116,7 @@ def test_watch_every_and_curve(tmp_path):
     pts = curves["toy"]
     assert [p.step for p in pts] == [20, 40] and [p.progress for p in pts] == [0.5, 1.0]
     assert pts[-1].success_rate == 1.0 and pts[0].success_rate == 0.0
-    assert (run / "eval" / "curve.png").stat().st_size > 1000
+    assert_plot(run / "eval" / "curve.png", (456, 1200))  # 10 x 3.8 inches at 120 dpi
     doc = json.loads((run / "eval" / "curve.json").read_text())
     assert doc["toy"]["points"][0]["step"] == 20 and doc["toy"]["variant"] is None
     assert variant_of(run) is None  # the toy task has no WAM switches
