@@ -276,12 +276,48 @@ def test_padded_steps_and_frames_reach_no_real_token(variant):
         torch.testing.assert_close(a[key], b[key], rtol=1e-6, atol=1e-7, msg=key)
 
 
-def test_unpadded_batches_keep_the_shared_mask_and_the_same_losses():
+class _EveryKeyValidYetPerSample:
+    """A validity whose ``all()`` says False although every key is valid: forces the per-sample path."""
+
+    def __init__(self, valid: torch.Tensor):
+        self.valid = valid
+
+    def all(self) -> torch.Tensor:
+        return torch.tensor(False)
+
+    def __getitem__(self, index):
+        return self.valid[index]
+
+
+def test_unpadded_batches_keep_the_shared_mask_and_the_same_losses(monkeypatch):
+    """Without padding the shared ``(S, S)`` mask is used as is (no per-sample ``(B, S, S)`` mask is
+    built), and that shortcut gives the losses the per-sample path gives when every key is valid."""
+    import wam.models.model as model_module
+
     model = tiny_model("joint")
     batch = make_example_batch(model.config, 2, with_latents=True)
     batch["action_mask"][:] = True
     batch["latent_mask"][:] = True
+    built = []
+    real_mask, real_validity = model_module.mask_padded_keys, model_module.key_validity
+
+    def spy(mask, valid):
+        out = real_mask(mask, valid)
+        built.append(tuple(out.shape))
+        return out
+
+    monkeypatch.setattr(model_module, "mask_padded_keys", spy)
     with torch.no_grad():
-        a = model.compute_loss(batch, generator=gen(1))
-        b = model.compute_loss(_perturb_padding(batch), generator=gen(1))  # nothing padded: no change
-    assert torch.equal(a["loss"], b["loss"])
+        shared = model.compute_loss(batch, generator=gen(1))
+        assert built == []  # the shortcut: no per-sample mask for an unpadded batch
+        forced = lambda *a: _EveryKeyValidYetPerSample(real_validity(*a))  # noqa: E731
+        monkeypatch.setattr(model_module, "key_validity", forced)
+        per_sample = model.compute_loss(batch, generator=gen(1))
+    assert len(built) == 1 and built[0][0] == 2  # now a (B, S, S) mask was built and used
+    for key in ("loss", "loss_action", "loss_video"):
+        torch.testing.assert_close(per_sample[key], shared[key], rtol=1e-5, atol=1e-6, msg=key)
+    padded = make_example_batch(model.config, 2, with_latents=True)  # and a padded batch builds one
+    monkeypatch.setattr(model_module, "key_validity", real_validity)
+    with torch.no_grad():
+        model.compute_loss(padded, generator=gen(1))
+    assert len(built) == 2

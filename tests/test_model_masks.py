@@ -1,8 +1,10 @@
 """wam.models.layout / masks / mask_image: each variant's mask against a dense reference (Figure 1)."""
 
+import numpy as np
 import pytest
 import torch
 from _model_helpers import tiny_config
+from _plot_helpers import assert_plot, read_png
 
 from wam.models.layout import Kind, inference_layout, training_layout
 from wam.models.mask_image import display_order, group_labels, save_mask_png
@@ -139,8 +141,13 @@ def test_mask_png(tmp_path):
     assert sorted(order.tolist()) == list(range(lay.size))
     labels = [label for *_, label in group_labels(lay, order)]
     assert labels == ["ctx", "h0", "v0", "s0", "a0", "h1", "v1", "s1", "a1"]
-    path = save_mask_png(attention_mask(lay, MaskRules.from_config(cfg)), lay, tmp_path / "m.png", "sf")
-    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 1000
+    mask = attention_mask(lay, MaskRules.from_config(cfg))
+    path = save_mask_png(mask, lay, tmp_path / "m.png", "sf")
+    img = assert_plot(path, (840, 840))  # 7 x 7 inches at 120 dpi
+    # the picture shows the mask: another mask gives another picture, the same mask the same one
+    other = save_mask_png(mask & ~torch.eye(lay.size, dtype=torch.bool), lay, tmp_path / "other.png", "sf")
+    again = save_mask_png(mask, lay, tmp_path / "again.png", "sf")
+    assert not np.array_equal(read_png(other), img) and np.array_equal(read_png(again), img)
     with pytest.raises(ValueError, match="expected"):
         save_mask_png(torch.ones(3, 3, dtype=torch.bool), lay, tmp_path / "bad.png")
 
