@@ -2,7 +2,9 @@
 
 import json
 
+import numpy as np
 import pytest
+from _plot_helpers import assert_plot, read_png
 
 from eval.metrics import aggregate, load_episodes
 from eval.report import format_tables, load_runs, reach_distribution, stage_reach, write_plots
@@ -90,7 +92,14 @@ def test_format_and_plots(doc, tmp_path):
     assert text.count("| b |") >= 3 and "put both moka pots on the stove" in text
     paths = write_plots([("a", doc)], tmp_path)
     assert [p.name for p in paths] == ["table1.png", "table2.png", "table3.png"]
-    assert all(p.stat().st_size > 1000 for p in paths)
+    sizes = [(396, 1100), (396, 660), (396, 660)]  # inches x 110 dpi
+    images = [assert_plot(p, size) for p, size in zip(paths, sizes, strict=True)]
+    # the bars follow the data: a run with every episode successful draws another Table 1
+    solved = json.loads(json.dumps(doc))
+    for suite in solved["suites"].values():
+        suite["success_rate"] = 1.0
+    other = write_plots([("a", solved)], tmp_path / "solved")
+    assert not np.array_equal(read_png(other[0]), images[0])
 
 
 def test_load_runs_errors(tmp_path):

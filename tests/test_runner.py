@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from _plot_helpers import assert_plot
 
 from eval.cli import main
 from eval.runner import EvalConfig, evaluate
@@ -157,6 +158,7 @@ def test_cli_runs_then_reports(tmp_path, capsys):
     assert main(["report", str(out)]) == 0
     text = capsys.readouterr().out
     assert "| run | SPATIAL SR | SPATIAL Pr |" in text and "`grasp_src`" in text
-    assert all((out / f"table{i}.png").stat().st_size > 1000 for i in (1, 2, 3))
+    for i, size in zip((1, 2, 3), [(396, 1100), (396, 660), (396, 660)], strict=True):
+        assert_plot(out / f"table{i}.png", size)
     assert main(["--policy", "zero", "--suites", "libero_foo", "--out", str(tmp_path / "x")]) == 2
     assert "unknown LIBERO suite 'libero_foo'" in capsys.readouterr().err
