@@ -6,8 +6,6 @@ import argparse
 import json
 import sys
 
-import numpy as np
-
 from data.layout import DatasetError
 from data.reader import LeRobotDataset
 
@@ -44,19 +42,15 @@ def run_validate(args: argparse.Namespace) -> int:
     except DatasetError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
-    if args.decode:
-        from data.reader import BadEpisode
+    if args.decode:  # every packet of every video file, once (data.decode_check)
+        from data.decode_check import default_cache, find_undecodable
 
-        for e in list(ds.episode_ids):
-            for key in ds.schema.video_keys:
-                try:
-                    ds.frames(e, key, np.arange(ds.length(e)), (32, 32))
-                except DatasetError as err:
-                    if not args.skip_bad:
-                        print(f"error: {err}", file=sys.stderr)
-                        return 1
-                    ds.bad.append(BadEpisode(e, err.path or "", str(err)))
-                    break
+        undecodable = find_undecodable(ds, default_cache())
+        if undecodable and not args.skip_bad:
+            b = undecodable[0]
+            print(f"error: episode {b.episode}: {b.reason} ({b.path})", file=sys.stderr)
+            return 1
+        ds.bad.extend(undecodable)
     if args.report:
         ds.write_bad_report(args.report)
     for b in ds.bad:

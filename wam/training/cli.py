@@ -1,8 +1,9 @@
 """``wam-train RECIPE.yaml [key=value ...]`` (also ``scripts/train.py`` under ``accelerate launch``).
 
 Every recipe key can be overridden with a dotted ``key=value`` (YAML value). ``--dry-run`` validates
-the recipe and prints it resolved, without building anything. Exit status 2 on an invalid recipe,
-143 after a SIGTERM / SIGUSR1 stop (a checkpoint of the last step was written; resume_from=latest).
+the recipe and prints it resolved, without building anything. Exit status 2 on an invalid recipe or a
+bad dataset (the message names the key, or the episode and file), 143 after a SIGTERM / SIGUSR1 stop (a
+checkpoint of the last step was written; resume_from=latest).
 """
 
 from __future__ import annotations
@@ -43,12 +44,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.dry_run:
         print(yaml.safe_dump(recipe.to_dict(), sort_keys=False), end="")
         return 0
+    from data.layout import DatasetError
     from wam.training.trainer import Trainer
 
     try:
         result = Trainer(recipe).fit()
     except RecipeError as e:
         print(f"wam-train: invalid recipe: {e}", file=sys.stderr)
+        return 2
+    except DatasetError as e:
+        print(f"wam-train: bad dataset: {e}", file=sys.stderr)
         return 2
     if result.checkpoint is not None and os.environ.get("RANK", "0") == "0":
         print(f"wam-train: step {result.step}, last checkpoint {result.checkpoint}")

@@ -6,8 +6,9 @@ normalisation statistics to carry into each checkpoint, and how to write a loada
 The trainer owns the rest (devices, precision, optimisation, logging, checkpoints, resume).
 
 A task that trains on a LeRobot dataset derives its ``DataConfig`` from :class:`DatasetConfig` (the
-keys every such task shares: ``path``, ``val_episodes``, ``stats``, ``check_videos``) and calls
-:meth:`Task.open_dataset` in ``build_datasets``: it opens the dataset, holds out the last
+keys every such task shares: ``path``, ``val_episodes``, ``stats``, ``check_videos``, ``decode_check``)
+and calls :meth:`Task.open_dataset` in ``build_datasets``: it opens the dataset, checks once that every
+video frame decodes (:mod:`data.decode_check`, cached by file size and mtime), holds out the last
 ``val_episodes`` episodes, picks the normalisation statistics the task needs (a ``KeyError`` naming the
 missing features and the file) and keeps them for every checkpoint's ``norm_stats.json``.
 
@@ -56,6 +57,7 @@ class DatasetConfig:
     val_episodes: int = 0  # the last N episodes are held out for the validation loss (0: none)
     stats: str = input_path("", "file")  # statistics file to use instead of the dataset's meta/stats.json
     check_videos: bool = True  # probe every video file when opening the dataset
+    decode_check: bool = True  # decode every video frame once before training (cached by size and mtime)
 
     def __post_init__(self) -> None:
         if not self.path:
@@ -127,7 +129,8 @@ class Task(ABC):
 
         stats_keys: the features whose statistics the task normalises with and writes into every
         checkpoint; one missing from the statistics is a ``KeyError`` naming it and the file. Too many
-        held-out episodes is a ``ValueError`` naming the dataset.
+        held-out episodes is a ``ValueError`` naming the dataset; a video that does not decode everywhere a
+        ``DatasetError`` naming the episode and the file (with ``data.decode_check``).
         """
         from data.normalize import load_stats
         from data.reader import LeRobotDataset
@@ -136,6 +139,10 @@ class Task(ABC):
         if not isinstance(d, DatasetConfig):
             raise TypeError(f"task {self.name!r}: open_dataset needs a DataConfig derived from DatasetConfig")
         ds = LeRobotDataset(d.path, check_videos=d.check_videos)
+        if d.decode_check:
+            from data.decode_check import check_decodable, default_cache
+
+            check_decodable(ds, default_cache())
         episodes = list(ds.episode_ids)
         if d.val_episodes >= len(episodes):
             raise ValueError(

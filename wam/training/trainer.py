@@ -178,7 +178,8 @@ class Trainer:
             model.load_state_dict(checkpoint.load_weights(resume), strict=True)
         if r.gradient_checkpointing:
             self.task.enable_gradient_checkpointing(model)
-        datasets = self.task.build_datasets()
+        with acc.main_process_first():  # one-off work (the decode check, statistics) is done and cached once
+            datasets = self.task.build_datasets()
         if not isinstance(datasets, Datasets):
             raise TypeError(f"task {self.task.name!r}: build_datasets() must return a Datasets")
         optimizer = self._build_optimizer(model)
