@@ -159,3 +159,21 @@ def test_bad_candidates_are_refused_with_the_culprit_named(tmp_path):
         Candidates([good[0], tmp_path / "empty"])
     with pytest.raises(MergeInputError, match="not found"):
         Candidates([good[0], tmp_path / "nowhere"])
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf")])
+def test_a_non_finite_candidate_is_refused_naming_candidate_and_tensor(tmp_path, bad):
+    good = [_checkpoint(tmp_path / f"c{i}", _tensors(i)) for i in range(2)]
+    poisoned = _tensors(2)
+    poisoned["b.weight"][3] = bad
+    bad_folder = _checkpoint(tmp_path / "bad", poisoned)
+    cands = Candidates([*good, bad_folder])
+    want = rf"candidate {bad_folder}: tensor 'b.weight' holds 1 non-finite"
+    with pytest.raises(MergeInputError, match=want):
+        list(cands.iter_mixed([0.2, 0.3, 0.5]))
+    # never read by the mix (weight 0) but still refused before a merge writes anything
+    cands = Candidates([*good, bad_folder])
+    list(cands.iter_mixed([0.5, 0.5, 0.0]))
+    with pytest.raises(MergeInputError, match="tensor 'b.weight' holds 1 non-finite"):
+        cands.ensure_finite()
+    Candidates(good).ensure_finite()  # finite candidates pass

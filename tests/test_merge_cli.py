@@ -134,3 +134,31 @@ def test_a_failing_wam_eval_fails_the_merge_command(setup, tmp_path, capsys):
     assert report["eval"]["returncode"] == 2 and report["eval"]["metrics"] is None
     assert rc == 1 and "evaluation failed (exit 2)" in capsys.readouterr().err
     assert (out / "model.safetensors").is_file()
+
+
+def test_non_finite_candidates_and_losses_are_named_errors_with_status_2(setup, tmp_path, capsys):
+    from safetensors.torch import save_file
+
+    folders, val = setup
+    bad = tmp_path / "bad"
+    import shutil
+
+    shutil.copytree(folders[0], bad)
+    state = load_file(bad / "model.safetensors")
+    state["net.0.weight"][0, 0] = float("nan")
+    save_file(state, str(bad / "model.safetensors"), metadata={"format": "pt"})
+    out = tmp_path / "merged"
+    assert _run(["--checkpoints", folders[1], str(bad), "--weights", "0.5", "0.5", "--no-validation",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"candidate {bad}: tensor 'net.0.weight' holds 1 non-finite" in err and not out.exists()
+    # finite candidates, validation data with a NaN: the loss is not finite -> a named error, status 2
+    held = torch.load(val / "val.pt")
+    held["state"][0, 0] = float("nan")
+    nan_val = tmp_path / "nan_val"
+    nan_val.mkdir()
+    torch.save(held, nan_val / "val.pt")
+    assert _run(["--checkpoints", *folders, "--method", "greedy", "--val-data", str(nan_val), "--out",
+                 str(out), "--batch-size", "64", *STANDIN]) == 2
+    err = capsys.readouterr().err
+    assert "validation loss is not finite (nan) for candidate" in err and not out.exists()

@@ -8,6 +8,11 @@ group opens one candidate at a time with ``safetensors.safe_open`` (memory mappe
 theta_i`` into float64 accumulators, and closes the file again so its mapped pages leave the
 process. Peak memory is therefore a few ``group_bytes`` (float64 accumulators, one mapped group, one
 float64 term), plus whatever the caller keeps, whatever the number of candidates.
+
+Every floating tensor of every candidate is checked for NaN / inf the first time it is read (so once
+per merge, whatever the search reads again), and :meth:`Candidates.ensure_finite` reads whatever the
+search did not before anything is written: a candidate holding a non-finite value is refused with a
+:class:`MergeInputError` naming the candidate and the tensor.
 """
 
 from __future__ import annotations
@@ -111,8 +116,10 @@ class Candidates:
     ``norm_stats.json`` is present in some candidates only or with different features/dimensions.
     """
 
-    def __init__(self, folders: Sequence[str | Path]):
+    def __init__(self, folders: Sequence[str | Path], check_finite: bool = True):
         self.folders = [Path(f) for f in folders]
+        self.check_finite = check_finite
+        self._finite: set[tuple[int, str]] = set()  # (candidate, tensor) already checked
         if len(self.folders) < 2:
             raise MergeInputError(f"merging needs at least two checkpoints, got {len(self.folders)}")
         resolved = [f.resolve() for f in self.folders]
@@ -228,7 +235,29 @@ class Candidates:
         for file, file_names in by_file.items():
             with safe_open(self.folders[i] / file, framework="pt") as f:
                 for name in file_names:
-                    yield name, f.get_tensor(name)
+                    t = f.get_tensor(name)
+                    if self.check_finite and (i, name) not in self._finite and self.infos[name].is_float:
+                        self._require_finite(i, name, t)
+                    yield name, t
+
+    def _require_finite(self, i: int, name: str, t: torch.Tensor) -> None:
+        bad = int((~torch.isfinite(t)).sum())
+        if bad:
+            raise MergeInputError(
+                f"candidate {self.folders[i]}: tensor {name!r} holds {bad} non-finite values (NaN or inf) "
+                f"of {t.numel()}; a merge with it would be non-finite too"
+            )
+        self._finite.add((i, name))
+
+    def ensure_finite(self, group_bytes: int = GROUP_BYTES) -> None:
+        """Check every floating tensor not read (and checked) yet; :class:`MergeInputError` on NaN / inf."""
+        if not self.check_finite:
+            return
+        for i in range(len(self)):
+            todo = [n for n in self.names if self.infos[n].is_float and (i, n) not in self._finite]
+            for group in self.groups(todo, group_bytes):
+                for _name, t in self.read(i, group):
+                    del t
 
     def iter_mixed(
         self, weights: Sequence[float], names: Sequence[str] | None = None, group_bytes: int = GROUP_BYTES

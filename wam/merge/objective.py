@@ -14,10 +14,17 @@ per-sample loss when the model's loss is a per-sample mean.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 
 import torch
 from torch import nn
+
+from wam.merge.candidates import MergeInputError
+
+
+class NonFiniteLossError(MergeInputError):
+    """The validation loss came out NaN or inf (bad validation data, or a model that overflows)."""
 
 
 def batch_size(batch: Mapping) -> int:
@@ -128,6 +135,6 @@ class ValidationObjective:
 
 
 def _finite(x: float) -> float:
-    if x != x or x in (float("inf"), float("-inf")):
-        raise FloatingPointError(f"validation loss is not finite ({x})")
+    if not math.isfinite(x):
+        raise NonFiniteLossError(f"validation loss is not finite ({x})")
     return x

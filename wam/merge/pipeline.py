@@ -136,6 +136,7 @@ def run_merge(
         "trace": result.trace,
     }
     scorer = model = None  # free the resident model before writing
+    cands.ensure_finite(group_bytes)  # the candidates the search did not read: checked before any write
     with staged_folder(out, overwrite) as stage:
         write_merged(cands, result.weights, stage, group_bytes)
         report["seconds"] = {"setup": t_search - t0, "search": t_write - t_search,

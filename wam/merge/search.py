@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from wam.merge.candidates import GROUP_BYTES, Candidates, MergeInputError, check_weights
-from wam.merge.objective import ValidationObjective
+from wam.merge.objective import NonFiniteLossError, ValidationObjective
 
 METHODS = ("average", "inverse-loss", "greedy", "gradient")
 
@@ -77,7 +77,13 @@ class MergeScorer:
         key = tuple(np.round(w, 12).tolist())
         if key not in self._cache:
             self.load(w)
-            self._cache[key] = self.objective(self.model)
+            try:
+                self._cache[key] = self.objective(self.model)
+            except NonFiniteLossError as e:
+                hot = np.flatnonzero(w)
+                who = (f"candidate {self.candidates.folders[hot[0]]}" if len(hot) == 1
+                       else f"the merge with weights {np.round(w, 6).tolist()}")
+                raise NonFiniteLossError(f"{e} for {who}; check the validation data and candidates") from None
             self.evaluations += 1
         return self._cache[key]
 
