@@ -285,3 +285,38 @@ def test_sigterm_saves_the_current_step_and_resume_matches(tmp_path):
     train(out, *args[1:], "resume_from=latest")
     train(tmp_path / "ref", *args[1:])
     assert losses(out) == losses(tmp_path / "ref")
+
+
+def test_resume_refuses_a_folder_the_trainer_did_not_write_or_that_changed(tmp_path):
+    """Resuming unpickles the trainer state, so the folder must match the manifest written at save time."""
+    out = tmp_path / "run"
+    train(out, "max_steps=8", until=4)
+    ckpt = out / "checkpoint-4"
+    manifest = json.loads((ckpt / checkpoint.TRAINER_STATE / checkpoint.MANIFEST).read_text())
+    on_disk = sorted(str(p.relative_to(ckpt)) for p in ckpt.rglob("*") if p.is_file())
+    assert sorted(manifest["files"]) == [f for f in on_disk if not f.endswith(checkpoint.MANIFEST)]
+    assert "trainer_state/optimizer.pt" in manifest["files"] and checkpoint.WEIGHTS in manifest["files"]
+
+    def resume_from(folder: Path, name: str):
+        shutil.rmtree(tmp_path / name, ignore_errors=True)
+        shutil.copytree(folder, tmp_path / name / "checkpoint-4")
+        return train(tmp_path / name, "max_steps=8", "resume_from=latest")
+
+    changed = tmp_path / "changed"
+    shutil.copytree(ckpt, changed)
+    with open(changed / checkpoint.TRAINER_STATE / "optimizer.pt", "ab") as f:
+        f.write(b"\0")
+    with pytest.raises(RecipeError, match=r"optimizer\.pt changed since the checkpoint was saved"):
+        resume_from(changed, "r1")
+    extra = tmp_path / "extra"
+    shutil.copytree(ckpt, extra)
+    (extra / checkpoint.TRAINER_STATE / "payload.pt").write_bytes(b"not written by the trainer")
+    with pytest.raises(RecipeError, match=r"did not write: \['trainer_state/payload.pt'\]"):
+        resume_from(extra, "r2")
+    foreign = tmp_path / "foreign"
+    shutil.copytree(ckpt, foreign)
+    (foreign / checkpoint.TRAINER_STATE / checkpoint.MANIFEST).unlink()
+    with pytest.raises(RecipeError, match="not a checkpoint this trainer wrote"):
+        resume_from(foreign, "r3")
+    _, result = resume_from(ckpt, "r4")  # the untouched folder resumes, moved: the paths are relative
+    assert result.step == 8

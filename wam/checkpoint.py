@@ -13,7 +13,9 @@ never sees a half-written checkpoint::
         norm_stats.json        normalisation statistics (data.normalize format)
         config.json            the full resolved training recipe
         ema/                   optional: the EMA weights as a model folder of the same layout
-        trainer_state/         optimizer, scheduler, RNG of every rank, data position (state.json)
+        trainer_state/         optimizer, scheduler, RNG of every rank, data position (state.json), and
+                               manifest.json: size and SHA-256 of every file of the folder, written at
+                               save time; a folder without it (or that no longer matches it) is not resumed
     metrics.jsonl              one JSON object per logged step (at least "step" and "loss")
 
 A *model folder* is the first two files (what ``Class.save_pretrained`` writes and
@@ -58,6 +60,7 @@ MODEL_CONFIG = "model_config.json"
 NORM_STATS = "norm_stats.json"
 RECIPE = "config.json"
 TRAINER_STATE = "trainer_state"
+MANIFEST = "manifest.json"  # under TRAINER_STATE
 EMA = "ema"
 METRICS = "metrics.jsonl"
 

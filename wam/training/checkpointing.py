@@ -9,16 +9,28 @@ run) to and from disk; the rest are their building blocks.
 on every rank) or ``deepspeed/`` (DeepSpeed's own partitioned checkpoint, one file per rank).
 
 Every rank writes into the same temporary folder (one node, or a shared file system), then the main
-process renames it into place: a checkpoint is complete or absent.
+process writes ``trainer_state/manifest.json`` (size and SHA-256 of every file of the folder) and
+renames it into place: a checkpoint is complete or absent.
+
+**Resuming trusts the folder.** Restoring a run unpickles what the folder holds: DeepSpeed's ZeRO
+checkpoint (``trainer_state/deepspeed/*``) is read with ``torch.load`` without ``weights_only``, so a
+crafted file there runs code. :func:`verify_manifest` therefore refuses, before anything is loaded, a
+folder without the manifest this trainer writes at save time (not a checkpoint of this trainer), one
+whose files no longer match it (changed, truncated, missing), and one with unlisted files under
+``trainer_state/``. The manifest is an integrity record, not a signature: whoever can write the folder
+can write a matching manifest, so resume only from folders you (or your own runs) wrote.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import random
 import shutil
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -185,10 +197,88 @@ def save_checkpoint(acc, task: Task, recipe: Recipe, step: int, position: DataPo
             writers.sync()
     acc.wait_for_everyone()
     if acc.is_main_process:
+        write_manifest(tmp)  # every rank's files are in place: record them, then publish
         publish_dir(tmp, final)
         rotate(out, recipe.keep_last, recipe.keep_old_weights)
     acc.wait_for_everyone()
     return final
+
+
+MANIFEST_FORMAT = "wam.training checkpoint manifest v1"
+
+
+def file_sha256(path: Path, chunk: int = 8 << 20) -> str:
+    """Hex SHA-256 of a file, read in ``chunk``-byte pieces (hashlib releases the GIL on large updates)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def manifest_path(ckpt: Path) -> Path:
+    return ckpt / checkpoint.TRAINER_STATE / checkpoint.MANIFEST
+
+
+def _hash_files(folder: Path, files: list[Path]) -> dict[str, dict]:
+    with ThreadPoolExecutor(max_workers=min(8, os.cpu_count() or 1)) as pool:
+        digests = list(pool.map(file_sha256, files))
+    return {
+        str(f.relative_to(folder)): {"bytes": f.stat().st_size, "sha256": d}
+        for f, d in zip(files, digests, strict=True)
+    }
+
+
+def write_manifest(ckpt: Path) -> dict:
+    """Write ``trainer_state/manifest.json``: every file of checkpoint folder ``ckpt`` with its size and
+    SHA-256 (the manifest itself excepted). Called once all ranks have written their files."""
+    target = manifest_path(ckpt)
+    files = sorted(p for p in ckpt.rglob("*") if p.is_file() and p != target)
+    doc = {"format": MANIFEST_FORMAT, "files": _hash_files(ckpt, files)}
+    write_json_atomic(target, doc)
+    return doc
+
+
+def verify_manifest(ckpt: Path) -> None:
+    """Refuse (``RecipeError`` naming the file) a resume folder this trainer did not write or that changed
+    since it was saved (see the module docstring: resuming trusts the folder)."""
+    path = manifest_path(ckpt)
+    if not path.is_file():
+        raise RecipeError(
+            f"resume_from={ckpt}: {path} is missing, so this is not a checkpoint this trainer wrote "
+            "(resuming unpickles the folder's trainer state; only folders written by wam-train are resumed)"
+        )
+    try:
+        doc = json.loads(path.read_text())
+        listed = doc["files"] if doc.get("format") == MANIFEST_FORMAT else None
+    except (json.JSONDecodeError, AttributeError, KeyError, TypeError):
+        listed = None
+    if not isinstance(listed, dict):
+        raise RecipeError(f"resume_from={ckpt}: {path} is not a manifest written by this trainer")
+    root = ckpt.resolve()
+    for rel in sorted(listed):
+        f = ckpt / rel
+        if root not in (ckpt / rel).resolve().parents:
+            raise RecipeError(f"resume_from={ckpt}: {path.name} lists {rel!r}, outside the checkpoint folder")
+        if not f.is_file():
+            raise RecipeError(f"resume_from={ckpt}: {f} is listed in {path.name} but missing")
+    state_dir = ckpt / checkpoint.TRAINER_STATE
+    unlisted = sorted(str(p.relative_to(ckpt)) for p in state_dir.rglob("*")
+                      if p.is_file() and p != path and str(p.relative_to(ckpt)) not in listed)
+    if unlisted:
+        raise RecipeError(
+            f"resume_from={ckpt}: files under {checkpoint.TRAINER_STATE}/ that the trainer did not write: "
+            f"{unlisted[:5]}"
+        )
+    files = [ckpt / rel for rel in sorted(listed)]
+    got = _hash_files(ckpt, files)
+    for rel in sorted(listed):
+        if got[rel] != listed[rel]:
+            raise RecipeError(
+                f"resume_from={ckpt}: {ckpt / rel} changed since the checkpoint was saved "
+                f"({got[rel]['bytes']} bytes, sha256 {got[rel]['sha256'][:12]}... vs {listed[rel]['bytes']} "
+                f"bytes, {str(listed[rel].get('sha256'))[:12]}... in {path.name})"
+            )
 
 
 def read_state(ckpt: Path) -> dict:

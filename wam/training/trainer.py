@@ -138,6 +138,23 @@ class Trainer:
                 )
         return path
 
+    def _verify_resume(self, resume: Path) -> None:
+        """The main process checks the folder's manifest (:func:`~wam.training.checkpointing.verify_manifest`)
+        before any rank loads from it; every rank raises the same ``RecipeError`` if it fails."""
+        acc = self.accelerator
+        problem = [None]
+        if acc.is_main_process:
+            try:
+                ck.verify_manifest(resume)
+            except RecipeError as e:
+                problem[0] = str(e)
+        if acc.num_processes > 1:
+            from accelerate.utils import broadcast_object_list
+
+            broadcast_object_list(problem, from_process=0)
+        if problem[0] is not None:
+            raise RecipeError(problem[0])
+
     def _build_optimizer(self, model: torch.nn.Module) -> torch.optim.Optimizer:
         o = self.recipe.optim
         params = [p for p in model.parameters() if p.requires_grad]
@@ -165,6 +182,8 @@ class Trainer:
             ck.clean_stale_tmp(self.out)
         acc.wait_for_everyone()
         resume = self._resolve_resume()
+        if resume is not None:
+            self._verify_resume(resume)
         resume_state = ck.read_state(resume) if resume else None
         if resume_state and resume_state["world_size"] != acc.num_processes:
             raise RecipeError(
