@@ -19,7 +19,6 @@ yours going)::
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import tempfile
 import time
@@ -31,6 +30,7 @@ from eval.libero_env import SETTLE_ACTION, SETTLE_STEPS, LiberoEnv, episode_seed
 from eval.progress import ProgressTracker
 from eval.suites import init_states, task_spec
 from wam.execution import Sync
+from wam.fileio import write_json_atomic
 
 #: Per-step costs are CPU time of this process (``time.process_time``): on a shared machine wall time
 #: mostly measures the other jobs. Rendering (EGL on llvmpipe) runs in this process's threads, so it counts.
@@ -196,8 +196,7 @@ def main() -> None:
                 f"= {r['episodes_per_hour']:.0f} episodes/h"
             )
     if args.out:
-        with open(args.out, "w") as f:
-            json.dump(doc, f, indent=1)
+        write_json_atomic(args.out, doc, indent=1)
 
 
 if __name__ == "__main__":

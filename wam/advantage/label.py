@@ -35,6 +35,7 @@ from data.features import ADVANTAGE, ADVANTAGE_VALUE, STAGE_INDEX, STATE, advant
 from data.layout import DatasetError
 from data.normalize import compute_stats, load_stats
 from data.reader import LeRobotDataset
+from wam.fileio import publish_dir
 
 DEFAULT_DELTA = 24  # frames: one action chunk at 20 Hz
 INDICATOR = ADVANTAGE  # the per-frame columns written (names from data.features)
@@ -254,7 +255,7 @@ def _label_copy(
         info = layout.read_info(tmp)
         info["advantage"] = {**report.to_json(), "source": str(src)}
         layout.write_json(tmp / layout.INFO, info)
-        tmp.rename(out)
+        publish_dir(tmp, out)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp)
