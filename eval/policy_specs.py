@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from wam.checkpoint import MODEL_CONFIG, is_model_folder, load_checkpoint_policy
+from wam.checkpoint import MODEL_CONFIG, is_model_folder, load_checkpoint_policy, read_model_config
 from wam.policy import Policy, ZeroPolicy
 from wam.resolve import resolve, split_spec
 
@@ -58,10 +58,8 @@ def check_policy_tasks(spec: str, tasks: list[tuple[str, int]]) -> None:
     """
     if not _is_checkpoint(spec):
         return
-    import json
-
-    cfg_file = Path(spec) / "model_config.json"
-    trained = json.loads(cfg_file.read_text()).get("tasks")
+    cfg_file = Path(spec) / MODEL_CONFIG
+    trained = read_model_config(spec).get("tasks")
     if not trained:
         return
     known = {(str(s), int(t)) for s, t, *_ in trained}

@@ -19,7 +19,6 @@ Batch (all tensors, ``B`` samples; ``K`` object slots; ``L`` words):
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,7 +28,6 @@ import torch.nn.functional as F
 from torch import nn
 
 from wam import checkpoint as ckpt
-from wam.fileio import atomic_write
 from wam.flow_matching import interpolate, sample_noise, velocity_target
 from wam.state_policy.config import MODEL_TYPE, StatePolicyConfig
 from wam.state_policy.features import OBJECT_FEATURES, ROBOT_FEATURES
@@ -230,29 +228,13 @@ class StateFlowModel(nn.Module):
     # ------------------------------------------------------------------ checkpoints
     def save_pretrained(self, folder: str | Path) -> None:
         """Write ``model.safetensors`` and ``model_config.json`` (``model_type`` included), atomically."""
-        from safetensors.torch import save_file
-
-        folder = Path(folder)
-        folder.mkdir(parents=True, exist_ok=True)
-        tensors = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
-        atomic_write(
-            folder / ckpt.WEIGHTS, lambda p: save_file(tensors, str(p), metadata={"model_type": MODEL_TYPE})
-        )
-        atomic_write(
-            folder / ckpt.MODEL_CONFIG,
-            json.dumps({"model_type": MODEL_TYPE, **self.config.to_dict()}, indent=2),
-        )
+        ckpt.write_model_folder(folder, self.state_dict(), self.config.to_dict(), MODEL_TYPE)
 
     @classmethod
     def from_pretrained(cls, folder: str | Path, device: str | torch.device = "cpu") -> StateFlowModel:
         """Load a folder written by :meth:`save_pretrained` (strict: every weight must match)."""
         folder = Path(folder)
-        cfg_file = folder / ckpt.MODEL_CONFIG
-        if not cfg_file.is_file():
-            raise FileNotFoundError(f"{folder} has no {ckpt.MODEL_CONFIG}: not a checkpoint folder")
-        raw = json.loads(cfg_file.read_text())
-        if raw.get("model_type") != MODEL_TYPE:
-            raise ValueError(f"{cfg_file}: model_type {raw.get('model_type')!r}, expected {MODEL_TYPE!r}")
-        model = cls(StatePolicyConfig.from_dict(raw, where=str(cfg_file)))
+        raw = ckpt.read_model_config(folder, MODEL_TYPE)
+        model = cls(StatePolicyConfig.from_dict(raw, where=str(folder / ckpt.MODEL_CONFIG)))
         model.load_state_dict(ckpt.load_weights(folder), strict=True)
         return model.to(device).eval()
