@@ -13,7 +13,7 @@ process writes ``trainer_state/manifest.json`` (size and SHA-256 of every file o
 renames it into place: a checkpoint is complete or absent.
 
 **Resuming trusts the folder.** Restoring a run unpickles what the folder holds: DeepSpeed's ZeRO
-checkpoint (``trainer_state/deepspeed/*``) is read with ``torch.load`` without ``weights_only``, so a
+checkpoint (``trainer_state/deepspeed/*``) is read with ``torch.load(..., weights_only=False)``, so a
 crafted file there runs code. :func:`verify_manifest` therefore refuses, before anything is loaded, a
 folder without the manifest this trainer writes at save time (not a checkpoint of this trainer), one
 whose files no longer match it (changed, truncated, missing), and one with unlisted files under
