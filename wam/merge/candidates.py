@@ -9,10 +9,12 @@ theta_i`` into float64 accumulators, and closes the file again so its mapped pag
 process. Peak memory is therefore a few ``group_bytes`` (float64 accumulators, one mapped group, one
 float64 term), plus whatever the caller keeps, whatever the number of candidates.
 
-Every floating tensor of every candidate is checked for NaN / inf the first time it is read (so once
-per merge, whatever the search reads again), and :meth:`Candidates.ensure_finite` reads whatever the
-search did not before anything is written: a candidate holding a non-finite value is refused with a
-:class:`MergeInputError` naming the candidate and the tensor.
+No candidate may hold NaN / inf: :meth:`Candidates.iter_mixed` checks each mixed float64 sum (a sum of
+finite terms is finite, and a NaN or inf in any term with a positive weight makes it non-finite, so one
+check per tensor and mix covers every candidate in it; the candidates of a non-finite sum are then read
+one by one to name the culprit), and :meth:`Candidates.ensure_finite` reads the tensors no mix has
+covered yet (candidates of weight 0). A non-finite candidate is a :class:`MergeInputError` naming the
+candidate and the tensor.
 """
 
 from __future__ import annotations
@@ -235,29 +237,36 @@ class Candidates:
         for file, file_names in by_file.items():
             with safe_open(self.folders[i] / file, framework="pt") as f:
                 for name in file_names:
-                    t = f.get_tensor(name)
-                    if self.check_finite and (i, name) not in self._finite and self.infos[name].is_float:
-                        self._require_finite(i, name, t)
-                    yield name, t
+                    yield name, f.get_tensor(name)
 
     def _require_finite(self, i: int, name: str, t: torch.Tensor) -> None:
-        bad = int((~torch.isfinite(t)).sum())
-        if bad:
+        if not bool(torch.isfinite(t).all()):
+            bad = int((~torch.isfinite(t)).sum())
             raise MergeInputError(
                 f"candidate {self.folders[i]}: tensor {name!r} holds {bad} non-finite values (NaN or inf) "
                 f"of {t.numel()}; a merge with it would be non-finite too"
             )
         self._finite.add((i, name))
 
+    def _check_sum(self, name: str, total: torch.Tensor, active: Sequence[int]) -> None:
+        """``total`` = the float64 mix of ``name`` over the ``active`` candidates: finite clears them all."""
+        if all((i, name) in self._finite for i in active):
+            return
+        if not math.isfinite(float(total.sum())):  # one reduction; NaN / inf anywhere propagates into it
+            for i in active:  # rare: find the candidate at fault (an overflowing sum of finite values passes)
+                for _, t in self.read(i, [name]):
+                    self._require_finite(i, name, t)
+        self._finite.update((i, name) for i in active)
+
     def ensure_finite(self, group_bytes: int = GROUP_BYTES) -> None:
-        """Check every floating tensor not read (and checked) yet; :class:`MergeInputError` on NaN / inf."""
+        """Check the floating tensors no mix has covered yet; :class:`MergeInputError` on NaN / inf."""
         if not self.check_finite:
             return
         for i in range(len(self)):
             todo = [n for n in self.names if self.infos[n].is_float and (i, n) not in self._finite]
             for group in self.groups(todo, group_bytes):
-                for _name, t in self.read(i, group):
-                    del t
+                for name, t in self.read(i, group):
+                    self._require_finite(i, name, t)
 
     def iter_mixed(
         self, weights: Sequence[float], names: Sequence[str] | None = None, group_bytes: int = GROUP_BYTES
@@ -289,6 +298,8 @@ class Candidates:
             others = {n: t.clone() for n, t in self.read(top, [n for n in group if n not in acc])}
             for name in group:
                 if name in acc:
+                    if self.check_finite:
+                        self._check_sum(name, acc[name], active)
                     yield name, acc.pop(name).to(_torch_dtype(self.infos[name].dtype))
                 else:
                     yield name, others.pop(name)

@@ -46,8 +46,10 @@ def write_merged(candidates: Candidates, weights: Sequence[float], out: Path,
         try:
             for name, t in candidates.iter_mixed(weights, names, group_bytes):
                 writer.write(name, t)
-        finally:
-            writer.close()
+        except BaseException:
+            writer.abort()  # keep the original error (the staged folder is removed)
+            raise
+        writer.close()
     if candidates.sharded:
         index = {"metadata": {"total_size": candidates.total_bytes}, "weight_map": wm}
         write_json_atomic(out / WEIGHTS_INDEX, index)
@@ -136,9 +138,9 @@ def run_merge(
         "trace": result.trace,
     }
     scorer = model = None  # free the resident model before writing
-    cands.ensure_finite(group_bytes)  # the candidates the search did not read: checked before any write
-    with staged_folder(out, overwrite) as stage:
-        write_merged(cands, result.weights, stage, group_bytes)
+    with staged_folder(out, overwrite) as stage:  # an error in here removes the stage; `out` is untouched
+        write_merged(cands, result.weights, stage, group_bytes)  # checks every mixed tensor for NaN / inf
+        cands.ensure_finite(group_bytes)  # and the candidates no mix covered (weight 0)
         report["seconds"] = {"setup": t_search - t0, "search": t_write - t_search,
                              "write": time.perf_counter() - t_write}
         write_json_atomic(stage / REPORT, report)

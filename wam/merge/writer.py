@@ -58,6 +58,10 @@ class StreamingSafetensorsWriter:
         self._file.write(memoryview(data))
         self._next += 1
 
+    def abort(self) -> None:
+        """Close the file without the completeness check (the caller is failing; the file is discarded)."""
+        self._file.close()
+
     def close(self) -> None:
         """Flush to disk; raises if some tensors of the header were never written."""
         try:
