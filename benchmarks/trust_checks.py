@@ -4,13 +4,14 @@ merge's NaN / inf check of candidate tensors.
 * **manifest**: :func:`wam.training.checkpointing.file_sha256` over a ``--hash-mb`` file (MB/s), and
   :func:`~wam.training.checkpointing.write_manifest` over a folder of ``--files`` such files (threads).
 * **decode check**: :func:`data.decode_check.find_undecodable` (no cache) over a synthetic dataset with two
-  ``--size`` views (frames/s, both views counted), against :meth:`LeRobotDataset` opening it (the probe).
+  ``--size`` views (frames/s, both views counted), against :meth:`LeRobotDataset` opening it (the probe);
+  with ``--dataset DIR`` also over that dataset (e.g. oracle demonstrations from ``wam-data collect``).
 * **merge NaN check**: :meth:`wam.merge.candidates.Candidates.iter_mixed` over ``--candidates`` candidates of
   ``--tensor-mb`` float32 tensors, with the check (first read of every tensor) and without; the ratio.
 
 CPU time of this process (``--clock process``, default) or wall time; medians over ``--repeats``::
 
-    nice -n 10 .venv/bin/python benchmarks/trust_checks.py --repeats 3
+    nice -n 10 .venv/bin/python benchmarks/trust_checks.py --repeats 3 [--dataset DIR]
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=256, help="camera height = width of the decode-check data")
     ap.add_argument("--episodes", type=int, default=8)
     ap.add_argument("--length", type=int, default=150, help="frames per episode")
+    ap.add_argument("--dataset", type=Path, help="also time the decode check over this dataset")
     ap.add_argument("--candidates", type=int, default=3)
     ap.add_argument("--tensor-mb", type=int, default=128, help="float32 MB per candidate (8 tensors)")
     add_timing_args(ap, repeats=3)
@@ -75,6 +77,13 @@ def main() -> None:
         check = _median(clock, lambda: find_undecodable(ds, cache=None), args.repeats)
         print(f"decode check, {frames} frames at {args.size}x{args.size}: {check:.2f} s = "
               f"{frames / check:.0f} frames/s (opening with the probe: {probe:.2f} s)")
+        if args.dataset is not None:
+            real = LeRobotDataset(args.dataset)
+            n = len(real.schema.video_keys) * real.num_frames
+            h, w = real.schema.features[real.schema.video_keys[0]].shape[:2]
+            t = _median(clock, lambda: find_undecodable(real, cache=None), args.repeats)
+            print(f"decode check of {args.dataset.name}, {n} frames at {h}x{w}: {t:.2f} s = "
+                  f"{n / t:.0f} frames/s")
         # merge NaN check
         per = (args.tensor_mb << 20) // 4 // 8  # elements per tensor
         folders = []
