@@ -10,8 +10,8 @@ runs it at start-up through :meth:`wam.training.task.Task.open_dataset` (recipe 
 
 Files that decoded cleanly are remembered in a small JSON cache keyed by absolute path, size in bytes
 and modification time (ns), so a dataset is decoded once per machine, not once per run:
-``$XDG_CACHE_HOME/wam/decodable_videos.json`` (``~/.cache/wam/`` when unset). A file that is replaced
-or touched is decoded again; failures are never cached.
+``$WAM_CACHE_DIR/decodable_videos.json``, by default ``$XDG_CACHE_HOME/wam/`` (``~/.cache/wam/``). A file
+that is replaced or touched is decoded again; failures are never cached.
 """
 
 from __future__ import annotations
@@ -32,9 +32,12 @@ CACHE_NAME = "decodable_videos.json"
 
 
 def default_cache() -> Path:
-    """``$XDG_CACHE_HOME/wam/decodable_videos.json`` (``~/.cache/wam/...`` when the variable is unset)."""
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "wam" / CACHE_NAME
+    """``$WAM_CACHE_DIR/decodable_videos.json``; without that variable ``$XDG_CACHE_HOME/wam/`` or
+    ``~/.cache/wam/``."""
+    folder = os.environ.get("WAM_CACHE_DIR")
+    if not folder:
+        folder = str(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "wam")
+    return Path(folder) / CACHE_NAME
 
 
 @dataclass(frozen=True)

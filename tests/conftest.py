@@ -8,15 +8,16 @@ import torch
 
 @pytest.fixture(scope="session", autouse=True)
 def private_cache(tmp_path_factory):
-    """Caches the code keeps per machine (the decode check's, data.decode_check) go to a folder of this
-    test session (subprocesses inherit it), not to the user's ~/.cache."""
-    old = os.environ.get("XDG_CACHE_HOME")
-    os.environ["XDG_CACHE_HOME"] = str(tmp_path_factory.mktemp("xdg_cache"))
+    """The project's per-machine cache (data.decode_check's) goes to a folder of this test session
+    (subprocesses inherit WAM_CACHE_DIR), not to ~/.cache/wam. XDG_CACHE_HOME stays as it is: other
+    libraries keep their caches there (torch's compiled extensions, DeepSpeed's ops)."""
+    old = os.environ.get("WAM_CACHE_DIR")
+    os.environ["WAM_CACHE_DIR"] = str(tmp_path_factory.mktemp("wam_cache"))
     yield
     if old is None:
-        os.environ.pop("XDG_CACHE_HOME", None)
+        os.environ.pop("WAM_CACHE_DIR", None)
     else:
-        os.environ["XDG_CACHE_HOME"] = old
+        os.environ["WAM_CACHE_DIR"] = old
 
 
 @pytest.fixture
