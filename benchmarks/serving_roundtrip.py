@@ -35,8 +35,9 @@ import torch
 from model_train_step import PRESETS
 
 from data.normalize import FeatureStats, save_stats
-from eval.policies import load_policy
+from eval.policy_specs import load_policy
 from eval.serving.client import RemotePolicy
+from wam.checkpoint import NORM_STATS
 from wam.models import WorldActionModel, get_config
 from wam.policy import ENV_STATE_FIELDS, Observation
 
@@ -112,7 +113,7 @@ def make_state_checkpoint(folder: Path) -> str:
         SCENE_POSITION: _stats(3),
         SCENE_JOINTS: _stats(3),
     }
-    save_stats(stats, folder / "norm_stats.json")
+    save_stats(stats, folder / NORM_STATS)
     return str(folder)
 
 
@@ -120,7 +121,7 @@ def make_checkpoint(preset: str, folder: Path) -> str:
     torch.manual_seed(0)
     model = WorldActionModel(get_config("tiny", "joint", **PRESETS[preset]))
     model.save_pretrained(folder)
-    save_stats({"observation.state": _stats(8), "action": _stats(7)}, folder / "norm_stats.json")
+    save_stats({"observation.state": _stats(8), "action": _stats(7)}, folder / NORM_STATS)
     return str(folder)
 
 

@@ -18,13 +18,14 @@ from pathlib import Path
 
 from eval.episode import run_episode
 from eval.libero_env import DEFAULT_SEED, LiberoEnv
-from eval.metrics import aggregate, load_episodes, write_json_atomic
-from eval.policies import check_policy_spec, check_policy_tasks, load_policy, policy_metadata
+from eval.metrics import aggregate, load_episodes
+from eval.policy_specs import check_policy_spec, check_policy_tasks, load_policy, policy_metadata
 from eval.pool import imap_unordered
 from eval.progress import APPROACH_DIST, PLACE_DIST, ProgressTracker
 from eval.serving.timing import round_timing
 from eval.suites import MAIN_SUITES, check_suite, resolve_tasks, task_spec
 from wam.execution import make_execution
+from wam.fileio import write_json_atomic
 from wam.policy import CAMERAS
 
 #: Config fields a resumed run must share with the metrics.json it extends.
@@ -46,7 +47,7 @@ BACKENDS = ("local", "ray")
 class EvalConfig:
     """One evaluation run.
 
-    policy: a policy spec (:mod:`eval.policies`); suites / tasks: what to run (``tasks=None``: all
+    policy: a policy spec (:mod:`eval.policy_specs`); suites / tasks: what to run (``tasks=None``: all
     tasks of each suite); trials: trials ``0..trials-1`` per task (trial i = init state i); seed: run
     seed; workers: processes; out: run folder (``metrics.json``, ``videos/``); video: write one MP4
     per episode; execution: execution-policy spec (``sync``, ``sync:N``); approach_dist / place_dist:
@@ -251,6 +252,7 @@ def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
 
     cfg = cfg.validated()
     path = Path(cfg.out) / "metrics.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
     config_doc = cfg.to_json()
     episodes: dict[tuple[str, int, int], dict] = {}
     if path.exists():
@@ -260,7 +262,7 @@ def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
     wanted = cfg.episodes()
     todo = [k for k in wanted if k not in episodes]
     doc = aggregate(config_doc, episodes)
-    write_json_atomic(path, doc)
+    write_json_atomic(path, doc, indent=1)
     done_here = [episodes[k] for k in wanted if k in episodes]
     bar = tqdm(
         total=len(wanted), initial=len(done_here), unit="ep", disable=not show_progress, dynamic_ncols=True
@@ -271,7 +273,7 @@ def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
             episodes[todo[index]] = result
             done_here.append(result)
             doc = aggregate(config_doc, episodes)
-            write_json_atomic(path, doc)
+            write_json_atomic(path, doc, indent=1)
             bar.update(1)
             _postfix(bar, done_here)
             if result["error"]:

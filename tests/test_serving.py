@@ -27,7 +27,8 @@ from eval.serving.client import (
     parse_url,
 )
 from eval.serving.server import PolicyServer, PortInUseError, ServeError, ServerThread
-from wam.policy import Observation, load_checkpoint_policy
+from wam.checkpoint import load_checkpoint_policy
+from wam.policy import Observation
 
 
 def serve(spec="_serving_helpers:echo", **kw) -> ServerThread:

@@ -4,7 +4,7 @@
   observation / reply dicts and our protocol extensions (episode reset, control step, privileged
   environment state).
 * :mod:`eval.serving.server`: :class:`~eval.serving.server.PolicyServer` serves any ``--policy`` spec
-  of :mod:`eval.policies` (``wam-serve``, :mod:`eval.serving.cli`).
+  of :mod:`eval.policy_specs` (``wam-serve``, :mod:`eval.serving.cli`).
 * :mod:`eval.serving.client`: :class:`~eval.serving.client.RemotePolicy`, the ``ws://HOST:PORT``
   policy spec of ``wam-eval`` (ours or any openpi server).
 * :mod:`eval.serving.timing`: p50 / p95 of the per-call server and round-trip times.

@@ -81,7 +81,7 @@ def _health_check(connection: ServerConnection, request: Request) -> Response | 
 def _load_policies(spec: str, slots: int) -> list:
     """``slots`` policies for ``spec``: the first loaded, the others its ``new_session()`` (weights
     shared) when it has one, else loaded again."""
-    from eval.policies import load_policy
+    from eval.policy_specs import load_policy
 
     first = load_policy(spec)
     if hasattr(first, "attach"):
@@ -94,7 +94,7 @@ def _load_policies(spec: str, slots: int) -> list:
 
 
 class PolicyServer:
-    """Serve ``spec`` (any ``--policy`` spec of :mod:`eval.policies`) on ``ws://host:port``.
+    """Serve ``spec`` (any ``--policy`` spec of :mod:`eval.policy_specs`) on ``ws://host:port``.
 
     Args:
         spec: the policy spec; ``slots`` instances are built now (a bad spec raises here).
@@ -104,7 +104,8 @@ class PolicyServer:
             else the runner's default 128 x 128).
         max_frame_bytes: larger incoming frames are refused (the client is told the same limit).
         slot_wait_s: how long a new connection waits for a free slot before it is refused.
-        make_policies: ``(spec, slots) -> [policy, ...]`` (tests; default :func:`eval.policies.load_policy`).
+        make_policies: ``(spec, slots) -> [policy, ...]``
+            (tests; default :func:`eval.policy_specs.load_policy`).
     """
 
     def __init__(
@@ -132,7 +133,7 @@ class PolicyServer:
         self.environment_state = bool(getattr(first, "environment_state", False))
         size = image_size or tuple(getattr(first, "image_size", DEFAULT_IMAGE_SIZE))
         self.image_size = (int(size[0]), int(size[1]))
-        from eval.policies import trained_tasks
+        from eval.policy_specs import trained_tasks
 
         trained = trained_tasks(spec) if not spec.startswith(("ws://", "wss://")) else None
         self.tasks = [list(t) for t in trained] if trained else None  # what a checkpoint was trained on

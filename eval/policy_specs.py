@@ -4,7 +4,7 @@ A spec is one of
 
 * ``oracle``: the scripted privileged-state policy (:class:`eval.oracle.OraclePolicy`);
 * ``zero``: holds still, gripper open (:class:`wam.policy.ZeroPolicy`);
-* a checkpoint folder (holds ``model_config.json``): :func:`wam.policy.load_checkpoint_policy`;
+* a checkpoint folder (holds ``model_config.json``): :func:`wam.checkpoint.load_checkpoint_policy`;
 * ``module:factory``: ``factory()`` (``module:factory:ARG`` passes the string ``ARG``) returns any
   object with ``reset(task)`` and ``infer(obs) -> (H, 7)``;
 * ``ws://HOST:PORT`` (or ``wss://``): a policy server speaking openpi's protocol (``wam-serve`` or
@@ -17,10 +17,11 @@ Specs are plain strings so that each worker process can build its own policy.
 
 from __future__ import annotations
 
-import importlib
 from pathlib import Path
 
-from wam.policy import Policy, ZeroPolicy, load_checkpoint_policy
+from wam.checkpoint import MODEL_CONFIG, is_model_folder, load_checkpoint_policy, read_model_config
+from wam.policy import Policy, ZeroPolicy
+from wam.resolve import resolve, split_spec
 
 BUILTINS = ("oracle", "zero")
 
@@ -39,7 +40,7 @@ def policy_metadata(spec: str) -> dict:
 
 
 def _is_checkpoint(spec: str) -> bool:
-    return (Path(spec) / "model_config.json").is_file()
+    return is_model_folder(spec)
 
 
 def check_policy_spec(spec: str) -> str:
@@ -61,18 +62,15 @@ def check_policy_spec(spec: str) -> str:
         return str(Path(spec).resolve())
     if Path(spec).exists():
         raise ValueError(
-            f"policy {spec!r}: folder has no model_config.json, so it is not a checkpoint folder"
+            f"policy {spec!r}: folder has no {MODEL_CONFIG}, so it is not a checkpoint folder"
         )
     if ":" not in spec:
         raise ValueError(
             f"policy {spec!r}: not a built-in ({', '.join(BUILTINS)}), a checkpoint folder nor module:factory"
         )
-    module_name, attr, _ = (spec.split(":", 2) + [""])[:3]
-    try:
-        module = importlib.import_module(module_name)
-    except ImportError as e:
-        raise ValueError(f"policy {spec!r}: cannot import module {module_name!r}: {e}") from None
-    if not callable(getattr(module, attr, None)):
+    module_name, attr, _ = split_spec(spec)
+    factory = resolve(f"{module_name}:{attr}", "policy")  # ResolveError (a ValueError) names the spec
+    if not callable(factory):
         raise ValueError(f"policy {spec!r}: module {module_name!r} has no callable {attr!r}")
     return spec
 
@@ -87,9 +85,7 @@ def trained_tasks(spec: str) -> list[tuple[str, int]] | None:
     if _is_remote(spec):
         trained = policy_metadata(spec).get("tasks")
     elif _is_checkpoint(spec):
-        import json
-
-        trained = json.loads((Path(spec) / "model_config.json").read_text()).get("tasks")
+        trained = read_model_config(spec).get("tasks")
     else:
         return None
     return [(str(s), int(t)) for s, t, *_ in trained] if trained else None
@@ -107,7 +103,7 @@ def check_policy_tasks(spec: str, tasks: list[tuple[str, int]]) -> None:
         suites = sorted({s for s, _ in known})
         bad_suites = sorted({s for s, _ in missing} - set(suites))
         what = f"suite(s) {bad_suites}" if bad_suites else f"tasks {missing[:6]}"
-        where = "its server" if _is_remote(spec) else Path(spec) / "model_config.json"
+        where = "its server" if _is_remote(spec) else Path(spec) / MODEL_CONFIG
         raise ValueError(
             f"policy {spec}: {what} not trained on; {where} lists {len(known)} tasks of {suites}"
         )
@@ -128,8 +124,9 @@ def load_policy(spec: str) -> Policy:
         return OraclePolicy()
     if _is_checkpoint(spec):
         return load_checkpoint_policy(spec)
-    module_name, attr, *arg = spec.split(":", 2)
-    policy = getattr(importlib.import_module(module_name), attr)(*arg)
+    module_name, attr, arg = split_spec(spec)
+    factory = resolve(f"{module_name}:{attr}", "policy")
+    policy = factory() if arg is None else factory(arg)
     for method in ("reset", "infer"):
         if not callable(getattr(policy, method, None)):
             raise ValueError(
