@@ -17,7 +17,7 @@ import torch
 
 from eval.episode import run_episode
 from eval.libero_env import LiberoEnv
-from eval.policies import load_policy
+from eval.policy_specs import load_policy
 from eval.progress import ProgressTracker
 from wam.execution import make_execution
 

@@ -11,12 +11,14 @@ import threading
 from pathlib import Path
 
 import pytest
+from _plot_helpers import assert_plot
 
 from eval.curve import collect, curve, variant_of
-from eval.metrics import aggregate, write_json_atomic
+from eval.metrics import aggregate
 from eval.runner import EvalConfig
 from eval.watch import eval_dir, watch
-from wam import checkpoint as layout
+from wam import checkpoint
+from wam.fileio import write_json_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = EvalConfig(policy="zero", suites=("libero_spatial",), tasks=(0,), trials=2, max_steps=5)
@@ -30,8 +32,8 @@ def scorer(seen: list):
 
     def evaluate(cfg: EvalConfig) -> dict:
         ckpt = Path(cfg.policy)
-        assert layout.has_weights(ckpt) and (ckpt / layout.MODEL_CONFIG).is_file()  # complete when seen
-        step = layout.checkpoint_step(ckpt)
+        assert checkpoint.has_weights(ckpt) and checkpoint.is_model_folder(ckpt)  # complete when seen
+        step = checkpoint.checkpoint_step(ckpt)
         seen.append(step)
         stage = min(4, step // 10)
         episodes = {
@@ -49,6 +51,7 @@ def scorer(seen: list):
             for t in range(cfg.trials)
         }
         doc = aggregate(cfg.to_json(), episodes)
+        Path(cfg.out).mkdir(parents=True, exist_ok=True)
         write_json_atomic(Path(cfg.out) / "metrics.json", doc)
         return doc
 
@@ -113,7 +116,7 @@ def test_watch_every_and_curve(tmp_path):
     pts = curves["toy"]
     assert [p.step for p in pts] == [20, 40] and [p.progress for p in pts] == [0.5, 1.0]
     assert pts[-1].success_rate == 1.0 and pts[0].success_rate == 0.0
-    assert (run / "eval" / "curve.png").stat().st_size > 1000
+    assert_plot(run / "eval" / "curve.png", (456, 1200))  # 10 x 3.8 inches at 120 dpi
     doc = json.loads((run / "eval" / "curve.json").read_text())
     assert doc["toy"]["points"][0]["step"] == 20 and doc["toy"]["variant"] is None
     assert variant_of(run) is None  # the toy task has no WAM switches

@@ -6,7 +6,7 @@
         --eval-suites libero_spatial --eval-trials 10
 
 Validation (the deterministic held-out loss every method is scored on) comes from the first
-candidate's recipe (``config.json``, written by the trainer; :mod:`wam.merge.tasks`): its task
+candidate's recipe (``config.json``, written by the trainer; :mod:`wam.merge.validation`): its task
 builds the model, the loss and the batches, with ``--val-data`` pointing the task's dataset at a
 held-out set (all of it is used) and ``--val-set KEY=VALUE`` setting any recipe key; without
 either, the recipe's own val split. Checkpoints without a recipe name ``--model-class`` (with
@@ -26,11 +26,13 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from wam.merge import registry, tasks
+from wam.fileio import write_json_atomic
+from wam.merge import validation
 from wam.merge.candidates import GROUP_BYTES, MergeInputError
 from wam.merge.pipeline import NEEDS_VALIDATION, REPORT, run_merge
 from wam.merge.search import METHODS
-from wam.merge.writer import check_output_folder, write_json_atomic
+from wam.merge.writer import check_output_folder
+from wam.resolve import ResolveError, resolve
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -54,7 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lr", type=float, default=0.05, help="gradient: initial step (cosine to 1%%)")
     p.add_argument("--group-mb", type=float, default=GROUP_BYTES / 2**20,
                    help="tensors mixed per group, MiB per candidate (peak memory ~5x this)")
-    p.add_argument("--model-class", help="module:Class (from_pretrained + compute_loss) over the registry")
+    p.add_argument("--model-class", help="module:Class with from_pretrained + compute_loss (checkpoints "
+                   "without a trainer recipe)")
     p.add_argument("--batches", help="module:function building the validation batches (with --model-class)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --out folder")
     p.add_argument("--eval-suites", nargs="+", help="after merging, evaluate OUT on these LIBERO suites")
@@ -97,24 +100,25 @@ def validation_source(args: argparse.Namespace, scratch: Path) -> dict:
     if args.model_class or args.batches:
         if not (args.model_class and args.batches):
             raise MergeInputError("--model-class and --batches go together")
-        cls = registry.resolve(args.model_class)
-        build = registry.resolve(args.batches)
+        cls = resolve(args.model_class, "--model-class")
+        build = resolve(args.batches, "--batches")
         return {"load_model": cls.from_pretrained, "validation_info": info,
                 "batches": lambda: build(val_data, first, args.batch_size, args.val_batches, args.seed)}
-    if not tasks.has_recipe(first):
+    if not validation.has_recipe(first):
         raise MergeInputError(f"{first / 'config.json'} is not a trainer recipe (no 'task'); name the "
                               "model and its validation data with --model-class and --batches, or pass "
                               "--no-validation")
-    task = tasks.load_task(first, args.val_set)
+    task = validation.load_task(first, args.val_set)
     if val_data is not None:
-        stats, info["stats"] = tasks.val_stats_override(task, args.checkpoints, scratch)
-        task = tasks.load_task(first, [tasks.val_data_override(task, val_data), *stats, *args.val_set])
+        stats, info["stats"] = validation.val_stats_override(task, args.checkpoints, scratch)
+        data_key = validation.val_data_override(task, val_data)
+        task = validation.load_task(first, [data_key, *stats, *args.val_set])
     info["task"] = task.name
     return {
-        "load_model": lambda folder: tasks.load_model(task, folder),
-        "batches": lambda: tasks.build_batches(task, args.batch_size, args.val_batches, args.seed,
+        "load_model": lambda folder: validation.load_model(task, folder),
+        "batches": lambda: validation.build_batches(task, args.batch_size, args.val_batches, args.seed,
                                                use_all=val_data is not None),
-        "loss_fn": tasks.task_loss(task),
+        "loss_fn": validation.task_loss(task),
         "validation_info": info,
     }
 
@@ -141,7 +145,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 device=args.device, iterations=args.iterations, lr=args.lr, overwrite=args.overwrite,
                 group_bytes=int(args.group_mb * 2**20), log=_log, **validation,
             )
-    except (MergeInputError, FileExistsError, FileNotFoundError, ValueError) as e:
+    except (MergeInputError, ResolveError, FileExistsError, FileNotFoundError, ValueError) as e:
         print(f"wam-merge: error: {e}", file=sys.stderr)
         return 2
     if args.eval_suites:

@@ -7,17 +7,24 @@ merged model see the same noise and times: the objective is a deterministic func
 
 Generic over the model: the loss is ``loss_fn(model, batch, generator) -> scalar``, by default
 :func:`compute_loss` (``model.compute_loss(batch, generator=generator)["loss"]``: ``WorldActionModel``,
-the stage-advantage estimator, a test stand-in); :mod:`wam.merge.tasks` supplies one for any trainer
+the stage-advantage estimator, a test stand-in); :mod:`wam.merge.validation` supplies one for any trainer
 task. The objective is the batch-size-weighted mean of the loss over the batches, i.e. the mean
 per-sample loss when the model's loss is a per-sample mean.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping, Sequence
 
 import torch
 from torch import nn
+
+from wam.merge.candidates import MergeInputError
+
+
+class NonFiniteLossError(MergeInputError):
+    """The validation loss came out NaN or inf (bad validation data, or a model that overflows)."""
 
 
 def batch_size(batch: Mapping) -> int:
@@ -66,7 +73,7 @@ class _LossCall(nn.Module):
 class ValidationObjective:
     """Deterministic held-out loss over a fixed list of batches.
 
-    batches: the held-out batches (model-specific dicts, e.g. the WAM batch of notes/HELPERS.md);
+    batches: the held-out batches (model-specific dicts, e.g. the WAM batch of :mod:`wam.models.batch`);
         moved to ``device`` once, here.
     seed: batch ``b`` is scored with ``torch.Generator(device).manual_seed(seed + b)``.
     loss_fn: ``(model, batch, generator) -> scalar loss``; default :func:`compute_loss`.
@@ -128,6 +135,6 @@ class ValidationObjective:
 
 
 def _finite(x: float) -> float:
-    if x != x or x in (float("inf"), float("-inf")):
-        raise FloatingPointError(f"validation loss is not finite ({x})")
+    if not math.isfinite(x):
+        raise NonFiniteLossError(f"validation loss is not finite ({x})")
     return x

@@ -1,4 +1,5 @@
-"""The WAM training batch (notes/HELPERS.md, "WAM training batch"): checks, masks, and an example.
+"""The WAM training batch, the contract between ``data.clips`` (which produces it) and
+:meth:`WorldActionModel.compute_loss` (which consumes it): checks, masks, and an example.
 
 Keys (B samples, n = ``n_blocks``, H_a = ``action_horizon``, T = ``video_frames``, F = ``latent_frames``):
 
@@ -16,10 +17,22 @@ Keys (B samples, n = ``n_blocks``, H_a = ``action_horizon``, T = ``video_frames`
   actions          (B, n, H_a, 7) float, normalised
   action_mask      (B, n, H_a) bool, True = real action
   task             list of B instruction strings
+  advantage        (B,) float in {0, 1}, stage-advantage indicator  (optional; with advantage_mask (B,) bool)
 
-Block i's context frame is the clip's video frame ``frames_per_block * i``: with the data's
-``frame_stride * frames_per_block == action_horizon`` that is the observation at the block's first
-action step, i.e. what the policy is queried with at inference.
+A pre-encoded batch always holds ``context_latents`` (``latents`` without them is refused); the
+action-only variant needs only ``context_latents``.
+
+By default T = 1 + 4 blocks x 8 frames = 33, views 160 x 320 (agentview left, wrist right), H_a = 24;
+the clip's timing (which observation each frame and state is) is :mod:`data.clips`'. Self-feedback
+has one video block more than action blocks (its video target runs one block ahead). Padded steps and
+frames (``action_mask`` / ``latent_mask`` / ``context_mask`` False, a clip past its episode's end) are
+out of the losses and removed as attention keys per sample (:func:`wam.models.masks.key_validity`,
+:func:`~wam.models.masks.mask_padded_keys`), so a padded value never reaches a real token.
+
+Block i's context frame (what its state, action and video tokens read, with the ``window - 1``
+context frames before it) is the clip's video frame ``frames_per_block * i``: with the data's
+``frame_stride * frames_per_block == action_horizon`` (checked by the WAM task) that is the
+observation at the block's first action step, i.e. what the policy is queried with at inference.
 """
 
 from __future__ import annotations

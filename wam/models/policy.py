@@ -24,22 +24,22 @@ to see the raw samples.
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
+from data.features import ACTION as ACTION_KEY
+from data.features import STATE as STATE_KEY
 from data.normalize import FeatureStats, load_stats, normalize, unnormalize
+from wam import checkpoint
+from wam.checkpoint import MODEL_CONFIG, NORM_STATS, RECIPE
+from wam.models.config import MODEL_TYPE, WAMConfig
 from wam.models.model import WorldActionModel
 from wam.models.sampling import BlockSampler, ChunkSample, ClosedLoopSession
 from wam.policy import Observation
-
-RECIPE = "config.json"
-
-STATE_KEY = "observation.state"
-ACTION_KEY = "action"
-NORM_STATS = "norm_stats.json"
 
 
 class WAMPolicy:
@@ -103,6 +103,27 @@ class WAMPolicy:
     def reset(self, task: str) -> None:
         self.session.reset(task)
         self.last_sample = None
+
+    def new_session(self) -> WAMPolicy:
+        """A second policy over the same model (weights shared, not copied) with its own episode state.
+
+        A policy server gives each concurrent connection one (``wam-serve --slots N``), so N clients
+        cost one model in memory. Episode state lives in the :class:`ClosedLoopSession`.
+        """
+        twin = copy.copy(self)
+        s = self.session
+        twin.session = ClosedLoopSession(
+            self.model,
+            steps=s.steps,
+            shift=s.shift,
+            seed=s.seed,
+            use_cache=s.use_cache,
+            with_video=s.with_video,
+            context_cache=s.context_cache,
+        )
+        twin.session.condition = s.condition
+        twin.last_sample = None
+        return twin
 
     def side_by_side(self, images: dict[str, np.ndarray]) -> np.ndarray:
         """``(H, 2 W, 3) uint8``: agentview left, wrist right, each ``image_size``."""
@@ -183,10 +204,10 @@ class WAMFlowSampler:
 def check_checkpoint_window(path: str | Path, window: int | None = None) -> int:
     """The window of checkpoint ``path`` (``model_config.json``); raises if ``window`` (when given) or
     the checkpoint's recipe ``config.json`` (when present) names another one."""
-    from wam.models.weights_io import MODEL_CONFIG, read_model_config
-
     path = Path(path)
-    got = read_model_config(path).window
+    got = WAMConfig.from_dict(
+        checkpoint.read_model_config(path, MODEL_TYPE), where=str(path / MODEL_CONFIG)
+    ).window
     if window is not None and int(window) != got:
         raise ValueError(
             f"{path / MODEL_CONFIG}: the model was trained with window={got}, but window={window} was "

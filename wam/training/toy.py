@@ -16,6 +16,7 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
+from wam.fileio import atomic_write
 from wam.training.schema import input_path
 from wam.training.task import Datasets, Task
 
@@ -75,7 +76,7 @@ def write_toy_dataset(folder: str | Path, n: int, in_dim: int = 16, out_dim: int
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     x, y = make_toy_tensors(n, in_dim, out_dim, seed)
-    torch.save({"x": x, "y": y}, folder / "toy.pt")
+    atomic_write(folder / "toy.pt", lambda tmp: torch.save({"x": x, "y": y}, tmp))
     return folder
 
 
@@ -118,7 +119,8 @@ class ToyTask(Task):
         return {"loss": err.pow(2).mean(), "loss_l1": err.abs().mean()}
 
     def norm_stats(self):
+        from data.features import ACTION
         from data.normalize import compute_stats
 
         _, y = self._tensors()
-        return compute_stats({"action": [np.asarray(y, dtype=np.float64)]}, bins=256)
+        return compute_stats({ACTION: [np.asarray(y, dtype=np.float64)]}, bins=256)

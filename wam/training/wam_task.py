@@ -22,14 +22,12 @@ from typing import Any
 import torch
 from torch import nn
 
+from data.features import ACTION, STATE
 from wam.models.config import MODEL_TYPE, WAMConfig
 from wam.training.schema import input_path
-from wam.training.task import Datasets, Task
+from wam.training.task import DatasetConfig, Datasets, Task
 
 log = logging.getLogger(__name__)
-
-STATE_KEY = "observation.state"
-ACTION_KEY = "action"
 
 
 @dataclass(frozen=True)
@@ -46,21 +44,18 @@ class WAMModelSection(WAMConfig):
 
 
 @dataclass(frozen=True)
-class WAMDataConfig:
-    path: str = input_path("", "dir")  # LeRobot dataset root
+class WAMDataConfig(DatasetConfig):
+    """A recipe's ``data`` section: the dataset keys of :class:`DatasetConfig` plus the clip sampling."""
+
     frame_stride: int = 3  # action steps between consecutive video frames
     start_stride: int = 1  # spacing of clip starts within an episode
-    val_episodes: int = 0  # the last N episodes form the validation set (0: none)
-    stats: str = input_path("", "file")  # statistics file to use instead of the dataset's meta/stats.json
     advantage_key: str | None = None  # per-frame column with the stage-advantage indicator
-    check_videos: bool = True  # probe every video file when opening the dataset
     cache_frames: bool = False  # decode each episode once and keep it in memory (small datasets)
 
     def __post_init__(self):
-        if not self.path:
-            raise ValueError("path is required: the LeRobot dataset to train on (data.path=DIR)")
-        if self.frame_stride < 1 or self.start_stride < 1 or self.val_episodes < 0:
-            raise ValueError("frame_stride and start_stride must be >= 1, val_episodes >= 0")
+        super().__post_init__()
+        if self.frame_stride < 1 or self.start_stride < 1:
+            raise ValueError("frame_stride and start_stride must be >= 1")
 
 
 class WAMTask(Task):
@@ -69,12 +64,8 @@ class WAMTask(Task):
     ModelConfig = WAMModelSection
     DataConfig = WAMDataConfig
 
-    def __init__(self, recipe):
-        super().__init__(recipe)
-        self._stats: dict | None = None
-
     def build_model(self) -> nn.Module:
-        from wam import checkpoint as layout
+        from wam import checkpoint
         from wam.models.model import WorldActionModel
 
         sec: WAMModelSection = self.recipe.model
@@ -98,35 +89,35 @@ class WAMTask(Task):
         else:
             model = WorldActionModel(cfg)
         if sec.init_from:
-            state = layout.load_weights(sec.init_from)
+            state = checkpoint.load_weights(sec.init_from)
             model.load_state_dict(state, strict=True)
         return model
 
     def _check_window(self, cfg: WAMConfig) -> None:
         """The checkpoints this run starts from (``init_from``, ``resume_from``) hold the recipe's window."""
-        from wam import checkpoint as layout
-        from wam.models.weights_io import MODEL_CONFIG, read_model_config
+        from wam import checkpoint
 
         r = self.recipe
         starts = [("model.init_from", r.model.init_from)] if r.model.init_from else []
         if r.resume_from in ("latest", "auto"):
-            ckpts = layout.list_checkpoints(r.output_dir)
-            full = [p for _, p in ckpts if (p / layout.TRAINER_STATE).is_dir()]
+            ckpts = checkpoint.list_checkpoints(r.output_dir)
+            full = [p for _, p in ckpts if (p / checkpoint.TRAINER_STATE).is_dir()]
             if full:
                 starts.append((f"resume_from={r.resume_from}", str(full[-1])))
         elif r.resume_from:
             starts.append(("resume_from", r.resume_from))
         for key, folder in starts:
-            got = read_model_config(folder).window
+            raw = checkpoint.read_model_config(folder, MODEL_TYPE)
+            got = WAMConfig.from_dict(raw, where=f"{folder}/{checkpoint.MODEL_CONFIG}").window
             if got != cfg.window:
                 raise ValueError(
-                    f"{key}: {folder}/{MODEL_CONFIG} was trained with window={got}, but the recipe has "
-                    f"model.window={cfg.window}; train on with the checkpoint's window (model.window={got})"
+                    f"{key}: {folder}/{checkpoint.MODEL_CONFIG} was trained with window={got}, but the "
+                    f"recipe has model.window={cfg.window}; train on with the checkpoint's window "
+                    f"(model.window={got})"
                 )
 
     def build_datasets(self) -> Datasets:
         from data.clips import CachedWAMClipDataset, ClipConfig, WAMClipDataset, collate_clips
-        from data.normalize import load_stats
         from data.reader import LeRobotDataset
 
         d: WAMDataConfig = self.recipe.data
@@ -137,17 +128,7 @@ class WAMTask(Task):
                 f"model.action_horizon={cfg.action_horizon}: a block's video must span its action chunk, so "
                 "that each block's context frame is the observation at its first action step"
             )
-        full = LeRobotDataset(d.path, check_videos=d.check_videos)
-        episodes = list(full.episode_ids)
-        if d.val_episodes >= len(episodes):
-            raise ValueError(f"data.val_episodes={d.val_episodes}: {d.path} has only {len(episodes)} "
-                             "episodes")
-        cut = len(episodes) - d.val_episodes
-        stats = load_stats(d.stats) if d.stats else full.stats
-        missing = [k for k in (STATE_KEY, ACTION_KEY) if k not in stats]
-        if missing:
-            raise KeyError(f"data: no normalisation statistics for {missing} in {d.stats or d.path}")
-        self._stats = {k: stats[k] for k in (STATE_KEY, ACTION_KEY)}
+        split = self.open_dataset((STATE, ACTION))
         clip = ClipConfig(
             n_blocks=cfg.n_blocks, n_video_blocks=cfg.n_video_blocks, frames_per_block=cfg.frames_per_block,
             action_horizon=cfg.action_horizon, frame_stride=d.frame_stride, height=cfg.image_size[0],
@@ -157,13 +138,10 @@ class WAMTask(Task):
         clip_class = CachedWAMClipDataset if d.cache_frames else WAMClipDataset
 
         def clips(eps: list[int]) -> WAMClipDataset:
-            return clip_class(LeRobotDataset(d.path, episodes=eps, check_videos=False), clip, stats)
+            return clip_class(LeRobotDataset(d.path, episodes=eps, check_videos=False), clip, split.stats)
 
-        val = clips(episodes[cut:]) if d.val_episodes else None
-        return Datasets(train=clips(episodes[:cut]), val=val, collate_fn=collate_clips)
+        val = clips(split.val) if split.val else None
+        return Datasets(train=clips(split.train), val=val, collate_fn=collate_clips)
 
     def compute_losses(self, model: nn.Module, batch: Mapping[str, Any]) -> Mapping[str, torch.Tensor]:
         return model.compute_loss(dict(batch))
-
-    def norm_stats(self):
-        return self._stats
