@@ -48,7 +48,34 @@ def setup_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, default=1, help="episode worker processes")
     p.add_argument("--out", default="runs/eval", help="run folder (metrics.json, videos/); a rerun resumes")
     p.add_argument("--video", action="store_true", help="write one MP4 per episode under OUT/videos/")
-    p.add_argument("--execution", default="sync", help="execution policy: sync (whole chunk) or sync:N")
+    p.add_argument(
+        "--execution",
+        default="sync",
+        help="execution policy NAME[:key=value,...]: sync, sync_discard, naive_async, rtc, "
+        "temporal_ensemble, chunk_smoothing, decoupled (keys: wam.execution; sync:N = sync:execute=N)",
+    )
+    lat = p.add_mutually_exclusive_group()
+    lat.add_argument("--delay", type=int, default=None, help="inference delay d, control steps (50 ms)")
+    lat.add_argument(
+        "--latency-ms", type=float, default=None, help="inference latency L in ms: d = ceil(L / 50 ms)"
+    )
+    lat.add_argument(
+        "--latency",
+        choices=["measured"],
+        default=None,
+        help="measured: time each real query and convert it to control steps per call",
+    )
+    p.add_argument(
+        "--staleness",
+        type=int,
+        default=0,
+        help="S: the policy gets the images / environment state of S steps earlier (state current)",
+    )
+    p.add_argument(
+        "--save-trajectories",
+        action="store_true",
+        help="write OUT/trajectories/<suite>/taskNN_trialNN.npz per episode",
+    )
     p.add_argument(
         "--approach-dist", type=float, default=APPROACH_DIST, help="d_app of the progress metric (m)"
     )
@@ -77,6 +104,11 @@ def run_command(args: argparse.Namespace) -> int:
         place_dist=args.place_dist,
         image_size=tuple(args.image_size) if args.image_size else None,
         max_steps=args.max_steps,
+        latency=args.latency or "fixed",
+        delay=args.delay,
+        latency_ms=args.latency_ms,
+        staleness=args.staleness,
+        save_trajectories=args.save_trajectories,
     )
     doc = evaluate(cfg, show_progress=not args.quiet)
     print(format_tables(doc))

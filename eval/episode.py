@@ -4,19 +4,32 @@
 ``i``, 10 settle steps, optional ``modify_state`` hook), then runs the policy through an
 :class:`~wam.execution.ExecutionPolicy` for at most the suite's step cap, updating a
 :class:`~eval.progress.ProgressTracker` after every executed step (the final success step included).
+Latency in simulated time and observation staleness (what the policy sees, when its chunks land) are
+:class:`eval.latency.LatencyLoop`'s job: with a delay ``d`` the simulator keeps stepping while a query
+is in flight, under the execution policy's choice of action. The defaults (``d = 0``, ``S = 0``) are
+the zero-latency protocol.
+
+Every episode is also measured (:mod:`eval.quality`, from the live simulator at the control rate, see
+:class:`eval.trajectory.TrajectoryRecorder`): ``EpisodeResult.quality`` holds jerk, EE oscillation,
+path length, joint rotation, actuator energy, U_a and the completion time; ``EpisodeResult.latency``
+the per-call delays and inference times; ``EpisodeResult.trajectory`` the arrays themselves (not part
+of the JSON, written by ``--save-trajectories``).
 
 Hooks for collection and DAgger:
 
-* ``on_step(record: StepRecord)`` is called after every executed step with the observation the
-  action was chosen from (both images if rendered, ``(8,)`` state), the ``(7,)`` action, whether a
-  chunk was queried at this step, the per-sub-goal instantaneous stages and latched maxima after the
-  step, and ``done``. Recording it is enough to write a dataset episode.
+* ``on_step(record: StepRecord)`` is called after every executed step with the observation of that
+  step (both images if rendered, ``(8,)`` state; with ``d = S = 0`` the one the action was chosen
+  from), the ``(7,)`` action, whether a chunk was queried at this step, the per-sub-goal instantaneous
+  stages and latched maxima after the step, ``done``, and which chunk position the action came from.
+  Recording it is enough to write a dataset episode.
 * ``modify_state(env)`` runs after the settle steps (perturb object poses, open the gripper, ...).
 
 Bad policy output never crashes the loop: a policy that raises, returns a chunk that is not
 ``(H >= 1, 7)``, holds NaN/inf, or leaves [-1, 1] ends the episode as a failure whose ``error``
 names the step and the fault; the environment raising is recorded the same way. An exception
-raised by ``on_step`` (the caller's recorder) propagates.
+raised by ``on_step`` (the caller's recorder) propagates, and so does an
+:class:`~wam.execution.ExecutionConfigError` from the first chunk's validation (the run's
+configuration is wrong, not the episode).
 """
 
 from __future__ import annotations
@@ -24,20 +37,26 @@ from __future__ import annotations
 import time
 import traceback
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 
+from eval.latency import ACTION_TOL, Latency, LatencyLoop, PolicyOutputError, check_chunk
 from eval.libero_env import DEFAULT_SEED, LiberoEnv
 from eval.progress import ProgressTracker
-from wam.execution import ExecutionPolicy
-from wam.policy import ACTION_DIM, Observation
+from eval.quality import episode_quality
+from eval.trajectory import TrajectoryRecorder
+from wam.execution import ExecutionConfigError, ExecutionPolicy
+from wam.policy import Observation
 
-ACTION_TOL = 1e-6  # how far past [-1, 1] an action may be before it counts as out of range
-
-
-class PolicyOutputError(ValueError):
-    """A policy returned a chunk the runner cannot execute."""
+__all__ = [
+    "ACTION_TOL",
+    "EpisodeResult",
+    "PolicyOutputError",
+    "StepRecord",
+    "check_chunk",
+    "run_episode",
+]
 
 
 class _HookError(Exception):
@@ -48,9 +67,11 @@ class _HookError(Exception):
 class StepRecord:
     """One executed step, as passed to ``on_step``.
 
-    step: policy-step index; obs: the observation the action was chosen from; action: ``(7,)``
-    float32 executed; queried: a chunk was queried at this step; stages / maxima: sigma_j(t) and M_j
-    after the step, one per goal conjunct; done: the env's success check after the step.
+    step: policy-step index; obs: the observation of this step (the one the action was chosen from
+    when ``d = S = 0``); action: ``(7,)`` float32 executed; queried: a chunk was queried at this step;
+    stages / maxima: sigma_j(t) and M_j after the step, one per goal conjunct; done: the env's success
+    check after the step; chunk_id / chunk_index: the chunk (queries numbered in order) and position the
+    action came from, ``-1`` for a hold.
     """
 
     step: int
@@ -60,11 +81,18 @@ class StepRecord:
     stages: list[int]
     maxima: list[int]
     done: bool
+    chunk_id: int = -1
+    chunk_index: int = -1
 
 
 @dataclass
 class EpisodeResult:
-    """The outcome of one episode (one entry of metrics.json ``episodes``)."""
+    """The outcome of one episode (one entry of metrics.json ``episodes``).
+
+    quality: :func:`eval.quality.episode_quality` of the episode (None when nothing ran); latency:
+    :meth:`eval.latency.LatencyLoop.summary`; trajectory: the recorded arrays
+    (:meth:`eval.trajectory.TrajectoryRecorder.arrays`), left out of :meth:`to_json`.
+    """
 
     suite: str
     task_id: int
@@ -78,47 +106,12 @@ class EpisodeResult:
     seconds: float
     error: str | None = None
     extras: dict = field(default_factory=dict)
+    quality: dict | None = None
+    latency: dict | None = None
+    trajectory: dict | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
-        return asdict(self)
-
-
-def check_chunk(chunk, step: int) -> np.ndarray:
-    """Validate a policy's output at ``step``: ``(H >= 1, 7)`` finite float in [-1, 1]."""
-    try:
-        arr = np.asarray(chunk, dtype=np.float32)
-    except (TypeError, ValueError) as e:
-        raise PolicyOutputError(
-            f"step {step}: policy returned {type(chunk).__name__}, not an array: {e}"
-        ) from None
-    if arr.ndim != 2 or arr.shape[0] < 1 or arr.shape[1] != ACTION_DIM:
-        raise PolicyOutputError(
-            f"step {step}: policy returned shape {tuple(arr.shape)}, expected (H, {ACTION_DIM})"
-        )
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        rows = sorted(set(np.nonzero(bad)[0].tolist()))
-        raise PolicyOutputError(f"step {step}: policy returned NaN/inf in chunk rows {rows[:8]}")
-    peak = float(np.abs(arr).max())
-    if peak > 1.0 + ACTION_TOL:
-        r, c = np.unravel_index(int(np.abs(arr).argmax()), arr.shape)
-        raise PolicyOutputError(
-            f"step {step}: policy action out of range [-1, 1]: chunk[{r}, {c}] = {float(arr[r, c]):.4g}"
-        )
-    return arr
-
-
-def _policy_view(obs: Observation, cameras: tuple[str, ...] | None) -> Observation:
-    """The observation restricted to the cameras the policy asked for."""
-    if cameras is None or set(obs.images) <= set(cameras):
-        return obs
-    return Observation(
-        images={c: obs.images[c] for c in cameras if c in obs.images},
-        state=obs.state,
-        task=obs.task,
-        step=obs.step,
-        extras=obs.extras,
-    )
+        return {f.name: asdict(self)[f.name] for f in fields(self) if f.name != "trajectory"}
 
 
 def run_episode(
@@ -133,6 +126,9 @@ def run_episode(
     frames: list[np.ndarray] | None = None,
     max_steps: int | None = None,
     init: str = "fixed",
+    latency: Latency | None = None,
+    staleness: int = 0,
+    clock: Callable[[], float] = time.monotonic,
 ) -> EpisodeResult:
     """Run trial ``trial`` of ``env``'s task with ``policy``; see the module docstring.
 
@@ -140,14 +136,23 @@ def run_episode(
     and to choose its thresholds). ``frames``, when given, receives one ``(H, W_total, 3) uint8``
     frame per observation (the rendered cameras side by side), for videos. ``max_steps`` overrides
     the suite's cap (tests). ``init``: :meth:`LiberoEnv.reset`'s initial-state mode (``"sampled"``
-    for demonstrations away from the evaluation's init states).
+    for demonstrations away from the evaluation's init states). ``latency`` (default: none) and
+    ``staleness`` (control steps) as in
+    :mod:`eval.latency`; ``clock`` times the queries (monotonic seconds). ``execution`` must already be
+    configured for the delay (:func:`wam.execution.check_execution`; a fresh one is configured for
+    ``d = 0``); its first chunk is validated again here.
     """
     t_start = time.perf_counter()
+    if staleness and callable(getattr(policy, "attach", None)):
+        raise ExecutionConfigError(
+            f"staleness S={staleness} cannot apply to {type(policy).__name__}: it reads the live simulator "
+            "(attach), not the observation"
+        )
     tracker = tracker if tracker is not None else ProgressTracker(env)
     tracker.reset()
-    cameras = getattr(policy, "cameras", None)
+    loop = LatencyLoop(execution, policy, latency, staleness, getattr(policy, "cameras", None), clock)
     cap = env.max_steps if max_steps is None else max_steps
-    steps = queries = 0
+    steps = 0
     done = False
     error = None
     try:
@@ -166,7 +171,8 @@ def run_episode(
             time.perf_counter() - t_start,
             f"env reset raised {type(e).__name__}: {e}",
         )
-    execution.reset()
+    recorder = TrajectoryRecorder(env)
+    recorder.sample()
     stage = "policy.reset"
     try:
         if hasattr(policy, "attach"):  # privileged policies (the oracle) read the live sim
@@ -175,23 +181,20 @@ def run_episode(
         for t in range(cap):
             if frames is not None and obs.images:
                 frames.append(np.concatenate([obs.images[c] for c in env.cameras], axis=1))
-            queried = execution.wants_query(t)
-            if queried:
-                stage = f"policy.infer at step {t}"
-                view = execution.annotate(_policy_view(obs, cameras))
-                chunk = check_chunk(policy.infer(view), t)
-                execution.add_chunk(chunk, t)
-                queries += 1
-            action = np.asarray(execution.action(t), dtype=np.float32)
+            stage = f"policy.infer at step {t}"
+            action = loop.step(t, obs)
             stage = f"env.step at step {t}"
             next_obs, done = env.step(action)
             steps += 1
+            recorder.sample()
+            recorder.executed(action, loop.source)
             sigma = tracker.update()
             if on_step is not None:
+                record = StepRecord(
+                    t, obs, action, loop.queried, list(sigma), list(tracker.stage_maxima), done, *loop.source
+                )
                 try:
-                    on_step(
-                        StepRecord(t, obs, action, queried, list(sigma), list(tracker.stage_maxima), done)
-                    )
+                    on_step(record)
                 except Exception as e:  # a recorder bug is the caller's, not the policy's: re-raise
                     raise _HookError(e) from e
             obs = next_obs
@@ -201,20 +204,30 @@ def run_episode(
             frames.append(np.concatenate([obs.images[c] for c in env.cameras], axis=1))
     except _HookError as e:
         raise e.__cause__ from None
+    except ExecutionConfigError:
+        raise
     except PolicyOutputError as e:
         error = f"bad policy output: {e}"
     except Exception as e:
         error = f"{stage} raised {type(e).__name__}: {e}\n{traceback.format_exc(limit=4)}"
+    success = bool(done) and error is None
+    arrays = recorder.arrays(loop.query_steps, loop.delays)
+    quality = episode_quality(
+        arrays["eef_pos"], arrays["joint_pos"], arrays["joint_vel"], arrays["torques"], success, steps
+    )
     return EpisodeResult(
         suite=env.spec.suite,
         task_id=env.spec.task_id,
         trial=trial,
         seed=seed,
-        success=bool(done) and error is None,
+        success=success,
         episode_progress=tracker.episode_progress,
         max_stages=list(tracker.stage_maxima),
         steps=steps,
-        n_queries=queries,
+        n_queries=len(loop.query_steps),
         seconds=time.perf_counter() - t_start,
         error=error,
+        quality=quality,
+        latency=loop.summary(),
+        trajectory=arrays,
     )

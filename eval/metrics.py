@@ -17,16 +17,31 @@ Layout (all rates and progress in [0, 1])::
               "subgoals": [{"predicate": [...], "family": str, "stages": [...],
                             "reach_fractions": [r_j[1], ..., r_j[K_j]],   # r_j[K_j] = its success rate
                             "success_rate": float}],
+              "quality": {...},                # the task's trajectory quality (below)
               "episodes": [{"trial", "seed", "success", "episode_progress", "max_stages": [M_j],
-                            "steps", "n_queries", "seconds", "error"}]
-            }}}},
+                            "steps", "n_queries", "seconds", "error",
+                            "quality": {"jerk", "ee_osc", "path_length", "joint_rotation", "energy",
+                                        "accel_uniformity", "completion_steps",
+                                        "path_efficiency", "joint_efficiency"},
+                            "latency": {"delay_mean", "delay_max", "infer_ms_p50", "infer_ms_p95"}}]
+            }},
+          "quality": {...}},                 # pooled over the suite's episodes
       "macro_average": {"overall_mean_progress", "success_rate", "progress_std",
-                        "success_rate_std": float, "suites": [...]},
+                        "success_rate_std": float, "suites": [...], "quality": {...}},
       "n_episodes": int, "n_errors": int
     }
 
 An episode whose ``error`` is set (the policy raised or returned a bad chunk, the env raised)
 counts as a failure with the progress it reached; a resumed run re-runs it.
+
+Trajectory quality (:mod:`eval.quality`; units there): each episode carries its own metrics; the
+efficiencies are relative within its task among the task's successful episodes
+(:func:`eval.quality.relative_efficiency`), so they are recomputed whenever the task's episodes change.
+A ``quality`` aggregate holds, for each metric, the mean over the episodes that have a value and no
+error: every such episode for ``jerk``, ``ee_osc``, ``path_length``, ``joint_rotation``, ``energy`` and
+``accel_uniformity``; the successful ones for ``completion_steps`` and the two efficiencies (a failure
+has none); ``n`` is the number of episodes without an error. Null where no episode has a value. The
+suite's aggregate pools its episodes; the macro average is the mean of the suites' aggregates.
 """
 
 from __future__ import annotations
@@ -39,6 +54,7 @@ from pathlib import Path
 import numpy as np
 
 from eval.progress import Subgoal, subgoal_family
+from eval.quality import QUALITY_KEYS, relative_efficiency
 from eval.suites import MAIN_SUITES, SUITES, task_spec
 
 EPISODE_FIELDS = (
@@ -51,7 +67,11 @@ EPISODE_FIELDS = (
     "n_queries",
     "seconds",
     "error",
+    "quality",
+    "latency",
 )
+#: Aggregated per task / suite: the episode metrics and the two relative efficiencies.
+AGGREGATE_KEYS = (*QUALITY_KEYS, "path_efficiency", "joint_efficiency")
 
 
 @cache
@@ -83,11 +103,46 @@ def _std_over_trials(values_by_trial: dict[int, list[float]]) -> float:
     return float(np.std(means, ddof=1)) if len(means) > 1 else 0.0
 
 
+def _with_efficiency(eps: list[dict]) -> list[dict]:
+    """Each episode's quality with ``path_efficiency`` / ``joint_efficiency`` (relative within the task)."""
+    clean = [e.get("error") is None and e.get("quality") is not None for e in eps]
+    ok = [c and bool(e["success"]) for c, e in zip(clean, eps, strict=True)]
+    out = []
+    for source in ("path_length", "joint_rotation"):
+        vals = [e["quality"].get(source) if c else None for c, e in zip(clean, eps, strict=True)]
+        out.append(relative_efficiency(vals, ok))
+    result = []
+    for e, path_eff, joint_eff in zip(eps, *out, strict=True):
+        q = e.get("quality")
+        q = None if q is None else {**q, "path_efficiency": path_eff, "joint_efficiency": joint_eff}
+        result.append({**e, "quality": q})
+    return result
+
+
+def aggregate_quality(episodes: list[dict]) -> dict:
+    """Mean of each metric over the error-free episodes that have it (module docstring), plus ``n``."""
+    clean = [e["quality"] for e in episodes if e.get("error") is None and e.get("quality") is not None]
+    out: dict = {"n": len(clean)}
+    for key in AGGREGATE_KEYS:
+        vals = [q[key] for q in clean if q.get(key) is not None]
+        out[key] = float(np.mean(vals)) if vals else None
+    return out
+
+
+def mean_of_aggregates(aggregates: list[dict]) -> dict:
+    """The macro average of several ``quality`` aggregates (suites), key by key, ignoring nulls."""
+    out: dict = {"n": int(sum(a.get("n", 0) for a in aggregates))}
+    for key in AGGREGATE_KEYS:
+        vals = [a[key] for a in aggregates if a.get(key) is not None]
+        out[key] = float(np.mean(vals)) if vals else None
+    return out
+
+
 def aggregate_task(suite: str, task_id: int, episodes: list[dict]) -> dict:
     """One task's entry: mean progress, success rate, reach fractions per sub-goal, episodes."""
     spec = task_spec(suite, task_id)
     subgoals = task_subgoals(suite, task_id)
-    eps = sorted(episodes, key=lambda e: e["trial"])
+    eps = _with_efficiency(sorted(episodes, key=lambda e: e["trial"]))
     n = len(eps)
     entries = []
     for j, sg in enumerate(subgoals):
@@ -104,7 +159,8 @@ def aggregate_task(suite: str, task_id: int, episodes: list[dict]) -> dict:
         "n_episodes": n,
         "n_errors": sum(e["error"] is not None for e in eps),
         "subgoals": entries,
-        "episodes": [{k: e[k] for k in EPISODE_FIELDS} for e in eps],
+        "quality": aggregate_quality(eps),
+        "episodes": [{k: e.get(k) for k in EPISODE_FIELDS} for e in eps],
     }
 
 
@@ -120,7 +176,7 @@ def aggregate(config: dict, episodes: dict[tuple[str, int, int], dict]) -> dict:
         if not task_ids:
             continue
         tasks = {str(t): aggregate_task(suite, t, by_task[(suite, t)]) for t in task_ids}
-        eps = [e for t in task_ids for e in by_task[(suite, t)]]
+        eps = [e for t in task_ids for e in tasks[str(t)]["episodes"]]
         prog_by_trial: dict[int, list[float]] = {}
         succ_by_trial: dict[int, list[float]] = {}
         for e in eps:
@@ -133,6 +189,7 @@ def aggregate(config: dict, episodes: dict[tuple[str, int, int], dict]) -> dict:
             "success_rate_std": _std_over_trials(succ_by_trial),
             "n_episodes": len(eps),
             "n_errors": sum(e["error"] is not None for e in eps),
+            "quality": aggregate_quality(eps),
             "tasks": tasks,
         }
     names = list(suites)
@@ -152,6 +209,7 @@ def aggregate(config: dict, episodes: dict[tuple[str, int, int], dict]) -> dict:
                     per_trial[tr] = [float(np.mean(cells[(tr, su)])) for su in names]
             macro[key] = _std_over_trials(per_trial)
         macro["main_suites_only"] = all(s in MAIN_SUITES for s in names)
+        macro["quality"] = mean_of_aggregates([suites[s]["quality"] for s in names])
     return {
         "config": config,
         "suites": suites,

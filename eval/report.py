@@ -5,7 +5,11 @@
 * Table 2: the progress-reach distribution: % of episodes (pooled over suites) whose ``prog_ep`` is
   > 0, >= 0.25, >= 0.5, >= 0.75 and = 1 (the last equals the success rate);
 * Table 3: pick-and-place stage reach: % of (episode, pick-and-place sub-goal) instances whose
-  latched stage reaches approach_src, grasp_src, approach_tgt, done.
+  latched stage reaches approach_src, grasp_src, approach_tgt, done;
+* Table 4 (LIBERO-LQ): trajectory quality beside SR / progress, per run and suite, with the run's
+  execution policy, delay ``d`` and staleness ``S``: jerk, EE oscillation, path length and trajectory
+  efficiency, joint rotation and joint efficiency, actuator energy, U_a, completion time (definitions
+  and which episodes each averages over: :mod:`eval.quality`, :mod:`eval.metrics`).
 
 Each run is one row; :func:`format_tables` takes one metrics document or a list of ``(name, doc)``.
 """
@@ -142,6 +146,65 @@ def per_task_table(runs: list[tuple[str, dict]]) -> str:
     return "\n".join(lines)
 
 
+#: Table 4's quality columns: (metrics key, header, scale, format).
+QUALITY_COLUMNS = (
+    ("jerk", "jerk (m/s³)", 1.0, "{:.2f}"),
+    ("ee_osc", "EE-osc (mm)", 1000.0, "{:.2f}"),
+    ("path_length", "path (m)", 1.0, "{:.3f}"),
+    ("path_efficiency", "traj. eff", 1.0, "{:.3f}"),
+    ("joint_rotation", "joint rot (rad)", 1.0, "{:.2f}"),
+    ("joint_efficiency", "joint eff", 1.0, "{:.3f}"),
+    ("energy", "energy (J)", 1.0, "{:.1f}"),
+    ("accel_uniformity", "U_a (1e-6 rad²/step⁴)", 1e6, "{:.2f}"),
+    ("completion_steps", "completion (steps)", 1.0, "{:.1f}"),
+)
+
+
+def run_setting(doc: dict) -> tuple[str, str, str]:
+    """(execution spec, delay, staleness) of a run, as printed."""
+    cfg = doc.get("config", {})
+    delay = "measured" if cfg.get("latency") == "measured" else str(cfg.get("delay") or 0)
+    return str(cfg.get("execution", "sync")), delay, str(cfg.get("staleness") or 0)
+
+
+def _cell(value, scale: float, fmt: str) -> str:
+    return "–" if value is None else fmt.format(value * scale)
+
+
+def quality_table(runs: list[tuple[str, dict]]) -> str:
+    """Table 4: SR, progress and the quality aggregates per run and suite (and their macro average)."""
+    head = [
+        "run",
+        "execution",
+        "d",
+        "S",
+        "suite",
+        "SR %",
+        "Pr %",
+        *(h for _, h, _, _ in QUALITY_COLUMNS),
+        "N",
+    ]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for name, d in runs:
+        setting = run_setting(d)
+        rows = [(SUITE_LABEL.get(s, s), x, x.get("n_episodes", 0)) for s, x in d["suites"].items()]
+        if len(rows) > 1 and "success_rate" in d["macro_average"]:
+            rows.append(("Average", d["macro_average"], d["n_episodes"]))
+        for label, x, n in rows:
+            q = x.get("quality") or {}
+            cells = [
+                name,
+                *setting,
+                label,
+                f"{100 * x['success_rate']:.1f}",
+                f"{100 * x['overall_mean_progress']:.1f}",
+                *(_cell(q.get(k), sc, f) for k, _, sc, f in QUALITY_COLUMNS),
+                str(n),
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def format_tables(runs, per_task: bool = False) -> str:
     """Tables 1-3 (and optionally the per-task table) as Markdown."""
     if isinstance(runs, dict):
@@ -155,6 +218,9 @@ def format_tables(runs, per_task: bool = False) -> str:
         "",
         "Table 3: pick-and-place stage reach (% of sub-goal instances)",
         table3(runs),
+        "",
+        "Table 4: trajectory quality (mean over episodes; completion and efficiencies over successes)",
+        quality_table(runs),
     ]
     if per_task:
         parts += ["", "Per task", per_task_table(runs)]
@@ -211,7 +277,38 @@ def write_plots(runs: list[tuple[str, dict]], out_dir: str | Path | None = None)
         ax.set_title(title)
         ax.legend(fontsize=8)
         written.append(_save(fig, out / fname))
+    written.append(_quality_plot(runs, out / "quality.png"))
     return written
+
+
+def _quality_plot(runs: list[tuple[str, dict]], path: Path) -> Path:
+    """``quality.png``: SR and each quality metric as bars, one group per suite, one bar per run."""
+    import matplotlib.pyplot as plt
+
+    suites = [s for s in MAIN_SUITES if any(s in d["suites"] for _, d in runs)]
+    suites += sorted({s for _, d in runs for s in d["suites"]} - set(suites))
+    panels = [("success_rate", "success rate (%)", 100.0)] + [(k, h, sc) for k, h, sc, _ in QUALITY_COLUMNS]
+    fig, axes = plt.subplots(2, 5, figsize=(17, 6.4))
+    width = 0.8 / max(len(runs), 1)
+    for ax, (key, title, scale) in zip(axes.flat, panels, strict=True):
+        for i, (name, d) in enumerate(runs):
+            vals = []
+            for s in suites:
+                x = d["suites"].get(s)
+                v = (
+                    None
+                    if x is None
+                    else (x.get(key) if key == "success_rate" else (x.get("quality") or {}).get(key))
+                )
+                vals.append(np.nan if v is None else v * scale)
+            ax.bar(np.arange(len(suites)) + i * width, vals, width, label=name)
+        ax.set_xticks(
+            np.arange(len(suites)) + width * (len(runs) - 1) / 2, [SUITE_LABEL.get(s, s) for s in suites]
+        )
+        ax.set_title(title, fontsize=9)
+        ax.tick_params(labelsize=8)
+    axes.flat[0].legend(fontsize=7)
+    return _save(fig, path)
 
 
 def _save(fig, path: Path) -> Path:

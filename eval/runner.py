@@ -4,6 +4,16 @@
 does not already hold (a rerun of the same command resumes; episodes that ended in an error are
 re-run), on ``workers`` processes (:mod:`eval.pool`), each with its own policy, env and progress
 tracker. After every episode the aggregated metrics are written atomically (:mod:`eval.metrics`).
+
+Latency and execution (:mod:`eval.latency`, :mod:`wam.execution`): ``delay`` / ``latency_ms`` /
+``latency`` set how many control steps a query takes, ``staleness`` how old the images (and privileged
+environment state) the policy gets are, ``execution`` what runs meanwhile. They are validated before any
+episode runs: the spec and its parameters against the delay in :meth:`EvalConfig.validated`, then
+against the policy itself (its declared ``horizon``, a velocity function for ``rtc``,
+``requires_whole_chunks``) by loading it once in the main process (:func:`preflight`; with one worker
+that policy is the one the episodes use). A violation is an
+:class:`~wam.execution.ExecutionConfigError` and the metrics of finished episodes are kept.
+``save_trajectories`` writes each episode's arrays (:mod:`eval.trajectory`).
 """
 
 from __future__ import annotations
@@ -15,17 +25,33 @@ from functools import partial
 from pathlib import Path
 
 from eval.episode import run_episode
+from eval.latency import Latency
 from eval.libero_env import DEFAULT_SEED, LiberoEnv
 from eval.metrics import aggregate, load_episodes, write_json_atomic
 from eval.policies import check_policy_spec, check_policy_tasks, load_policy
-from eval.pool import imap_unordered
+from eval.pool import WorkerError, imap_unordered
 from eval.progress import APPROACH_DIST, PLACE_DIST, ProgressTracker
 from eval.suites import MAIN_SUITES, check_suite, resolve_tasks, task_spec
-from wam.execution import make_execution
+from eval.trajectory import save_trajectory, trajectory_path
+from wam.execution import ExecutionConfigError, canonical_spec, check_execution, make_execution
 from wam.policy import CAMERAS
 
 #: Config fields a resumed run must share with the metrics.json it extends.
-RESUME_KEYS = ("policy", "seed", "execution", "approach_dist", "place_dist", "image_size", "max_steps")
+RESUME_KEYS = (
+    "policy",
+    "seed",
+    "execution",
+    "approach_dist",
+    "place_dist",
+    "image_size",
+    "max_steps",
+    "latency",
+    "delay",
+    "latency_ms",
+    "staleness",
+)
+#: What a metrics.json written before a key existed means by its absence.
+RESUME_DEFAULTS = {"latency": "fixed", "delay": 0, "latency_ms": None, "staleness": 0}
 DEFAULT_IMAGE_SIZE = (128, 128)
 
 
@@ -36,9 +62,13 @@ class EvalConfig:
     policy: a policy spec (:mod:`eval.policies`); suites / tasks: what to run (``tasks=None``: all
     tasks of each suite); trials: trials ``0..trials-1`` per task (trial i = init state i); seed: run
     seed; workers: processes; out: run folder (``metrics.json``, ``videos/``); video: write one MP4
-    per episode; execution: execution-policy spec (``sync``, ``sync:N``); approach_dist / place_dist:
-    d_app / d_tgt of the progress metric (m); image_size: per-camera ``(h, w)`` (default: the
-    policy's ``image_size``, else 128 x 128); max_steps: override the suites' step caps (tests).
+    per episode; execution: execution-policy spec (``NAME[:key=value,...]``, :mod:`wam.execution`;
+    stored canonical); approach_dist / place_dist: d_app / d_tgt of the progress metric (m);
+    image_size: per-camera ``(h, w)`` (default: the policy's ``image_size``, else 128 x 128);
+    max_steps: override the suites' step caps (tests); latency: ``fixed`` or ``measured``; delay: the
+    fixed delay ``d`` (control steps); latency_ms: ``L`` (ms) instead of ``delay``, ``d = ceil(L / 50)``
+    (the validated config holds both); staleness: ``S`` (control steps); save_trajectories: write
+    ``OUT/trajectories/<suite>/taskNN_trialNN.npz`` per episode.
     """
 
     policy: str
@@ -54,6 +84,11 @@ class EvalConfig:
     place_dist: float = PLACE_DIST
     image_size: tuple[int, int] | None = None
     max_steps: int | None = None
+    latency: str = "fixed"
+    delay: int | None = None
+    latency_ms: float | None = None
+    staleness: int = 0
+    save_trajectories: bool = False
     versions: dict = field(default_factory=dict, compare=False)
 
     def validated(self) -> EvalConfig:
@@ -74,11 +109,42 @@ class EvalConfig:
             raise ValueError(
                 f"approach_dist and place_dist must be > 0, got {self.approach_dist}, {self.place_dist}"
             )
-        make_execution(self.execution)
+        latency = self.latency_model()
+        if self.staleness < 0:
+            raise ValueError(f"staleness must be >= 0 control steps, got {self.staleness}")
+        execution = make_execution(self.execution)
+        execution.configure(latency.planning_delay, None, latency.measured)
         size = tuple(int(v) for v in self.image_size) if self.image_size is not None else None
         policy = check_policy_spec(self.policy)
         check_policy_tasks(policy, sorted({(s, t) for s, t, _ in self.episodes()}))
-        return dataclasses.replace(self, suites=suites, policy=policy, image_size=size, versions=_versions())
+        return dataclasses.replace(
+            self,
+            suites=suites,
+            policy=policy,
+            image_size=size,
+            execution=execution.spec(),
+            latency=latency.mode,
+            delay=latency.delay if not latency.measured else None,
+            latency_ms=latency.latency_ms,
+            versions=_versions(),
+        )
+
+    def latency_model(self) -> Latency:
+        """The run's :class:`~eval.latency.Latency` (``ValueError`` for conflicting options)."""
+        if self.latency not in ("fixed", "measured"):
+            raise ValueError(f"latency: expected 'fixed' or 'measured', got {self.latency!r}")
+        if self.latency == "measured":
+            if self.delay or self.latency_ms is not None:
+                raise ValueError("latency 'measured' excludes a fixed delay / latency_ms")
+            return Latency("measured")
+        if self.latency_ms is not None:
+            lat = Latency.from_options(latency_ms=self.latency_ms)
+            if self.delay is not None and self.delay != lat.delay:
+                raise ValueError(
+                    f"delay={self.delay} contradicts latency_ms={self.latency_ms} (= {lat.delay} steps)"
+                )
+            return lat
+        return Latency.from_options(delay=self.delay or 0)
 
     def _tasks(self) -> list[int] | None:
         return list(self.tasks) if self.tasks is not None else None
@@ -115,10 +181,18 @@ def _versions() -> dict:
 class EpisodeWorker:
     """Runs episodes in one process: one policy, one cached env + tracker per task (see eval.pool)."""
 
-    def __init__(self, cfg: EvalConfig):
+    def __init__(self, cfg: EvalConfig, policy=None):
         self.cfg = cfg
-        self.policy = load_policy(cfg.policy)
+        self.policy = policy if policy is not None else load_policy(cfg.policy)
+        self.latency = cfg.latency_model()
         self.execution = make_execution(cfg.execution)
+        check_execution(
+            self.execution,
+            self.policy,
+            self.latency.planning_delay,
+            staleness=cfg.staleness,
+            measured=self.latency.measured,
+        )
         wanted = getattr(self.policy, "cameras", CAMERAS)
         extra = tuple(c for c in CAMERAS if c not in wanted) if cfg.video else ()
         self.cameras = tuple(wanted) + extra
@@ -154,7 +228,11 @@ class EpisodeWorker:
             tracker,
             frames=frames,
             max_steps=self.cfg.max_steps,
+            latency=self.latency,
+            staleness=self.cfg.staleness,
         )
+        if self.cfg.save_trajectories and result.trajectory is not None:
+            save_trajectory(trajectory_path(self.cfg.out, suite, task_id, trial), result.trajectory)
         if frames:
             from eval.video import write_mp4
 
@@ -168,11 +246,49 @@ class EpisodeWorker:
         self.env, self.tracker, self._key = None, None, None
 
 
+def _resume_value(doc: dict, key: str):
+    value = doc.get(key, RESUME_DEFAULTS.get(key))
+    if key == "execution" and isinstance(value, str):
+        try:  # older runs stored the spelling as given (e.g. sync:8)
+            return canonical_spec(value)
+        except ValueError:
+            return value
+    return value
+
+
 def _check_resume(path: Path, old: dict, new: dict) -> None:
-    diff = {k: (old.get(k), new.get(k)) for k in RESUME_KEYS if old.get(k) != new.get(k)}
+    diff = {
+        k: (_resume_value(old, k), _resume_value(new, k))
+        for k in RESUME_KEYS
+        if _resume_value(old, k) != _resume_value(new, k)
+    }
     if diff:
         lines = ", ".join(f"{k}: {a!r} there vs {b!r} now" for k, (a, b) in diff.items())
         raise ValueError(f"{path} belongs to a different run ({lines}); use another --out or delete it")
+
+
+def preflight(cfg: EvalConfig):
+    """Load the policy once and validate the execution policy against it (module docstring).
+
+    Returns the policy. Raises :class:`~wam.execution.ExecutionConfigError` (a ``ValueError``) naming the
+    rule that fails, e.g. ``d >= H``, ``rtc`` on a policy without a velocity function, partial execution
+    for a policy that requires whole chunks, staleness for a policy that reads the live simulator.
+    """
+    policy = load_policy(cfg.policy)
+    latency = cfg.latency_model()
+    if cfg.staleness and callable(getattr(policy, "attach", None)):
+        raise ExecutionConfigError(
+            f"staleness S={cfg.staleness} cannot apply to policy {cfg.policy!r}: it reads the live "
+            "simulator (attach), not the observation"
+        )
+    check_execution(
+        make_execution(cfg.execution),
+        policy,
+        latency.planning_delay,
+        staleness=cfg.staleness,
+        measured=latency.measured,
+    )
+    return policy
 
 
 def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
@@ -191,13 +307,19 @@ def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
     todo = [k for k in wanted if k not in episodes]
     doc = aggregate(config_doc, episodes)
     write_json_atomic(path, doc)
+    if not todo:
+        return doc
+    policy = preflight(cfg)
+    make_worker = partial(EpisodeWorker, cfg, policy) if cfg.workers == 1 else partial(EpisodeWorker, cfg)
+    if cfg.workers > 1:
+        del policy  # each worker builds its own
     done_here = [episodes[k] for k in wanted if k in episodes]
     bar = tqdm(
         total=len(wanted), initial=len(done_here), unit="ep", disable=not show_progress, dynamic_ncols=True
     )
     _postfix(bar, done_here)
     try:
-        for index, result in imap_unordered(todo, partial(EpisodeWorker, cfg), workers=cfg.workers):
+        for index, result in _results(todo, make_worker, cfg.workers):
             episodes[todo[index]] = result
             done_here.append(result)
             doc = aggregate(config_doc, episodes)
@@ -209,6 +331,16 @@ def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
     finally:
         bar.close()
     return doc
+
+
+def _results(todo, make_worker, workers: int):
+    """The pool's results; an execution-config error found on a first chunk surfaces as itself."""
+    try:
+        yield from imap_unordered(todo, make_worker, workers=workers)
+    except WorkerError as e:
+        if isinstance(e.__cause__, ExecutionConfigError):
+            raise e.__cause__ from None
+        raise
 
 
 def _postfix(bar, results: list[dict]) -> None:

@@ -1,69 +1,296 @@
-"""wam.execution: the Sync execution policy and the spec parser."""
+"""wam.execution: every execution policy on a scripted chunk stream, through the runner's LatencyLoop.
+
+Chunk q (queries numbered in order) holds the value ``(100 q + i) / 1e4`` at position i in action
+dimension 0, so every executed action names the chunk and position it came from. ``H`` below is a
+hold (zero motion, gripper kept).
+"""
 
 import numpy as np
 import pytest
 
-from wam.execution import ExecutionPolicy, Sync, make_execution
+from eval.latency import Latency, LatencyLoop
+from wam.execution import (
+    EXECUTION_POLICIES,
+    ChunkSmoothing,
+    Decoupled,
+    ExecutionConfigError,
+    NaiveAsync,
+    Sync,
+    SyncDiscard,
+    TemporalEnsemble,
+    canonical_spec,
+    check_execution,
+    make_execution,
+)
+from wam.policy import Observation
+
+H = None  # a hold in the expected sequences
 
 
-def chunk(h: int, start: float) -> np.ndarray:
-    c = np.zeros((h, 7), dtype=np.float32)
-    c[:, 0] = start + np.arange(h)
-    return c
+def value(q: int, i: int) -> float:
+    return (100 * q + i) / 1e4
 
 
-def drive(ex: ExecutionPolicy, steps: int, h: int) -> tuple[list[int], list[float]]:
-    """Run the runner's protocol; chunk q's actions are 100 q + index. Returns (query steps, actions)."""
-    ex.reset()
-    queries, actions = [], []
+class Scripted:
+    """Chunks of length ``horizon``; declares it unless ``declare=False``."""
+
+    def __init__(self, horizon: int, declare: bool = True):
+        self._h = horizon
+        if declare:
+            self.horizon = horizon
+        self.n = 0
+
+    def reset(self, task):
+        self.n = 0
+
+    def infer(self, obs):
+        c = np.zeros((self._h, 7), dtype=np.float32)
+        c[:, 0] = [value(self.n, i) for i in range(self._h)]
+        c[:, 6] = 1.0 if self.n % 2 else -1.0
+        self.n += 1
+        return c
+
+
+def obs_at(t: int) -> Observation:
+    return Observation(images={}, state=np.zeros(8, np.float32), task="t", step=t)
+
+
+def drive(spec: str, horizon: int, delay: int, steps: int, policy=None):
+    """(query steps, sources, actions) of ``steps`` control steps under ``spec`` and a fixed delay."""
+    policy = policy or Scripted(horizon)
+    ex = make_execution(spec)
+    check_execution(ex, policy, delay)
+    loop = LatencyLoop(ex, policy, Latency(delay=delay))
+    sources, actions = [], []
     for t in range(steps):
-        if ex.wants_query(t):
-            ex.add_chunk(chunk(h, 100 * len(queries)), t)
-            queries.append(t)
-        actions.append(float(ex.action(t)[0]))
-    return queries, actions
+        actions.append(loop.step(t, obs_at(t)))
+        sources.append(None if loop.source == (-1, -1) else loop.source)
+    return loop.query_steps, sources, np.array(actions)
 
 
-def test_sync_executes_whole_chunks_by_default():
-    q, a = drive(Sync(), 10, h=4)
-    assert q == [0, 4, 8]
-    assert a == [0, 1, 2, 3, 100, 101, 102, 103, 200, 201]
+@pytest.mark.parametrize(
+    "spec, h, d, queries, sources",
+    [
+        ("sync", 4, 0, [0, 4, 8], [(0, 0), (0, 1), (0, 2), (0, 3), (1, 0), (1, 1), (1, 2), (1, 3), (2, 0)]),
+        ("sync:2", 5, 0, [0, 2, 4], [(0, 0), (0, 1), (1, 0), (1, 1), (2, 0)]),
+        ("sync:execute=2", 4, 1, [0, 3, 6], [H, (0, 0), (0, 1), H, (1, 0), (1, 1), H, (2, 0)]),
+        ("sync_discard:execute=2", 4, 1, [0, 3, 6], [H, (0, 1), (0, 2), H, (1, 1), (1, 2), H, (2, 1)]),
+        ("sync_discard", 4, 2, [0, 4], [H, H, (0, 2), (0, 3), H, H, (1, 2)]),
+        (
+            "naive_async:execute=2",
+            5,
+            1,
+            [0, 3, 5, 7],
+            [H, (0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 1), (2, 2), (3, 1)],
+        ),
+        (  # s = d and s + d = H: the edges of [d, H - d]
+            "naive_async:execute=3",
+            6,
+            3,
+            [0, 6, 9, 12],
+            [H, H, H, (0, 0), (0, 1), (0, 2), (0, 3), (0, 4), (0, 5), (1, 3), (1, 4), (1, 5), (2, 3)],
+        ),
+        ("naive_async:execute=3", 6, 0, [0, 3, 6], [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2), (2, 0)]),
+        (
+            "decoupled:offset=2,count=3",
+            8,
+            0,
+            [0, 3, 6],
+            [(0, 2), (0, 3), (0, 4), (1, 2), (1, 3), (1, 4), (2, 2)],
+        ),
+        ("decoupled:offset=oft,count=2", 8, 0, [0, 2, 4], [(0, 6), (0, 7), (1, 6), (1, 7), (2, 6)]),
+        ("decoupled:offset=act,count=2", 8, 0, [0, 2], [(0, 0), (0, 1), (1, 0), (1, 1)]),
+        ("decoupled:offset=1,count=2", 4, 1, [0, 3, 6], [H, (0, 1), (0, 2), H, (1, 1), (1, 2), H]),
+        ("temporal_ensemble", 3, 0, [0, 1, 2, 3], [(0, 0), (1, 0), (2, 0), (3, 0)]),
+        ("temporal_ensemble", 3, 1, [0, 1, 2, 3, 4], [H, (0, 0), (1, 1), (2, 1), (3, 1)]),
+    ],
+)
+def test_which_position_of_which_chunk_runs(spec, h, d, queries, sources):
+    q, src, acts = drive(spec, h, d, len(sources))
+    assert src == sources
+    assert q == queries[: len(q)] and len(q) == len(queries)
+    for (cid, i), a in zip([s or (-1, -1) for s in src], acts, strict=True):
+        if cid >= 0 and not spec.startswith("temporal"):
+            assert a[0] == pytest.approx(value(cid, i))  # the action is exactly that chunk position
 
 
-def test_sync_executes_first_n_then_requeries():
-    q, a = drive(Sync(n_execute=2), 6, h=5)
+def test_holds_are_zero_motion_and_keep_the_gripper():
+    _, src, acts = drive("sync:execute=2", 4, 1, 5)
+    assert src[0] is None and np.all(acts[0] == [0, 0, 0, 0, 0, 0, -1])  # episode start: open (settle)
+    assert src[3] is None and np.all(acts[3][:6] == 0) and acts[3][6] == acts[2][6] == -1.0
+    _, src, acts = drive("sync:execute=1", 2, 1, 5)
+    # chunk 1 closed the gripper: the hold keeps it closed
+    assert src[3] == (1, 0) and src[4] is None and acts[4][6] == 1.0
+
+
+def test_rtc_runs_on_the_naive_async_timeline():
+    from eval.toy_flow import ChunkFlowPolicy
+
+    def mean(obs):
+        return np.full((6, 7), 0.1 * (obs.step % 5), np.float32)
+
+    a = drive("naive_async:execute=2", 6, 2, 14, ChunkFlowPolicy(mean, 6, sigma=0.1))
+    b = drive("rtc:execute=2", 6, 2, 14, ChunkFlowPolicy(mean, 6, sigma=0.1))
+    assert a[0] == b[0] and a[1] == b[1]
+    assert not np.allclose(a[2], b[2])  # same positions, different (guided) values
+
+
+def test_temporal_ensemble_weights_oldest_first():
+    m = float(np.log(2.0))  # weights 1, 1/2, 1/4 from the oldest
+    _, src, acts = drive(f"temporal_ensemble:m={m}", 3, 0, 4)
+    # step 2: chunk 0 position 2, chunk 1 position 1, chunk 2 position 0
+    vals = np.array([value(0, 2), value(1, 1), value(2, 0)])
+    assert acts[2][0] == pytest.approx(float(vals @ [1, 0.5, 0.25] / 1.75), rel=1e-5)
+    _, _, plain = drive("temporal_ensemble:m=0", 3, 0, 4)
+    assert plain[2][0] == pytest.approx(float(vals.mean()), rel=1e-5)
+    assert plain[0][0] == pytest.approx(value(0, 0))  # one chunk covers step 0: itself
+
+
+def test_temporal_ensemble_under_delay_uses_only_arrived_chunks():
+    _, src, acts = drive("temporal_ensemble:m=0", 3, 1, 5)
+    # step 3: chunk 0 (origin 1, position 2), chunk 1 (queried 1, position 2), chunk 2 (queried 2, position 1)
+    assert acts[3][0] == pytest.approx(np.mean([value(0, 2), value(1, 2), value(2, 1)]), rel=1e-5)
+    # step 4: chunk 0 is used up; chunk 1 (queried 1) too; chunk 2 position 2, chunk 3 position 1
+    assert acts[4][0] == pytest.approx(np.mean([value(2, 2), value(3, 1)]), rel=1e-5)
+
+
+def test_chunk_smoothing_drops_pads_and_blends():
+    # H=6, s=2, d=1, overlap=3. Chunk 0 (queried 0) arrives at 1: nothing to blend, runs from position 0.
+    # Query 1 at step 2 (2 steps after query 0); at its arrival (step 3) one action (step 2) ran since:
+    # drop 1, new = chunk1[1:6] (5); old remainder = chunk0[2:6] (4, >= overlap, no padding);
+    # blend over L = 4 with w = 1/5 .. 4/5, then chunk1[5].
+    q, src, acts = drive("chunk_smoothing:execute=2,overlap=3", 6, 1, 6)
     assert q == [0, 2, 4]
-    assert a == [0, 1, 100, 101, 200, 201]
+    assert src[:3] == [None, (0, 0), (0, 1)]
+    for t, (old_i, new_i, w) in zip((3, 4), ((2, 1, 1 / 5), (3, 2, 2 / 5)), strict=True):
+        assert src[t] == (1, new_i)
+        assert acts[t][0] == pytest.approx((1 - w) * value(0, old_i) + w * value(1, new_i), rel=1e-5)
+    # padding: with s = H - d the old buffer is empty on arrival, so it is padded with its last action
+    q, src, acts = drive("chunk_smoothing:execute=3,overlap=2", 4, 1, 8)
+    # chunk 0 arrives at 1 (positions 0-3 at steps 1-4); query 1 at 3; arrives 4 after one pop (step 3):
+    # drop 1; old = [chunk0[3]] padded to 2 with chunk0[3]; new = chunk1[1:4]; blend L=2 (w 1/3, 2/3)
+    assert q[:2] == [0, 3]
+    assert acts[4][0] == pytest.approx((2 / 3) * value(0, 3) + (1 / 3) * value(1, 1), rel=1e-5)
+    assert acts[5][0] == pytest.approx((1 / 3) * value(0, 3) + (2 / 3) * value(1, 2), rel=1e-5)
+    assert acts[6][0] == pytest.approx(value(1, 3))
 
 
-def test_sync_with_n_longer_than_chunk_runs_the_chunk():
-    q, _ = drive(Sync(n_execute=10), 7, h=3)
-    assert q == [0, 3, 6]
+def test_chunk_smoothing_caps_the_drop_at_d_max():
+    q, src, acts = drive("chunk_smoothing:execute=2,overlap=0,d_max=0", 6, 2, 6)
+    # nothing dropped: chunk 1 (queried 2, arrives 4) starts at position 0 of the blend
+    assert src[4] == (1, 0)
 
 
-def test_reset_forgets_the_chunk():
-    ex = Sync()
-    drive(ex, 2, h=4)
-    ex.reset()
-    assert ex.wants_query(0)
+def test_reset_forgets_the_chunks():
+    ex = make_execution("naive_async:execute=2")
+    pol = Scripted(4)
+    check_execution(ex, pol, 1)
+    loop = LatencyLoop(ex, pol, Latency(delay=1))
+    for t in range(5):
+        loop.step(t, obs_at(t))
+    loop.reset()
+    assert loop.query_steps == [] and not loop.in_flight
+    loop.step(0, obs_at(0))
+    assert loop.query_steps == [0] and loop.source == (-1, -1)  # a fresh episode: hold while in flight
 
 
-def test_bad_chunks_and_misuse_are_named():
-    ex = Sync()
-    with pytest.raises(ValueError, match=r"shape \(H >= 1, 7\)"):
-        ex.add_chunk(np.zeros((3, 6)), 0)
-    with pytest.raises(ValueError, match="shape"):
-        ex.add_chunk(np.zeros((0, 7)), 0)
-    with pytest.raises(RuntimeError, match="before any chunk"):
-        ex.action(0)
-    with pytest.raises(ValueError, match="n_execute"):
-        Sync(0)
+# ---------------------------------------------------------------- specs and bad input
+def test_specs_parse_to_canonical_spellings():
+    assert make_execution("sync").describe() == {"name": "sync", "execute": None}
+    assert canonical_spec("sync:8") == canonical_spec("sync:execute=8") == "sync:execute=8"
+    assert canonical_spec("rtc:beta=5,schedule=exp") == "rtc"
+    assert canonical_spec("RTC:schedule=zeros,execute=4") == "rtc:execute=4,schedule=zeros"
+    assert isinstance(make_execution("decoupled:offset=oft,count=3"), Decoupled)
+    assert set(EXECUTION_POLICIES) == {
+        "sync",
+        "sync_discard",
+        "naive_async",
+        "rtc",
+        "temporal_ensemble",
+        "chunk_smoothing",
+        "decoupled",
+    }
+    assert isinstance(make_execution("sync"), Sync)
+    assert isinstance(make_execution("sync_discard"), SyncDiscard)
+    assert isinstance(make_execution("naive_async"), NaiveAsync)
+    assert isinstance(make_execution("temporal_ensemble"), TemporalEnsemble)
+    assert isinstance(make_execution("chunk_smoothing"), ChunkSmoothing)
 
 
-def test_make_execution_specs():
-    assert make_execution("sync").describe() == {"name": "Sync", "n_execute": None}
-    assert make_execution("sync:8").describe() == {"name": "Sync", "n_execute": 8}
-    with pytest.raises(ValueError, match="unknown execution policy 'rtc'"):
-        make_execution("rtc")
-    with pytest.raises(ValueError, match="bad execution spec"):
+@pytest.mark.parametrize(
+    "spec, h, d, match",
+    [
+        ("sync", 4, 4, r"delay d=4 >= chunk horizon H=4"),
+        ("naive_async:execute=1", 8, 2, r"execute=1 outside \[2, 6\]"),
+        ("naive_async:execute=7", 8, 2, r"execute=7 outside \[2, 6\]"),
+        ("rtc:execute=5", 8, 4, r"execute=5 outside \[4, 4\]"),
+        ("chunk_smoothing:execute=6", 8, 3, r"execute=6 outside \[3, 5\]"),
+        ("sync_discard:execute=4", 5, 2, r"execute=4 outside \[1, 3\]"),
+        ("sync:execute=5", 4, 0, r"execute=5 outside \[1, 4\]"),
+        ("decoupled:offset=6,count=3", 8, 0, r"offset k=6 \+ count e=3 > H=8"),
+        ("decoupled:offset=oft,count=9", 8, 0, r"count=9 outside \[1, 8\]"),
+        ("decoupled:count=0", 8, 0, r"count=0 outside"),
+    ],
+)
+def test_out_of_range_parameters_are_named(spec, h, d, match):
+    with pytest.raises(ExecutionConfigError, match=match):
+        check_execution(make_execution(spec), Scripted(h), d)
+
+
+def test_bad_specs_are_named():
+    with pytest.raises(ExecutionConfigError, match="unknown execution policy 'rtx'.*known: sync, sync_disc"):
+        make_execution("rtx")
+    with pytest.raises(ExecutionConfigError, match=r"rtc: unknown key\(s\) \['betta'\]; known: \['beta'"):
+        make_execution("rtc:betta=3")
+    with pytest.raises(ExecutionConfigError, match="execute='x' is not a valid int"):
         make_execution("sync:x")
+    with pytest.raises(ExecutionConfigError, match="'execute' is not key=value"):
+        make_execution("naive_async:execute")
+    with pytest.raises(ExecutionConfigError, match="schedule='cubic' is not one of"):
+        make_execution("rtc:schedule=cubic")
+    with pytest.raises(ExecutionConfigError, match="offset='late'"):
+        make_execution("decoupled:offset=late")
+    with pytest.raises(ExecutionConfigError, match="given twice"):
+        make_execution("rtc:beta=1,beta=2")
+
+
+def test_rtc_needs_a_velocity_function():
+    with pytest.raises(ExecutionConfigError, match="rtc on Scripted: .*has none \\(no flow_sampler"):
+        check_execution(make_execution("rtc:execute=2"), Scripted(8), 2)
+
+
+def test_policies_that_require_whole_chunks():
+    class SelfFeedback(Scripted):
+        requires_whole_chunks = True
+
+    pol = SelfFeedback(8)
+    for ok in ("sync", "sync:execute=8", "naive_async:execute=8", "decoupled:offset=0,count=8"):
+        check_execution(make_execution(ok), pol, 0)
+    for bad, d, s in (
+        ("sync:execute=4", 0, 0),
+        ("sync", 1, 0),
+        ("sync", 0, 2),
+        ("naive_async:execute=4", 2, 0),
+        ("temporal_ensemble", 0, 0),
+        ("chunk_smoothing:execute=8", 0, 0),
+        ("decoupled:offset=1,count=7", 0, 0),
+    ):
+        with pytest.raises(ExecutionConfigError, match="requires whole chunks"):
+            check_execution(make_execution(bad), pol, d, staleness=s)
+    with pytest.raises(ExecutionConfigError, match="measured latency"):
+        check_execution(make_execution("sync"), pol, 1, measured=True)
+
+
+def test_the_first_chunk_is_validated_again_with_its_real_length():
+    pol = Scripted(3, declare=False)
+    ex = make_execution("sync")
+    check_execution(ex, pol, 3)  # nothing declared: cannot know yet
+    loop = LatencyLoop(ex, pol, Latency(delay=3))
+    with pytest.raises(ExecutionConfigError, match="delay d=3 >= chunk horizon H=3"):
+        loop.step(0, obs_at(0))
+    liar = Scripted(4)
+    liar.horizon = 6
+    ex = make_execution("sync")
+    check_execution(ex, liar, 0)
+    with pytest.raises(ExecutionConfigError, match="declares horizon 6 but returned a chunk of 4"):
+        LatencyLoop(ex, liar).step(0, obs_at(0))

@@ -88,8 +88,65 @@ def test_format_and_plots(doc, tmp_path):
     assert "| a | 33.3 ± 57.7 | 58.3 ± " in text  # spatial SR: per-trial (1, 0, 0)
     assert text.count("| b |") >= 3 and "put both moka pots on the stove" in text
     paths = write_plots([("a", doc)], tmp_path)
-    assert [p.name for p in paths] == ["table1.png", "table2.png", "table3.png"]
+    assert [p.name for p in paths] == ["table1.png", "table2.png", "table3.png", "quality.png"]
     assert all(p.stat().st_size > 1000 for p in paths)
+
+
+def qep(trial, success, path, rot, jerk, error=None):
+    e = ep(trial, [4 if success else 1], 1.0 if success else 0.25, success=success, error=error)
+    e["quality"] = dict(
+        jerk=jerk,
+        ee_osc=0.002,
+        path_length=path,
+        joint_rotation=rot,
+        energy=10.0 * trial,
+        accel_uniformity=None if trial == 0 else 1e-6,
+        completion_steps=100 + trial if success else None,
+    )
+    e["latency"] = {"delay_mean": 2.0, "delay_max": 2, "infer_ms_p50": 1.0, "infer_ms_p95": 2.0}
+    return e
+
+
+def test_quality_is_stored_per_episode_and_aggregated_per_task_and_suite():
+    episodes = {
+        ("libero_spatial", 0, 0): qep(0, True, 2.0, 4.0, jerk=1.0),
+        ("libero_spatial", 0, 1): qep(1, True, 1.0, 8.0, jerk=3.0),
+        ("libero_spatial", 0, 2): qep(2, False, 0.5, 1.0, jerk=5.0),
+        ("libero_spatial", 0, 3): qep(3, True, 0.1, 0.1, jerk=100.0, error="bad policy output: ..."),
+        ("libero_spatial", 1, 0): qep(0, True, 3.0, 3.0, jerk=7.0),
+    }
+    cfg = {"policy": "x", "execution": "rtc:execute=4", "delay": 2, "staleness": 0, "latency": "fixed"}
+    doc = aggregate(cfg, episodes)
+    task = doc["suites"]["libero_spatial"]["tasks"]["0"]
+    eps = {e["trial"]: e for e in task["episodes"]}
+    # efficiencies: relative to the task's shortest successful, error-free episode (trial 1: 1.0 m, 8 rad)
+    assert eps[0]["quality"]["path_efficiency"] == pytest.approx(0.5)
+    assert eps[1]["quality"]["path_efficiency"] == 1.0 and eps[1]["quality"]["joint_efficiency"] == 0.5
+    assert eps[2]["quality"]["path_efficiency"] is None  # a failure
+    assert eps[3]["quality"]["path_efficiency"] is None  # an error is not a success
+    assert eps[0]["latency"]["delay_max"] == 2
+    q = task["quality"]
+    assert q["n"] == 3  # the errored episode is left out
+    assert q["jerk"] == pytest.approx(3.0)  # all three error-free episodes
+    assert q["completion_steps"] == pytest.approx(100.5)  # successes only
+    assert q["path_efficiency"] == pytest.approx(0.75) and q["accel_uniformity"] == pytest.approx(1e-6)
+    suite = doc["suites"]["libero_spatial"]["quality"]
+    assert suite["n"] == 4 and suite["jerk"] == pytest.approx((1 + 3 + 5 + 7) / 4)
+    assert suite["path_efficiency"] == pytest.approx((0.5 + 1.0 + 1.0) / 3)  # task 1: its only success
+    assert doc["macro_average"]["quality"]["jerk"] == pytest.approx(suite["jerk"])
+    text = format_tables([("rtc", doc)])
+    assert "Table 4: trajectory quality" in text
+    row = next(
+        line for line in text.splitlines() if line.startswith("| rtc | rtc:execute=4 | 2 | 0 | SPATIAL")
+    )
+    assert "| 4.00 |" in row and "| 2.00 |" in row  # jerk 4.00 m/s^3; EE-osc 2.00 mm
+
+
+def test_old_metrics_without_quality_still_aggregate(doc):
+    """Episodes recorded before quality existed (no "quality" key): counted nowhere, shown as '–'."""
+    q = doc["suites"]["libero_spatial"]["quality"]
+    assert q["n"] == 0 and q["jerk"] is None and q["path_efficiency"] is None
+    assert "| – |" in format_tables(doc)
 
 
 def test_load_runs_errors(tmp_path):

@@ -62,6 +62,27 @@ def misbehaving():
     return Misbehaving()
 
 
+class Shrinking:
+    """Chunks of 4 actions in its first episode, of 2 afterwards; declares no horizon."""
+
+    cameras = ()
+
+    def __init__(self):
+        self.episode = -1
+
+    def reset(self, task):
+        self.episode += 1
+
+    def infer(self, obs):
+        chunk = np.zeros((4 if self.episode == 0 else 2, 7), dtype=np.float32)
+        chunk[:, -1] = -1
+        return chunk
+
+
+def shrinking():
+    return Shrinking()
+
+
 def cfg(tmp_path, **kw) -> EvalConfig:
     base = dict(
         policy="zero", suites=("libero_spatial",), tasks=(0,), trials=1, out=str(tmp_path), max_steps=10
@@ -160,3 +181,87 @@ def test_cli_runs_then_reports(tmp_path, capsys):
     assert all((out / f"table{i}.png").stat().st_size > 1000 for i in (1, 2, 3))
     assert main(["--policy", "zero", "--suites", "libero_foo", "--out", str(tmp_path / "x")]) == 2
     assert "unknown LIBERO suite 'libero_foo'" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- latency, execution, trajectories
+def test_latency_is_recorded_trajectories_saved_and_a_resume_must_match(tmp_path):
+    run = cfg(tmp_path, trials=2, execution="naive_async:execute=3", latency_ms=90.0, save_trajectories=True)
+    doc = evaluate(run, show_progress=False)
+    c = doc["config"]
+    assert (c["latency"], c["delay"], c["latency_ms"], c["staleness"]) == ("fixed", 2, 90.0, 0)
+    assert c["execution"] == "naive_async:execute=3"
+    ep = doc["suites"]["libero_spatial"]["tasks"]["0"]["episodes"][1]
+    assert ep["latency"]["delay_mean"] == 2 and set(ep["quality"]) >= {"jerk", "ee_osc", "path_efficiency"}
+    assert doc["suites"]["libero_spatial"]["quality"]["n"] == 2
+    tr = np.load(tmp_path / "trajectories" / "libero_spatial" / "task00_trial01.npz")
+    assert tr["eef_pos"].shape == (11, 3) and tr["actions"].shape == (10, 7)
+    assert tr["query_steps"].tolist() == [0, 5, 8] and tr["chunk_id"][:2].tolist() == [-1, -1]
+    assert not list((tmp_path / "trajectories" / "libero_spatial").glob(".*"))  # atomic: no temp files
+    with pytest.raises(ValueError, match=r"delay: 2 there vs 3 now"):
+        evaluate(cfg(tmp_path, trials=2, execution="naive_async:execute=3", delay=3), show_progress=False)
+    with pytest.raises(ValueError, match=r"staleness: 0 there vs 1 now"):
+        evaluate(
+            cfg(tmp_path, trials=2, execution="naive_async:execute=3", latency_ms=90.0, staleness=1),
+            show_progress=False,
+        )
+    # the same run spelled differently resumes (nothing to do)
+    same = cfg(tmp_path, trials=2, execution="naive_async:execute=3", latency_ms=90.0, delay=2)
+    again = evaluate(same, show_progress=False)
+    assert again["n_episodes"] == 2
+
+
+def test_execution_errors_are_named_before_any_episode_runs(tmp_path):
+    # the zero policy declares horizon 8
+    with pytest.raises(ValueError, match="delay d=8 >= chunk horizon H=8"):
+        evaluate(cfg(tmp_path / "a", delay=8), show_progress=False)
+    with pytest.raises(ValueError, match=r"rtc on ZeroPolicy: .*no flow_sampler"):
+        evaluate(cfg(tmp_path / "b", execution="rtc:execute=4", delay=2), show_progress=False)
+    with pytest.raises(ValueError, match=r"execute=7 outside \[2, 6\]"):
+        evaluate(cfg(tmp_path / "c", execution="naive_async:execute=7", delay=2), show_progress=False)
+    with pytest.raises(ValueError, match="unknown execution policy 'fast'"):
+        cfg(tmp_path, execution="fast").validated()
+    with pytest.raises(ValueError, match=r"naive_async: unknown key\(s\) \['s'\]"):
+        cfg(tmp_path, execution="naive_async:s=2").validated()
+    with pytest.raises(ValueError, match="staleness must be >= 0"):
+        cfg(tmp_path, staleness=-1).validated()
+    with pytest.raises(ValueError, match="staleness S=1 cannot apply to policy 'oracle'"):
+        evaluate(cfg(tmp_path / "d", policy="oracle", staleness=1), show_progress=False)
+    for sub in "abcd":
+        assert (
+            not (tmp_path / sub / "metrics.json").exists()
+            or json.loads((tmp_path / sub / "metrics.json").read_text())["n_episodes"] == 0
+        )
+
+
+def test_a_first_chunk_that_breaks_the_execution_stops_the_run_and_keeps_finished_episodes(tmp_path):
+    with pytest.raises(ValueError, match="delay d=2 >= chunk horizon H=2"):
+        evaluate(cfg(tmp_path, policy="test_runner:shrinking", trials=3, delay=2), show_progress=False)
+    doc = json.loads((tmp_path / "metrics.json").read_text())
+    eps = doc["suites"]["libero_spatial"]["tasks"]["0"]["episodes"]
+    assert [e["trial"] for e in eps] == [0] and eps[0]["error"] is None  # episode 0 ran with H = 4
+
+
+def test_cli_latency_options(tmp_path, capsys):
+    base = ["--policy", "zero", "--suites", "libero_spatial", "--tasks", "0", "--trials", "1", "--quiet"]
+    with pytest.raises(SystemExit):
+        main([*base, "--delay", "2", "--latency-ms", "100", "--out", str(tmp_path / "x")])
+    assert "not allowed with argument" in capsys.readouterr().err
+    assert main([*base, "--execution", "rtc", "--out", str(tmp_path / "y")]) == 2
+    assert "no flow_sampler" in capsys.readouterr().err
+    out = tmp_path / "z"
+    argv = [
+        *base,
+        "--max-steps",
+        "6",
+        "--execution",
+        "sync_discard:execute=3",
+        "--delay",
+        "2",
+        "--staleness",
+        "1",
+    ]
+    assert main([*argv, "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "| z | sync_discard:execute=3 | 2 | 1 | SPATIAL |" in text
+    assert main(["report", str(out)]) == 0
+    assert (out / "quality.png").stat().st_size > 1000
