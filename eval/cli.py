@@ -24,12 +24,14 @@ COMMANDS: dict[str, str] = {
     "report": "eval.cli:setup_report",
     "watch": "eval.watch:setup",
     "curve": "eval.curve:setup",
+    "study": "eval.studies:setup",
 }
 _HELP = {
     "run": "evaluate a policy (the default subcommand)",
     "report": "print Tables 1-3 of a run folder and write bar charts",
     "watch": "evaluate each checkpoint of a training run as soon as it is saved",
     "curve": "plot success rate and progress against training step",
+    "study": "run a LIBERO-LQ / staleness study as a resumable sweep of runs, then plot it",
 }
 
 

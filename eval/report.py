@@ -312,11 +312,14 @@ def _quality_plot(runs: list[tuple[str, dict]], path: Path) -> Path:
 
 
 def _save(fig, path: Path) -> Path:
+    """Write ``fig`` as a PNG at ``path`` atomically (:func:`wam.fileio.atomic_write`) and close it."""
     import matplotlib.pyplot as plt
 
-    tmp = path.with_name(f".{path.stem}.tmp.png")
+    from wam.fileio import atomic_write
+
     fig.tight_layout()
-    fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=110))
+    finally:
+        plt.close(fig)
     return path
