@@ -27,25 +27,28 @@ listed in ``study.json``):
   ``k = H - e`` (OFT-style) against the decoupled ``k = min(S, 4)``, same ``e``, same compute, on
   libero_spatial. Table: both success rates and the gap.
 
-The plan on this machine (2 shared cores). A cell costs ``episodes x seconds per episode``; seconds
-per episode are those of the simulator without rendering with a cheap policy (a privileged-state
-policy renders nothing), measured with the oracle-chunk toy policy (``eval.toy_flow``) through the
-runner on this machine: see :data:`SECONDS_PER_EPISODE` (failed episodes run to the cap and cost
-more; two workers give ~1.8x). To fit about an hour per figure with 2 workers (~6000 worker-seconds):
+The plan on this machine (2 shared cores). A cell costs ``episodes x seconds per episode``. Seconds per
+episode (:data:`SECONDS_PER_EPISODE`) are CPU seconds of one worker through the runner without rendering
+(env builds, resets, tracker, latency loop and quality recording included), measured by
+``benchmarks/study_cost.py`` with a cheap toy policy whose episodes all ran to the step cap (an upper
+bound: successful episodes stop early; a learned privileged-state policy adds ~2-20 ms per query, see
+``benchmarks/execution_overhead.py``). Two workers give ~1.8x; on the shared machine wall time is longer
+by the load. To fit about an hour per figure with 2 workers (~6 500 worker-seconds):
 
-=================  =========================================  ==============  =============
-study              cells                                      episodes/cell   episodes
-=================  =========================================  ==============  =============
-latency            4 suites x 7 policies x 5 d = 140           5 tasks x 2     1400
-continuation       libero_10 x 3 = 3                          10 tasks x 5    150
-staleness          2 suites x 9 S x 8 k = 144                 5 tasks x 2     1440
-matched_budget     libero_spatial x 8 rows x 2 = 16           10 tasks x 3    480
-=================  =========================================  ==============  =============
+=================  =========================================  ==============  ========  ===========
+study              cells                                      episodes/cell   episodes  estimate
+=================  =========================================  ==============  ========  ===========
+latency            4 suites x 7 policies x 5 d = 140           3 tasks x 2     840       <= 51 min
+continuation       libero_10 x 3 = 3                          10 tasks x 10   300       <= 27 min
+staleness          2 suites x 9 S x 8 k = 144                 3 tasks x 2     864       <= 45 min
+matched_budget     libero_spatial x 8 rows x 2 = 16           10 tasks x 3    480       <= 28 min
+=================  =========================================  ==============  ========  ===========
 
-Cut against the papers: 5 of 10 tasks and 2 trials per cell (the papers run 50 trials per task, ~132K
-episodes for the staleness paper alone), hence binomial standard errors of ~15 points per cell; read
-trends across cells, not single cells. ``--tasks`` / ``--trials`` / ``--suites`` change the plan;
-``--dry-run`` prints its cost.
+Cut against the papers: 3 of 10 tasks and 2 trials per cell in the two grids (the papers run 50
+trials per task; the staleness paper alone ~132K episodes), hence binomial standard errors of ~20
+points per grid cell: read trends across neighbouring cells, not single cells; the continuation and
+matched-budget comparisons keep all 10 tasks (100 and 30 episodes per cell). ``--tasks`` /
+``--trials`` / ``--suites`` change the plan; ``--dry-run`` prints its cost.
 """
 
 from __future__ import annotations
@@ -81,12 +84,13 @@ TABLE2 = {
     (2, 7): (85.4, 90.8),
     (3, 5): (90.4, 97.4),
 }
-#: Measured seconds per episode (no rendering, oracle-chunk toy policy, runner included, one worker).
-SECONDS_PER_EPISODE = {"libero_spatial": 4.0, "libero_object": 5.0, "libero_goal": 5.5, "libero_10": 9.0}
+#: CPU seconds per episode at the step cap (no rendering, runner included, one worker;
+#: benchmarks/study_cost.py, benchmarks/RESULTS.md "LIBERO-LQ").
+SECONDS_PER_EPISODE = {"libero_spatial": 6.2, "libero_object": 4.8, "libero_goal": 5.3, "libero_10": 9.7}
 DEFAULT_PLAN = {  # study -> (suites, tasks, trials)
-    "latency": (("libero_spatial", "libero_object", "libero_goal", "libero_10"), (0, 1, 2, 3, 4), 2),
-    "continuation": (("libero_10",), tuple(range(10)), 5),
-    "staleness": (STALENESS_SUITES, (0, 1, 2, 3, 4), 2),
+    "latency": (("libero_spatial", "libero_object", "libero_goal", "libero_10"), (0, 1, 2), 2),
+    "continuation": (("libero_10",), tuple(range(10)), 10),
+    "staleness": (STALENESS_SUITES, (0, 1, 2), 2),
     "matched_budget": (("libero_spatial",), tuple(range(10)), 3),
 }
 

@@ -140,3 +140,23 @@ def test_rtc_keeps_consecutive_chunks_consistent_where_naive_async_does_not():
     # released: only the committed prefix guides; the toy's positions are independent, so the
     # overlap is sampled exactly as without guidance
     assert plan_discontinuity("rtc:schedule=zeros") == pytest.approx(naive)
+
+
+def test_rtc_guides_the_privileged_state_flow_policy():
+    """Guidance through a real FlowPolicy's velocity network (a small untrained StateFlowModel)."""
+    from test_state_policy import TASK, observation, small_config, stats
+
+    from wam.state_policy.model import StateFlowModel
+    from wam.state_policy.policy import StateFlowPolicy
+
+    torch.manual_seed(0)
+    policy = StateFlowPolicy(StateFlowModel(small_config(inference_steps=8)), stats(), seed=3)
+    obs = observation(np.random.default_rng(0))
+    policy.reset(TASK)
+    free = policy.infer(obs)
+    tail = np.clip(free[2:] + 0.3, -1, 1)  # a previous chunk's tail, offset 2, that differs from this one
+    rtc = make_execution("rtc:execute=2,schedule=ones")
+    policy.reset(TASK)  # same noise again
+    guided = rtc.guided_sample(policy.flow_sampler(obs), tail, delay=2, offset=2)
+    assert guided.shape == (8, 7) and np.abs(guided).max() <= 1
+    assert np.abs(guided[:6] - tail).mean() < 0.5 * np.abs(free[:6] - tail).mean()

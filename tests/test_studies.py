@@ -100,4 +100,4 @@ def test_a_study_runs_cell_by_cell_resumes_and_plots(tmp_path, capsys):
         )
         == 0
     )
-    assert "144 cells x 5 tasks x 2 trials = 1440 episodes" in capsys.readouterr().out
+    assert "144 cells x 3 tasks x 2 trials = 864 episodes" in capsys.readouterr().out
