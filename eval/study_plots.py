@@ -94,6 +94,12 @@ def _suites(manifest: dict) -> list[str]:
     return list(dict.fromkeys(c["suite"] for c in manifest["cells"]))
 
 
+_STYLES = [
+    {"marker": m, "linestyle": ls, "markersize": 5}
+    for m, ls in zip("osv^DPX", ("-", "--", "-.", ":", "-", "--", "-."), strict=True)
+]
+
+
 def latency_figure(manifest: dict, docs: dict, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
@@ -106,12 +112,15 @@ def latency_figure(manifest: dict, docs: dict, path: Path) -> Path:
         v = cell_values(c, docs.get(c["key"]))
         if v is not None:
             series.setdefault((c["suite"], c["labels"]["policy"]), []).append((c["delay"], v))
+    style = {
+        pol: _STYLES[i % len(_STYLES)] for i, pol in enumerate(policies)
+    }  # overlapping lines stay visible
     for j, suite in enumerate(suites):
         ax = axes[0, j]
         for pol in policies:
             pts = sorted(series.get((suite, pol), []), key=lambda p: p[0])
             if pts:
-                ax.plot([d for d, _ in pts], [v["sr"] for _, v in pts], marker="o", label=pol)
+                ax.plot([d for d, _ in pts], [v["sr"] for _, v in pts], label=pol, **style[pol])
         ax.set_title(f"{SUITE_LABEL.get(suite, suite)}: success", fontsize=9)
         ax.set_xlabel("d (steps)")
         ax.set_ylim(-3, 103)
@@ -128,7 +137,7 @@ def latency_figure(manifest: dict, docs: dict, path: Path) -> Path:
             pts = sorted(series.get((first, pol), []), key=lambda p: p[0])
             pts = [(d, v[key]) for d, v in pts if v[key] is not None]
             if pts:
-                ax.plot([d for d, _ in pts], [x * scale for _, x in pts], marker="o", label=pol)
+                ax.plot([d for d, _ in pts], [x * scale for _, x in pts], label=pol, **style[pol])
         ax.set_title(f"{SUITE_LABEL.get(first, first)}: {title}", fontsize=9)
         ax.set_xlabel("d (steps)")
     for j in range(3, ncols):
