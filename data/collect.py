@@ -32,12 +32,18 @@ import numpy as np
 from tqdm import tqdm
 
 from data.features import (
+    ACTION,
     AGENTVIEW,
     ENVIRONMENT_OBJECTS,
     ENVIRONMENT_STATE,
+    EPISODE_SUCCESS,
+    FAILURE_TYPE,
+    INTERVENTION,
     MAX_CONJUNCTS,
+    STAGE_INDEX,
+    STAGE_MAX,
+    STATE,
     WRIST,
-    FeatureSpec,
     Schema,
     dagger_features,
     environment_state_feature,
@@ -45,6 +51,7 @@ from data.features import (
     libero_features,
     pack_environment_state,
     stage_feature,
+    stage_max_feature,
 )
 from data.writer import DatasetWriter, Episode
 
@@ -68,11 +75,9 @@ def collection_schema(
         if cam not in cameras:
             del feats[key]
     feats[ENVIRONMENT_STATE] = environment_state_feature()
-    feats["episode_success"] = episode_success_feature()
-    feats["stage_index"] = stage_feature()
-    feats["stage_max"] = FeatureSpec(
-        "stage_max", "int64", (MAX_CONJUNCTS,), [f"conjunct_{j}" for j in range(MAX_CONJUNCTS)]
-    )
+    feats[EPISODE_SUCCESS] = episode_success_feature()
+    feats[STAGE_INDEX] = stage_feature()
+    feats[STAGE_MAX] = stage_max_feature()
     feats.update(dagger_features())
     return Schema(feats, fps=20, robot_type="panda", extras={"source": "LIBERO simulator (wam-data)"})
 
@@ -137,14 +142,14 @@ class EpisodeRecorder:
             task=task,
             frames={CAMERA_FEATURE[c]: np.stack(v) for c, v in self.images.items() if v},
             columns={
-                "observation.state": np.stack(self.states),
+                STATE: np.stack(self.states),
                 ENVIRONMENT_STATE: np.stack(self.scene),
-                "action": np.stack(self.actions),
-                "episode_success": np.full(n, success),
-                "stage_index": pad(self.stages),
-                "stage_max": pad(self.maxima),
-                "intervention": np.asarray(self.flags),
-                "failure_type": np.full(n, failure, dtype=object),
+                ACTION: np.stack(self.actions),
+                EPISODE_SUCCESS: np.full(n, success),
+                STAGE_INDEX: pad(self.stages),
+                STAGE_MAX: pad(self.maxima),
+                INTERVENTION: np.asarray(self.flags),
+                FAILURE_TYPE: np.full(n, failure, dtype=object),
             },
             meta={**meta, ENVIRONMENT_OBJECTS: list(self.objects)},
         )
@@ -160,7 +165,11 @@ class Collector:
         seed: int = 7,
         max_steps: int | None = None,
         cameras: tuple[str, ...] = ("agentview", "wrist"),
+        action_noise: float = 0.0,
     ):
+        if action_noise < 0:
+            raise ValueError(f"action_noise must be >= 0, got {action_noise}")
+        self.action_noise = float(action_noise)
         self.cameras = tuple(cameras)
         self.policy_spec, self.image_size, self.seed, self.max_steps = (
             policy,
@@ -185,7 +194,7 @@ class Collector:
 
     def policy(self):
         if self._policy is None:
-            from eval.policies import load_policy
+            from eval.policy_specs import load_policy
 
             self._policy = load_policy(self.policy_spec)
         return self._policy
@@ -211,6 +220,7 @@ class Collector:
             modify_state=modify,
             max_steps=self.max_steps,
             init=item.init,
+            perturb=self.perturbation(item),
         )
         meta.update(
             {
@@ -225,6 +235,7 @@ class Collector:
                 "episode_progress": float(result.episode_progress),
                 "failure_type": item.failure,
                 "init": item.init,
+                "action_noise": self.action_noise,
                 "error": result.error or "",
                 "collect_seconds": time.perf_counter() - t0,
             }
@@ -232,6 +243,26 @@ class Collector:
         if result.steps == 0:
             return f"{item}: no step ran: {result.error}"
         return rec.episode(env.language, bool(result.success), item.failure, meta)
+
+    def perturbation(self, item: CollectItem) -> Callable[[int, np.ndarray], np.ndarray] | None:
+        """Noise injection (DART): the executed action is the chosen one plus N(0, sigma^2), per step.
+
+        ``sigma = action_noise`` on the three position commands and half of it on the rotation commands
+        (OSC units, 1 = the controller's full step), none on the gripper; clipped to [-1, 1]. The recorded
+        action stays the policy's own choice, so a reactive demonstrator (the oracle) labels the states it
+        is pushed into with its corrections. Seeded by the episode, so a rerun records the same episode.
+        """
+        if not self.action_noise:
+            return None
+        from eval.libero_env import episode_seed
+
+        rng = np.random.RandomState((episode_seed(self.seed, item.trial) * 31 + item.task_id) % 2**32)
+        scale = self.action_noise * np.array([1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.0])
+
+        def perturb(step: int, action: np.ndarray) -> np.ndarray:
+            return np.clip(action + scale * rng.standard_normal(7), -1.0, 1.0)
+
+        return perturb
 
     def prepare(self, item: CollectItem, env) -> tuple[EpisodeRecorder, Callable | None, dict]:
         """Recorder, ``modify_state`` hook and extra metadata of an item (DAgger overrides this)."""
@@ -281,10 +312,12 @@ def collect(
     max_steps: int | None = None,
     progress: bool = True,
     cameras: tuple[str, ...] = ("agentview", "wrist"),
+    action_noise: float = 0.0,
 ) -> dict:
     """Record ``items`` into the dataset at ``out`` (created or resumed); returns a summary.
 
-    ``cameras``: the views to render and record (``()``: none, at simulator speed).
+    ``cameras``: the views to render and record (``()``: none, at simulator speed). ``action_noise``:
+    sigma of the noise injected into the executed actions (:meth:`Collector.perturbation`; 0 = none).
     """
     from eval.pool import imap_unordered
 
@@ -312,6 +345,7 @@ def collect(
         seed=seed,
         max_steps=max_steps,
         cameras=tuple(cameras),
+        action_noise=action_noise,
     )
     try:
         bar = tqdm(total=len(todo), desc=f"collect -> {Path(out).name}", disable=not progress)

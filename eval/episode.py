@@ -19,9 +19,9 @@ Hooks for collection and DAgger:
 
 * ``on_step(record: StepRecord)`` is called after every executed step with the observation of that
   step (both images if rendered, ``(8,)`` state; with ``d = S = 0`` the one the action was chosen
-  from), the ``(7,)`` action, whether a chunk was queried at this step, the per-sub-goal instantaneous
-  stages and latched maxima after the step, ``done``, and which chunk position the action came from.
-  Recording it is enough to write a dataset episode.
+  from), the ``(7,)`` action the policy chose and the one executed, whether a chunk was queried at this
+  step, the per-sub-goal instantaneous stages and latched maxima after the step, ``done``, and which
+  chunk position the action came from. Recording it is enough to write a dataset episode.
 * ``modify_state(env)`` runs after the settle steps (perturb object poses, open the gripper, ...).
 
 Bad policy output never crashes the loop: a policy that raises, returns a chunk that is not
@@ -68,10 +68,12 @@ class StepRecord:
     """One executed step, as passed to ``on_step``.
 
     step: policy-step index; obs: the observation of this step (the one the action was chosen from
-    when ``d = S = 0``); action: ``(7,)`` float32 executed; queried: a chunk was queried at this step;
-    stages / maxima: sigma_j(t) and M_j after the step, one per goal conjunct; done: the env's success
-    check after the step; chunk_id / chunk_index: the chunk (queries numbered in order) and position the
-    action came from, ``-1`` for a hold.
+    when ``d = S = 0``); action: ``(7,)`` float32 the policy (through the execution policy) chose (the
+    demonstration label); queried: a chunk was queried at this step; stages / maxima: sigma_j(t) and
+    M_j after the step, one per goal conjunct; done: the env's success check after the step; chunk_id /
+    chunk_index: the chunk (queries numbered in order) and position the action came from, ``-1`` for a
+    hold; executed: the ``(7,)`` action sent to the env (differs from ``action`` only under
+    ``run_episode(perturb=...)``).
     """
 
     step: int
@@ -83,6 +85,7 @@ class StepRecord:
     done: bool
     chunk_id: int = -1
     chunk_index: int = -1
+    executed: np.ndarray | None = None
 
 
 @dataclass
@@ -129,6 +132,7 @@ def run_episode(
     latency: Latency | None = None,
     staleness: int = 0,
     clock: Callable[[], float] = time.monotonic,
+    perturb: Callable[[int, np.ndarray], np.ndarray] | None = None,
 ) -> EpisodeResult:
     """Run trial ``trial`` of ``env``'s task with ``policy``; see the module docstring.
 
@@ -137,10 +141,11 @@ def run_episode(
     frame per observation (the rendered cameras side by side), for videos. ``max_steps`` overrides
     the suite's cap (tests). ``init``: :meth:`LiberoEnv.reset`'s initial-state mode (``"sampled"``
     for demonstrations away from the evaluation's init states). ``latency`` (default: none) and
-    ``staleness`` (control steps) as in
-    :mod:`eval.latency`; ``clock`` times the queries (monotonic seconds). ``execution`` must already be
-    configured for the delay (:func:`wam.execution.check_execution`; a fresh one is configured for
-    ``d = 0``); its first chunk is validated again here.
+    ``staleness`` (control steps) as in :mod:`eval.latency`; ``clock`` times the queries (monotonic
+    seconds). ``execution`` must already be configured for the delay
+    (:func:`wam.execution.check_execution`; a fresh one is configured for ``d = 0``); its first chunk is
+    validated again here. ``perturb(step, action) -> action`` changes what is executed, not what is
+    recorded as chosen (noise injection for demonstrations); the trajectory records what was executed.
     """
     t_start = time.perf_counter()
     if staleness and callable(getattr(policy, "attach", None)):
@@ -183,15 +188,24 @@ def run_episode(
                 frames.append(np.concatenate([obs.images[c] for c in env.cameras], axis=1))
             stage = f"policy.infer at step {t}"
             action = loop.step(t, obs)
+            executed = action if perturb is None else np.asarray(perturb(t, action), dtype=np.float32)
             stage = f"env.step at step {t}"
-            next_obs, done = env.step(action)
+            next_obs, done = env.step(executed)
             steps += 1
             recorder.sample()
-            recorder.executed(action, loop.source)
+            recorder.executed(executed, loop.source)
             sigma = tracker.update()
             if on_step is not None:
                 record = StepRecord(
-                    t, obs, action, loop.queried, list(sigma), list(tracker.stage_maxima), done, *loop.source
+                    t,
+                    obs,
+                    action,
+                    loop.queried,
+                    list(sigma),
+                    list(tracker.stage_maxima),
+                    done,
+                    *loop.source,
+                    executed=executed,
                 )
                 try:
                     on_step(record)

@@ -32,6 +32,7 @@ wrong, not this episode).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections import deque
@@ -205,15 +206,8 @@ class LatencyLoop:
         images, env_state = self._history[0] if self.staleness else (obs.images, obs.environment_state)
         if self.cameras is not None:
             images = {c: images[c] for c in self.cameras if c in images}
-        return Observation(
-            images=images,
-            state=obs.state,
-            task=obs.task,
-            step=obs.step,
-            extras=obs.extras,
-            environment_state=env_state,
-            environment_objects=obs.environment_objects,
-        )
+        # everything else (state, task, step, extras, the environment's object names) is passed on unchanged
+        return dataclasses.replace(obs, images=images, environment_state=env_state)
 
     def step(self, t: int, obs: Observation) -> np.ndarray:
         """The ``(7,) float32`` action of control step ``t`` given its observation ``obs``."""

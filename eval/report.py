@@ -23,6 +23,7 @@ import numpy as np
 
 from eval.progress import PICK_AND_PLACE, STAGES
 from eval.suites import MAIN_SUITES
+from wam.fileio import atomic_write
 
 SUITE_LABEL = {
     "libero_spatial": "SPATIAL",
@@ -314,8 +315,6 @@ def _quality_plot(runs: list[tuple[str, dict]], path: Path) -> Path:
 def _save(fig, path: Path) -> Path:
     """Write ``fig`` as a PNG at ``path`` atomically (:func:`wam.fileio.atomic_write`) and close it."""
     import matplotlib.pyplot as plt
-
-    from wam.fileio import atomic_write
 
     fig.tight_layout()
     try:

@@ -2,17 +2,19 @@
 
 :func:`evaluate` runs every ``(suite, task, trial)`` of an :class:`EvalConfig` that ``OUT/metrics.json``
 does not already hold (a rerun of the same command resumes; episodes that ended in an error are
-re-run), on ``workers`` processes (:mod:`eval.pool`), each with its own policy, env and progress
-tracker. After every episode the aggregated metrics are written atomically (:mod:`eval.metrics`).
+re-run), on ``workers`` processes (:mod:`eval.pool`, ``backend="local"``) or Ray actors
+(:mod:`eval.ray_pool`, ``backend="ray"``), each with its own policy, env and progress tracker. After
+every episode this process writes the aggregated metrics atomically (:mod:`eval.metrics`), so both
+backends give the same file and resume the same way (a run may be resumed on the other backend).
 
 Latency and execution (:mod:`eval.latency`, :mod:`wam.execution`): ``delay`` / ``latency_ms`` /
 ``latency`` set how many control steps a query takes, ``staleness`` how old the images (and privileged
 environment state) the policy gets are, ``execution`` what runs meanwhile. They are validated before any
-episode runs: the spec and its parameters against the delay in :meth:`EvalConfig.validated`, then
-against the policy itself (its declared ``horizon``, a velocity function for ``rtc``,
-``requires_whole_chunks``) by loading it once in the main process (:func:`preflight`; with one worker
-that policy is the one the episodes use). A violation is an
-:class:`~wam.execution.ExecutionConfigError` and the metrics of finished episodes are kept.
+episode runs: the spec and its parameters against the delay (and a policy server's declared
+``action_horizon``) in :meth:`EvalConfig.validated`, then against the policy itself (its declared
+``horizon``, a velocity function for ``rtc``, ``requires_whole_chunks``) by loading it once in the main
+process (:func:`preflight`; with one local worker that policy is the one the episodes use). A violation
+is an :class:`~wam.execution.ExecutionConfigError` and the metrics of finished episodes are kept.
 ``save_trajectories`` writes each episode's arrays (:mod:`eval.trajectory`).
 """
 
@@ -27,18 +29,21 @@ from pathlib import Path
 from eval.episode import run_episode
 from eval.latency import Latency
 from eval.libero_env import DEFAULT_SEED, LiberoEnv
-from eval.metrics import aggregate, load_episodes, write_json_atomic
-from eval.policies import check_policy_spec, check_policy_tasks, load_policy
+from eval.metrics import aggregate, load_episodes
+from eval.policy_specs import check_policy_spec, check_policy_tasks, load_policy, policy_metadata
 from eval.pool import WorkerError, imap_unordered
 from eval.progress import APPROACH_DIST, PLACE_DIST, ProgressTracker
+from eval.serving.timing import round_timing
 from eval.suites import MAIN_SUITES, check_suite, resolve_tasks, task_spec
 from eval.trajectory import save_trajectory, trajectory_path
 from wam.execution import ExecutionConfigError, canonical_spec, check_execution, make_execution
+from wam.fileio import write_json_atomic
 from wam.policy import CAMERAS
 
 #: Config fields a resumed run must share with the metrics.json it extends.
 RESUME_KEYS = (
     "policy",
+    "served_policy",
     "seed",
     "execution",
     "approach_dist",
@@ -53,13 +58,14 @@ RESUME_KEYS = (
 #: What a metrics.json written before a key existed means by its absence.
 RESUME_DEFAULTS = {"latency": "fixed", "delay": 0, "latency_ms": None, "staleness": 0}
 DEFAULT_IMAGE_SIZE = (128, 128)
+BACKENDS = ("local", "ray")
 
 
 @dataclass(frozen=True)
 class EvalConfig:
     """One evaluation run.
 
-    policy: a policy spec (:mod:`eval.policies`); suites / tasks: what to run (``tasks=None``: all
+    policy: a policy spec (:mod:`eval.policy_specs`); suites / tasks: what to run (``tasks=None``: all
     tasks of each suite); trials: trials ``0..trials-1`` per task (trial i = init state i); seed: run
     seed; workers: processes; out: run folder (``metrics.json``, ``videos/``); video: write one MP4
     per episode; execution: execution-policy spec (``NAME[:key=value,...]``, :mod:`wam.execution`;
@@ -68,7 +74,12 @@ class EvalConfig:
     max_steps: override the suites' step caps (tests); latency: ``fixed`` or ``measured``; delay: the
     fixed delay ``d`` (control steps); latency_ms: ``L`` (ms) instead of ``delay``, ``d = ceil(L / 50)``
     (the validated config holds both); staleness: ``S`` (control steps); save_trajectories: write
-    ``OUT/trajectories/<suite>/taskNN_trialNN.npz`` per episode.
+    ``OUT/trajectories/<suite>/taskNN_trialNN.npz`` per episode; backend: ``local`` (process pool) or
+    ``ray`` (:mod:`eval.ray_pool`); address: the Ray cluster to join (None: a private local instance);
+    worker_gpus: GPUs per Ray worker (fractions allowed); served_policy: set by :meth:`validated` for a
+    ``ws://`` policy to what the server says it serves (its metadata ``policy``, e.g. the checkpoint),
+    so metrics.json records the provenance and a resume against a server that now serves something
+    else is refused.
     """
 
     policy: str
@@ -89,6 +100,10 @@ class EvalConfig:
     latency_ms: float | None = None
     staleness: int = 0
     save_trajectories: bool = False
+    backend: str = "local"
+    address: str | None = None
+    worker_gpus: float = 0.0
+    served_policy: str | None = None
     versions: dict = field(default_factory=dict, compare=False)
 
     def validated(self) -> EvalConfig:
@@ -114,13 +129,25 @@ class EvalConfig:
             raise ValueError(f"staleness must be >= 0 control steps, got {self.staleness}")
         execution = make_execution(self.execution)
         execution.configure(latency.planning_delay, None, latency.measured)
-        size = tuple(int(v) for v in self.image_size) if self.image_size is not None else None
+        self._check_backend()
         policy = check_policy_spec(self.policy)
+        meta = policy_metadata(policy)  # a policy server's declaration; {} for in-process policies
+        horizon = meta.get("action_horizon")
+        if horizon is not None:  # a server declares its chunk length: the execution policy must fit it
+            try:
+                execution.configure(latency.planning_delay, int(horizon), latency.measured)
+            except ExecutionConfigError as e:
+                raise ExecutionConfigError(
+                    f"execution {self.execution!r} does not fit policy {policy!r}, which declares chunks of "
+                    f"{horizon} (action_horizon): {e}"
+                ) from None
+        size = tuple(int(v) for v in self.image_size) if self.image_size is not None else None
         check_policy_tasks(policy, sorted({(s, t) for s, t, _ in self.episodes()}))
         return dataclasses.replace(
             self,
             suites=suites,
             policy=policy,
+            served_policy=meta.get("policy"),
             image_size=size,
             execution=execution.spec(),
             latency=latency.mode,
@@ -145,6 +172,27 @@ class EvalConfig:
                 )
             return lat
         return Latency.from_options(delay=self.delay or 0)
+
+    def _check_backend(self) -> None:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.backend == "local" and (self.address is not None or self.worker_gpus):
+            raise ValueError("address and worker_gpus belong to backend 'ray' (--backend ray)")
+        if self.worker_gpus < 0:
+            raise ValueError(f"worker_gpus must be >= 0, got {self.worker_gpus}")
+        if self.backend == "ray":
+            from eval.ray_pool import ray_available
+
+            if not ray_available():
+                raise ValueError("backend 'ray' needs Ray: pip install 'wam[ray]' (ray==2.60.0)")
+
+    def pool(self):
+        """The ``imap_unordered(items, make_fn, workers)`` of this config's backend."""
+        if self.backend == "ray":
+            from eval.ray_pool import imap_unordered as ray_imap
+
+            return partial(ray_imap, address=self.address, gpus_per_worker=self.worker_gpus)
+        return imap_unordered
 
     def _tasks(self) -> list[int] | None:
         return list(self.tasks) if self.tasks is not None else None
@@ -203,7 +251,7 @@ class EpisodeWorker:
 
     def _env_for(self, suite: str, task_id: int) -> tuple[LiberoEnv, ProgressTracker]:
         if self._key != (suite, task_id):
-            self.close()
+            self._close_env()
             self.env = LiberoEnv(
                 suite,
                 task_id,
@@ -238,12 +286,21 @@ class EpisodeWorker:
 
             name = f"task{task_id:02d}_trial{trial:02d}_{'success' if result.success else 'fail'}.mp4"
             write_mp4(Path(self.cfg.out) / "videos" / suite / name, frames)
-        return result.to_json()
+        doc = result.to_json()
+        take_timing = getattr(self.policy, "take_timing", None)  # a remote policy's per-call times
+        if callable(take_timing):
+            doc["timing"] = round_timing(take_timing())
+        return doc
 
-    def close(self) -> None:
+    def _close_env(self) -> None:
         if self.env is not None:
             self.env.close()
         self.env, self.tracker, self._key = None, None, None
+
+    def close(self) -> None:
+        """Release the env and the policy's resources (a remote policy's connection)."""
+        self._close_env()
+        _close_policy(self.policy)
 
 
 def _resume_value(doc: dict, key: str):
@@ -276,19 +333,30 @@ def preflight(cfg: EvalConfig):
     """
     policy = load_policy(cfg.policy)
     latency = cfg.latency_model()
-    if cfg.staleness and callable(getattr(policy, "attach", None)):
-        raise ExecutionConfigError(
-            f"staleness S={cfg.staleness} cannot apply to policy {cfg.policy!r}: it reads the live "
-            "simulator (attach), not the observation"
+    try:
+        if cfg.staleness and callable(getattr(policy, "attach", None)):
+            raise ExecutionConfigError(
+                f"staleness S={cfg.staleness} cannot apply to policy {cfg.policy!r}: it reads the live "
+                "simulator (attach), not the observation"
+            )
+        check_execution(
+            make_execution(cfg.execution),
+            policy,
+            latency.planning_delay,
+            staleness=cfg.staleness,
+            measured=latency.measured,
         )
-    check_execution(
-        make_execution(cfg.execution),
-        policy,
-        latency.planning_delay,
-        staleness=cfg.staleness,
-        measured=latency.measured,
-    )
+    except BaseException:
+        _close_policy(policy)
+        raise
     return policy
+
+
+def _close_policy(policy) -> None:
+    """Release a policy's resources when it has a ``close()`` (a remote policy's connection)."""
+    close = getattr(policy, "close", None)
+    if callable(close):
+        close()
 
 
 def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
@@ -297,6 +365,7 @@ def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
 
     cfg = cfg.validated()
     path = Path(cfg.out) / "metrics.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
     config_doc = cfg.to_json()
     episodes: dict[tuple[str, int, int], dict] = {}
     if path.exists():
@@ -306,24 +375,27 @@ def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
     wanted = cfg.episodes()
     todo = [k for k in wanted if k not in episodes]
     doc = aggregate(config_doc, episodes)
-    write_json_atomic(path, doc)
     if not todo:
+        write_json_atomic(path, doc, indent=1)
         return doc
-    policy = preflight(cfg)
-    make_worker = partial(EpisodeWorker, cfg, policy) if cfg.workers == 1 else partial(EpisodeWorker, cfg)
-    if cfg.workers > 1:
-        del policy  # each worker builds its own
+    policy = preflight(cfg)  # before anything is written: a bad configuration leaves the folder as it was
+    write_json_atomic(path, doc, indent=1)
+    local_reuse = cfg.backend == "local" and cfg.workers == 1  # the episodes run in this process
+    make_worker = partial(EpisodeWorker, cfg, policy) if local_reuse else partial(EpisodeWorker, cfg)
+    if not local_reuse:
+        _close_policy(policy)  # each worker builds its own
+        del policy
     done_here = [episodes[k] for k in wanted if k in episodes]
     bar = tqdm(
         total=len(wanted), initial=len(done_here), unit="ep", disable=not show_progress, dynamic_ncols=True
     )
     _postfix(bar, done_here)
     try:
-        for index, result in _results(todo, make_worker, cfg.workers):
+        for index, result in _results(todo, make_worker, cfg):
             episodes[todo[index]] = result
             done_here.append(result)
             doc = aggregate(config_doc, episodes)
-            write_json_atomic(path, doc)
+            write_json_atomic(path, doc, indent=1)
             bar.update(1)
             _postfix(bar, done_here)
             if result["error"]:
@@ -333,10 +405,10 @@ def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
     return doc
 
 
-def _results(todo, make_worker, workers: int):
-    """The pool's results; an execution-config error found on a first chunk surfaces as itself."""
+def _results(todo, make_worker, cfg: EvalConfig):
+    """The backend's results; an execution-config error found on a first chunk surfaces as itself."""
     try:
-        yield from imap_unordered(todo, make_worker, workers=workers)
+        yield from cfg.pool()(todo, make_worker, workers=cfg.workers)
     except WorkerError as e:
         if isinstance(e.__cause__, ExecutionConfigError):
             raise e.__cause__ from None

@@ -228,7 +228,7 @@ def estimate_seconds(cells: list[Cell], n_tasks: int, trials: int, workers: int)
 
 def load_for_study(policy_spec: str, horizon: int | None) -> tuple[int, object]:
     """``(H, policy)``: the policy loaded once, ``H`` from ``--horizon`` or its declared ``horizon``."""
-    from eval.policies import load_policy
+    from eval.policy_specs import load_policy
 
     policy = load_policy(policy_spec)
     declared = getattr(policy, "horizon", None)

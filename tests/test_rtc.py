@@ -144,7 +144,7 @@ def test_rtc_keeps_consecutive_chunks_consistent_where_naive_async_does_not():
 
 def test_rtc_guides_the_privileged_state_flow_policy():
     """Guidance through a real FlowPolicy's velocity network (a small untrained StateFlowModel)."""
-    from test_state_policy import TASK, observation, small_config, stats
+    from _state_policy_helpers import TASK, observation, small_config, stats
 
     from wam.state_policy.model import StateFlowModel
     from wam.state_policy.policy import StateFlowPolicy

@@ -1,6 +1,6 @@
 """Candidate checkpoints for merging: validation, lazy tensor access, and the streaming weighted sum.
 
-A candidate is a checkpoint folder (see notes/HELPERS.md): ``model.safetensors`` (or shards
+A candidate is a checkpoint folder (:mod:`wam.checkpoint`): ``model.safetensors`` (or shards
 ``model-0000k-of-0000m.safetensors`` listed in ``model.safetensors.index.json``), ``model_config.json``,
 ``norm_stats.json`` and ``config.json``. Tensors are never all held at once: :meth:`Candidates.iter_mixed`
 walks the tensors in groups of at most ``group_bytes`` (source bytes of one candidate), and for each
@@ -8,6 +8,13 @@ group opens one candidate at a time with ``safetensors.safe_open`` (memory mappe
 theta_i`` into float64 accumulators, and closes the file again so its mapped pages leave the
 process. Peak memory is therefore a few ``group_bytes`` (float64 accumulators, one mapped group, one
 float64 term), plus whatever the caller keeps, whatever the number of candidates.
+
+No candidate may hold NaN / inf: :meth:`Candidates.iter_mixed` checks each mixed float64 sum (a sum of
+finite terms is finite, and a NaN or inf in any term with a positive weight makes it non-finite, so one
+check per tensor and mix covers every candidate in it; the candidates of a non-finite sum are then read
+one by one to name the culprit), and :meth:`Candidates.ensure_finite` reads the tensors no mix has
+covered yet (candidates of weight 0). A non-finite candidate is a :class:`MergeInputError` naming the
+candidate and the tensor.
 """
 
 from __future__ import annotations
@@ -24,12 +31,8 @@ import torch
 from safetensors import safe_open
 
 from data.normalize import FeatureStats, load_stats
-
-SINGLE_FILE = "model.safetensors"
-INDEX_FILE = "model.safetensors.index.json"
-MODEL_CONFIG = "model_config.json"
-NORM_STATS = "norm_stats.json"
-RECIPE = "config.json"
+from wam import checkpoint
+from wam.checkpoint import MODEL_CONFIG, NORM_STATS, WEIGHTS, WEIGHTS_INDEX
 
 # safetensors dtype tag -> bytes per element (the tags safe_open's slices report)
 DTYPE_BYTES = {
@@ -63,7 +66,7 @@ class TensorInfo:
 
 def _weight_map(folder: Path) -> dict[str, str]:
     """Tensor name -> file name inside ``folder`` (one file, or the shards of the index)."""
-    index, single = folder / INDEX_FILE, folder / SINGLE_FILE
+    index, single = folder / WEIGHTS_INDEX, folder / WEIGHTS
     if index.is_file():
         try:
             wm = json.loads(index.read_text())["weight_map"]
@@ -75,8 +78,8 @@ def _weight_map(folder: Path) -> dict[str, str]:
         return dict(wm)
     if single.is_file():
         with safe_open(single, framework="pt") as f:
-            return {k: SINGLE_FILE for k in f.keys()}  # noqa: SIM118 (safe_open is not a dict)
-    raise MergeInputError(f"{folder} is not a checkpoint folder: neither {SINGLE_FILE} nor {INDEX_FILE}")
+            return {k: WEIGHTS for k in f.keys()}  # noqa: SIM118 (safe_open is not a dict)
+    raise MergeInputError(f"{folder} is not a checkpoint folder: neither {WEIGHTS} nor {WEIGHTS_INDEX}")
 
 
 def _read_infos(folder: Path, weight_map: dict[str, str]) -> dict[str, TensorInfo]:
@@ -115,8 +118,10 @@ class Candidates:
     ``norm_stats.json`` is present in some candidates only or with different features/dimensions.
     """
 
-    def __init__(self, folders: Sequence[str | Path]):
+    def __init__(self, folders: Sequence[str | Path], check_finite: bool = True):
         self.folders = [Path(f) for f in folders]
+        self.check_finite = check_finite
+        self._finite: set[tuple[int, str]] = set()  # (candidate, tensor) already checked
         if len(self.folders) < 2:
             raise MergeInputError(f"merging needs at least two checkpoints, got {len(self.folders)}")
         resolved = [f.resolve() for f in self.folders]
@@ -146,18 +151,15 @@ class Candidates:
 
     @property
     def sharded(self) -> bool:
-        return (self.folders[0] / INDEX_FILE).is_file()
+        return (self.folders[0] / WEIGHTS_INDEX).is_file()
 
     def _check_model_configs(self) -> dict:
         configs = []
         for f in self.folders:
-            path = f / MODEL_CONFIG
-            if not path.is_file():
-                raise MergeInputError(f"{f} is not a checkpoint folder: {MODEL_CONFIG} is missing")
             try:
-                configs.append(json.loads(path.read_text()))
-            except json.JSONDecodeError as e:
-                raise MergeInputError(f"{path}: not valid JSON ({e})") from e
+                configs.append(checkpoint.read_model_config(f))
+            except (FileNotFoundError, ValueError) as e:
+                raise MergeInputError(str(e)) from e
         for f, cfg in zip(self.folders[1:], configs[1:], strict=True):
             key = _first_difference(configs[0], cfg)
             if key is not None:
@@ -237,6 +239,35 @@ class Candidates:
                 for name in file_names:
                     yield name, f.get_tensor(name)
 
+    def _require_finite(self, i: int, name: str, t: torch.Tensor) -> None:
+        if not bool(torch.isfinite(t).all()):
+            bad = int((~torch.isfinite(t)).sum())
+            raise MergeInputError(
+                f"candidate {self.folders[i]}: tensor {name!r} holds {bad} non-finite values (NaN or inf) "
+                f"of {t.numel()}; a merge with it would be non-finite too"
+            )
+        self._finite.add((i, name))
+
+    def _check_sum(self, name: str, total: torch.Tensor, active: Sequence[int]) -> None:
+        """``total`` = the float64 mix of ``name`` over the ``active`` candidates: finite clears them all."""
+        if all((i, name) in self._finite for i in active):
+            return
+        if not math.isfinite(float(total.sum())):  # one reduction; NaN / inf anywhere propagates into it
+            for i in active:  # rare: find the candidate at fault (an overflowing sum of finite values passes)
+                for _, t in self.read(i, [name]):
+                    self._require_finite(i, name, t)
+        self._finite.update((i, name) for i in active)
+
+    def ensure_finite(self, group_bytes: int = GROUP_BYTES) -> None:
+        """Check the floating tensors no mix has covered yet; :class:`MergeInputError` on NaN / inf."""
+        if not self.check_finite:
+            return
+        for i in range(len(self)):
+            todo = [n for n in self.names if self.infos[n].is_float and (i, n) not in self._finite]
+            for group in self.groups(todo, group_bytes):
+                for name, t in self.read(i, group):
+                    self._require_finite(i, name, t)
+
     def iter_mixed(
         self, weights: Sequence[float], names: Sequence[str] | None = None, group_bytes: int = GROUP_BYTES
     ) -> Iterator[tuple[str, torch.Tensor]]:
@@ -267,6 +298,8 @@ class Candidates:
             others = {n: t.clone() for n, t in self.read(top, [n for n in group if n not in acc])}
             for name in group:
                 if name in acc:
+                    if self.check_finite:
+                        self._check_sum(name, acc[name], active)
                     yield name, acc.pop(name).to(_torch_dtype(self.infos[name].dtype))
                 else:
                     yield name, others.pop(name)

@@ -9,16 +9,28 @@ run) to and from disk; the rest are their building blocks.
 on every rank) or ``deepspeed/`` (DeepSpeed's own partitioned checkpoint, one file per rank).
 
 Every rank writes into the same temporary folder (one node, or a shared file system), then the main
-process renames it into place: a checkpoint is complete or absent.
+process writes ``trainer_state/manifest.json`` (size and SHA-256 of every file of the folder) and
+renames it into place: a checkpoint is complete or absent.
+
+**Resuming trusts the folder.** Restoring a run unpickles what the folder holds: DeepSpeed's ZeRO
+checkpoint (``trainer_state/deepspeed/*``) is read with ``torch.load(..., weights_only=False)``, so a
+crafted file there runs code. :func:`verify_manifest` therefore refuses, before anything is loaded, a
+folder without the manifest this trainer writes at save time (not a checkpoint of this trainer), one
+whose files no longer match it (changed, truncated, missing), and one with unlisted files under
+``trainer_state/``. The manifest is an integrity record, not a signature: whoever can write the folder
+can write a matching manifest, so resume only from folders you (or your own runs) wrote.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
 import random
 import shutil
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,7 +39,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from wam import checkpoint as layout
+from wam import checkpoint
+from wam.fileio import publish_dir, write_json_atomic
 from wam.training.data import DataPosition
 from wam.training.ema import EMA
 from wam.training.metrics import LossWindow, RunWriters
@@ -66,11 +79,11 @@ def restore_rng(state: dict[str, Any]) -> None:
 
 
 def rng_file(folder: Path, rank: int) -> Path:
-    return folder / layout.TRAINER_STATE / "rng" / f"rank_{rank}.pt"
+    return folder / checkpoint.TRAINER_STATE / "rng" / f"rank_{rank}.pt"
 
 
 def tmp_checkpoint_dir(out: Path, step: int) -> Path:
-    return out / f".{layout.checkpoint_name(step)}.tmp"
+    return out / f".{checkpoint.checkpoint_name(step)}.tmp"
 
 
 def clean_stale_tmp(out: Path) -> list[Path]:
@@ -85,10 +98,10 @@ def rotate(out: Path, keep_last: int, keep_old_weights: bool) -> list[Path]:
     """Keep the newest ``keep_last`` full checkpoints; older ones lose trainer_state/ or everything."""
     if keep_last <= 0:
         return []
-    full = [(s, p) for s, p in layout.list_checkpoints(out) if (p / layout.TRAINER_STATE).is_dir()]
+    full = [(s, p) for s, p in checkpoint.list_checkpoints(out) if (p / checkpoint.TRAINER_STATE).is_dir()]
     pruned = []
     for _, p in full[:-keep_last]:
-        shutil.rmtree(p / layout.TRAINER_STATE if keep_old_weights else p, ignore_errors=True)
+        shutil.rmtree(p / checkpoint.TRAINER_STATE if keep_old_weights else p, ignore_errors=True)
         pruned.append(p)
     return pruned
 
@@ -129,27 +142,29 @@ class TrainingState:
     deepspeed: bool
 
 
-def write_model_folder(task: Task, recipe: Recipe, model: nn.Module, folder: Path) -> None:
-    """Weights + model_config.json (the task), config.json (the recipe), norm_stats.json."""
+def save_model_files(task: Task, recipe: Recipe, model: nn.Module, folder: Path) -> None:
+    """What a loader of the checkpoint needs: the model folder (weights + ``model_config.json``, written by
+    the task), ``config.json`` (the recipe) and ``norm_stats.json`` (the task's statistics, if any)."""
     task.save_model(model, folder)
-    if not layout.has_weights(folder) or not (folder / layout.MODEL_CONFIG).is_file():
+    if not checkpoint.has_weights(folder) or not checkpoint.is_model_folder(folder):
         raise RuntimeError(
-            f"task {task.name!r}: save_model wrote no {layout.WEIGHTS} / {layout.MODEL_CONFIG} in {folder}"
+            f"task {task.name!r}: save_model wrote no {checkpoint.WEIGHTS} / {checkpoint.MODEL_CONFIG} "
+            f"in {folder}"
         )
-    layout.write_json_atomic(folder / layout.RECIPE, recipe.to_dict())
+    write_json_atomic(folder / checkpoint.RECIPE, recipe.to_dict())
     stats = task.norm_stats()
     if stats:
         from data.normalize import save_stats
 
-        save_stats(stats, folder / layout.NORM_STATS)
+        save_stats(stats, folder / checkpoint.NORM_STATS)
 
 
 def save_checkpoint(acc, task: Task, recipe: Recipe, step: int, position: DataPosition, ts: TrainingState,
                     writers: RunWriters | None) -> Path:
     """Write ``OUTPUT_DIR/checkpoint-STEP`` (every rank takes part), rotate older ones; returns it."""
     out = Path(recipe.output_dir)
-    tmp, final = tmp_checkpoint_dir(out, step), out / layout.checkpoint_name(step)
-    state_dir = tmp / layout.TRAINER_STATE
+    tmp, final = tmp_checkpoint_dir(out, step), out / checkpoint.checkpoint_name(step)
+    state_dir = tmp / checkpoint.TRAINER_STATE
     if acc.is_main_process:
         if tmp.exists():
             shutil.rmtree(tmp)
@@ -159,11 +174,11 @@ def save_checkpoint(acc, task: Task, recipe: Recipe, step: int, position: DataPo
     if ts.deepspeed:
         ts.engine.save_checkpoint(str(state_dir / "deepspeed"), tag=DS_TAG)
     if acc.is_main_process:
-        write_model_folder(task, recipe, ts.model, tmp)
+        save_model_files(task, recipe, ts.model, tmp)
         if ts.ema is not None:
-            (tmp / layout.EMA).mkdir()
+            (tmp / checkpoint.EMA).mkdir()
             swap_weights_and_save(ts.model, ts.ema.shadow,
-                                  lambda m: write_model_folder(task, recipe, m, tmp / layout.EMA))
+                                  lambda m: save_model_files(task, recipe, m, tmp / checkpoint.EMA))
             from safetensors.torch import save_file
 
             save_file({k: v.contiguous().cpu() for k, v in ts.ema.shadow.items()}, str(state_dir / EMA_FILE))
@@ -172,7 +187,7 @@ def save_checkpoint(acc, task: Task, recipe: Recipe, step: int, position: DataPo
         save_torch(ts.scheduler.state_dict(), state_dir / "scheduler.pt")
         if acc.scaler is not None:
             save_torch(acc.scaler.state_dict(), state_dir / "grad_scaler.pt")
-        layout.write_json_atomic(state_dir / STATE_FILE, {
+        write_json_atomic(state_dir / STATE_FILE, {
             "step": step, "epoch": position.epoch, "batch": position.batch,
             "world_size": acc.num_processes, "deepspeed": ts.deepspeed,
             "window": ts.window.state_dict(), "ema": ts.ema.state_dict() if ts.ema is not None else None,
@@ -182,15 +197,93 @@ def save_checkpoint(acc, task: Task, recipe: Recipe, step: int, position: DataPo
             writers.sync()
     acc.wait_for_everyone()
     if acc.is_main_process:
-        layout.publish_dir(tmp, final)
+        write_manifest(tmp)  # every rank's files are in place: record them, then publish
+        publish_dir(tmp, final)
         rotate(out, recipe.keep_last, recipe.keep_old_weights)
     acc.wait_for_everyone()
     return final
 
 
+MANIFEST_FORMAT = "wam.training checkpoint manifest v1"
+
+
+def file_sha256(path: Path, chunk: int = 8 << 20) -> str:
+    """Hex SHA-256 of a file, read in ``chunk``-byte pieces (hashlib releases the GIL on large updates)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def manifest_path(ckpt: Path) -> Path:
+    return ckpt / checkpoint.TRAINER_STATE / checkpoint.MANIFEST
+
+
+def _hash_files(folder: Path, files: list[Path]) -> dict[str, dict]:
+    with ThreadPoolExecutor(max_workers=min(8, os.cpu_count() or 1)) as pool:
+        digests = list(pool.map(file_sha256, files))
+    return {
+        str(f.relative_to(folder)): {"bytes": f.stat().st_size, "sha256": d}
+        for f, d in zip(files, digests, strict=True)
+    }
+
+
+def write_manifest(ckpt: Path) -> dict:
+    """Write ``trainer_state/manifest.json``: every file of checkpoint folder ``ckpt`` with its size and
+    SHA-256 (the manifest itself excepted). Called once all ranks have written their files."""
+    target = manifest_path(ckpt)
+    files = sorted(p for p in ckpt.rglob("*") if p.is_file() and p != target)
+    doc = {"format": MANIFEST_FORMAT, "files": _hash_files(ckpt, files)}
+    write_json_atomic(target, doc)
+    return doc
+
+
+def verify_manifest(ckpt: Path) -> None:
+    """Refuse (``RecipeError`` naming the file) a resume folder this trainer did not write or that changed
+    since it was saved (see the module docstring: resuming trusts the folder)."""
+    path = manifest_path(ckpt)
+    if not path.is_file():
+        raise RecipeError(
+            f"resume_from={ckpt}: {path} is missing, so this is not a checkpoint this trainer wrote "
+            "(resuming unpickles the folder's trainer state; only folders written by wam-train are resumed)"
+        )
+    try:
+        doc = json.loads(path.read_text())
+        listed = doc["files"] if doc.get("format") == MANIFEST_FORMAT else None
+    except (json.JSONDecodeError, AttributeError, KeyError, TypeError):
+        listed = None
+    if not isinstance(listed, dict):
+        raise RecipeError(f"resume_from={ckpt}: {path} is not a manifest written by this trainer")
+    root = ckpt.resolve()
+    for rel in sorted(listed):
+        f = ckpt / rel
+        if root not in (ckpt / rel).resolve().parents:
+            raise RecipeError(f"resume_from={ckpt}: {path.name} lists {rel!r}, outside the checkpoint folder")
+        if not f.is_file():
+            raise RecipeError(f"resume_from={ckpt}: {f} is listed in {path.name} but missing")
+    state_dir = ckpt / checkpoint.TRAINER_STATE
+    unlisted = sorted(str(p.relative_to(ckpt)) for p in state_dir.rglob("*")
+                      if p.is_file() and p != path and str(p.relative_to(ckpt)) not in listed)
+    if unlisted:
+        raise RecipeError(
+            f"resume_from={ckpt}: files under {checkpoint.TRAINER_STATE}/ that the trainer did not write: "
+            f"{unlisted[:5]}"
+        )
+    files = [ckpt / rel for rel in sorted(listed)]
+    got = _hash_files(ckpt, files)
+    for rel in sorted(listed):
+        if got[rel] != listed[rel]:
+            raise RecipeError(
+                f"resume_from={ckpt}: {ckpt / rel} changed since the checkpoint was saved "
+                f"({got[rel]['bytes']} bytes, sha256 {got[rel]['sha256'][:12]}... vs {listed[rel]['bytes']} "
+                f"bytes, {str(listed[rel].get('sha256'))[:12]}... in {path.name})"
+            )
+
+
 def read_state(ckpt: Path) -> dict:
     """``trainer_state/state.json`` of a checkpoint folder."""
-    f = ckpt / layout.TRAINER_STATE / STATE_FILE
+    f = ckpt / checkpoint.TRAINER_STATE / STATE_FILE
     if not f.is_file():
         raise FileNotFoundError(f"{ckpt} cannot be resumed: {f} is missing")
     return json.loads(f.read_text())
@@ -199,7 +292,7 @@ def read_state(ckpt: Path) -> dict:
 def load_checkpoint(acc, ckpt: Path, state: dict, ts: TrainingState) -> int:
     """Restore optimizer, scheduler, EMA, metrics window and this rank's RNG; returns the step.
     (The weights were loaded into the model before ``prepare``.)"""
-    state_dir = ckpt / layout.TRAINER_STATE
+    state_dir = ckpt / checkpoint.TRAINER_STATE
     if state["deepspeed"] != ts.deepspeed:
         saved, now = ("with" if state["deepspeed"] else "without"), ("with" if ts.deepspeed else "without")
         raise RecipeError(f"resume_from={ckpt}: saved {saved} DeepSpeed, now {now}; launch with the same "

@@ -26,7 +26,7 @@ from accelerate.state import AcceleratorState, GradientState
 from accelerate.utils import DistributedType, InitProcessGroupKwargs, set_seed
 from tqdm.auto import tqdm
 
-from wam import checkpoint as layout
+from wam import checkpoint
 from wam.training import checkpointing as ck
 from wam.training.data import BatchStream, DataPosition, make_loader, to_device
 from wam.training.ema import EMA
@@ -115,7 +115,7 @@ class Trainer:
     # ------------------------------------------------------------------ set-up
     def _resolve_resume(self) -> Path | None:
         r = self.recipe.resume_from
-        existing = layout.list_checkpoints(self.out)
+        existing = checkpoint.list_checkpoints(self.out)
         if r is None:
             if existing:
                 raise RecipeError(
@@ -124,19 +124,36 @@ class Trainer:
                 )
             return None
         if r in ("latest", "auto"):
-            full = [p for _, p in existing if (p / layout.TRAINER_STATE).is_dir()]
+            full = [p for _, p in existing if (p / checkpoint.TRAINER_STATE).is_dir()]
             if not full and r == "latest":
                 raise RecipeError(f"resume_from=latest: no checkpoint with trainer_state/ in {self.out}")
             return full[-1] if full else None
         path = Path(r)
         if path.resolve().parent == self.out.resolve():
-            later = [p.name for s, p in existing if s > layout.checkpoint_step(path)]
+            later = [p.name for s, p in existing if s > checkpoint.checkpoint_step(path)]
             if later:
                 raise RecipeError(
                     f"resume_from={r}: output_dir also holds later checkpoints {later}; remove them or "
                     "resume into a fresh output_dir"
                 )
         return path
+
+    def _verify_resume(self, resume: Path) -> None:
+        """The main process checks the folder's manifest (:func:`~wam.training.checkpointing.verify_manifest`)
+        before any rank loads from it; every rank raises the same ``RecipeError`` if it fails."""
+        acc = self.accelerator
+        problem = [None]
+        if acc.is_main_process:
+            try:
+                ck.verify_manifest(resume)
+            except RecipeError as e:
+                problem[0] = str(e)
+        if acc.num_processes > 1:
+            from accelerate.utils import broadcast_object_list
+
+            broadcast_object_list(problem, from_process=0)
+        if problem[0] is not None:
+            raise RecipeError(problem[0])
 
     def _build_optimizer(self, model: torch.nn.Module) -> torch.optim.Optimizer:
         o = self.recipe.optim
@@ -165,6 +182,8 @@ class Trainer:
             ck.clean_stale_tmp(self.out)
         acc.wait_for_everyone()
         resume = self._resolve_resume()
+        if resume is not None:
+            self._verify_resume(resume)
         resume_state = ck.read_state(resume) if resume else None
         if resume_state and resume_state["world_size"] != acc.num_processes:
             raise RecipeError(
@@ -175,10 +194,11 @@ class Trainer:
         set_seed(r.seed)  # identical init on every rank
         model = self.task.build_model()
         if resume is not None:
-            model.load_state_dict(layout.load_weights(resume), strict=True)
+            model.load_state_dict(checkpoint.load_weights(resume), strict=True)
         if r.gradient_checkpointing:
             self.task.enable_gradient_checkpointing(model)
-        datasets = self.task.build_datasets()
+        with acc.main_process_first():  # one-off work (the decode check, statistics) is done and cached once
+            datasets = self.task.build_datasets()
         if not isinstance(datasets, Datasets):
             raise TypeError(f"task {self.task.name!r}: build_datasets() must return a Datasets")
         optimizer = self._build_optimizer(model)
