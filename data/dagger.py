@@ -40,6 +40,20 @@ import numpy as np
 
 from data.collect import CollectItem, Collector, EpisodeRecorder
 from data.features import FAILURE_TYPES
+from eval.oracle import (
+    CLOSE,
+    OPEN,
+    Controller,
+    OraclePolicy,
+    grasp_plan,
+    hold,
+    move_to,
+    open_fully,
+    plan_steps,
+)
+from eval.progress import PICK_AND_PLACE
+from eval.scene import Scene
+from wam.rotation import quat_multiply
 
 SETTLE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
 
@@ -50,10 +64,6 @@ class FailureStateError(RuntimeError):
 
 def source_object(env) -> str:
     """The source object of the task's first pick-and-place conjunct."""
-    from eval.oracle import plan_steps
-    from eval.progress import PICK_AND_PLACE
-    from eval.scene import Scene
-
     for family, conjunct in plan_steps(Scene(env), env.language):
         if family == PICK_AND_PLACE:
             return conjunct[1]
@@ -85,9 +95,6 @@ class FailureInjector:
             raise ValueError(f"unknown failure type {self.kind!r}; known: {FAILURE_TYPES[1:]}")
 
     def __call__(self, env) -> None:
-        from eval.oracle import Controller
-        from eval.scene import Scene
-
         self.scene = Scene(env)
         self.ctl = Controller(self.scene)  # home = the settle-time orientation
         self.env = env
@@ -119,8 +126,6 @@ class FailureInjector:
 
     def _face_home(self, grip: float) -> None:
         """Turn the gripper back to the settle-time orientation, staying where it is."""
-        from eval.oracle import move_to
-
         self._run(move_to(self.ctl, self.scene.eef, grip, 0.0, tol=0.02, max_steps=25, yaw_tol=0.05))
 
     def _rest(self, grip: float, steps: int) -> None:
@@ -128,8 +133,6 @@ class FailureInjector:
 
     # --------------------------------------------------------------------------- failures
     def _misaligned_grasp(self) -> dict:
-        from eval.oracle import CLOSE, OPEN, grasp_plan, hold, move_to
-
         point, yaw = grasp_plan(self.scene, self.src)
         # miss on purpose: outward from the object centre for a rim pinch, else along the finger axis
         # past the object's half-width. A rim pinch closes radially, so a smaller outward miss still
@@ -168,8 +171,6 @@ class FailureInjector:
         }
 
     def _partial_drop(self) -> dict:
-        from eval.oracle import OPEN, OraclePolicy, open_fully
-
         oracle = OraclePolicy()
         oracle.attach(self.env)
         oracle.reset(self.env.language)
@@ -246,9 +247,8 @@ class FailureInjector:
         q[:2] = xy
         drop = support - lo[2]  # < 0 where it is knocked off a box onto the table
         q[2] = q0[2] + drop + 0.005
-        w, x, y, z = q0[3:7]
-        c, s = np.cos(yaw / 2), np.sin(yaw / 2)  # left-multiply by a rotation about world z
-        q[3:7] = [c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w]
+        turn = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])  # about world z, (w, x, y, z)
+        q[3:7] = quat_multiply(turn, q0[3:7])  # applied in the world frame (on the left)
         sim.data.set_joint_qpos(joint, q)
         sim.data.set_joint_qvel(joint, np.zeros(6))
         sim.forward()
@@ -266,8 +266,6 @@ class FailureInjector:
 
 def move_to_home_height(ctl, grip: float, rise: float = 0.05):
     """Back off ``rise`` m straight up (after letting go)."""
-    from eval.oracle import move_to
-
     return move_to(ctl, ctl.scene.eef + np.array([0.0, 0.0, rise]), grip, 0.0, tol=0.015, max_steps=20)
 
 

@@ -12,7 +12,9 @@ steps ``t .. t+k-1`` by one step therefore needs
 The composed command is divided back by the controller scale and clipped to the controller bounds
 ``[-1, 1]``; whatever clipping removes (position remainder, residual rotation) is carried into the
 next composed step, so the total motion is kept and no command leaves the bounds. Observations,
-state and per-frame labels are those of each group's first frame.
+state and per-frame labels are those of each group's first frame. Rotation vectors and matrices
+convert through :mod:`wam.rotation` (angles in ``[0, pi]``, its one near-pi rule); the controller
+scales are :data:`eval.libero_env.OSC_POS_SCALE` / ``OSC_ROT_SCALE``.
 
 Two groupings: fixed groups of ``k`` (every k-th frame; fast segments get clipped and carry their
 remainder), and *partial* frame skipping (the default for datasets, after chi0's "partial
@@ -30,39 +32,9 @@ import numpy as np
 
 from data.features import ACTION, STATE
 from data.writer import Episode
-
-POS_SCALE = 0.05  # m per unit action (robosuite OSC_POSE output_max for position)
-ROT_SCALE = 0.5  # rad per unit action (output_max for orientation)
-
-
-def rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
-    """Rodrigues: ``(..., 3)`` rotation vectors -> ``(..., 3, 3)`` matrices."""
-    w = np.asarray(w, dtype=np.float64)
-    theta = np.linalg.norm(w, axis=-1, keepdims=True)[..., None]
-    k = np.where(theta[..., 0] > 1e-12, w / np.maximum(theta[..., 0], 1e-12), 0.0)
-    kx, ky, kz = k[..., 0], k[..., 1], k[..., 2]
-    zero = np.zeros_like(kx)
-    km = np.stack(
-        [np.stack([zero, -kz, ky], -1), np.stack([kz, zero, -kx], -1), np.stack([-ky, kx, zero], -1)], -2
-    )
-    eye = np.broadcast_to(np.eye(3), km.shape)
-    return eye + np.sin(theta) * km + (1 - np.cos(theta)) * (km @ km)
-
-
-def matrix_to_rotvec(r: np.ndarray) -> np.ndarray:
-    """Inverse of :func:`rotvec_to_matrix` for one ``(3, 3)`` matrix (angle in [0, pi])."""
-    cos = np.clip((np.trace(r) - 1) / 2, -1.0, 1.0)
-    theta = float(np.arccos(cos))
-    if theta < 1e-9:
-        return np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2
-    if np.pi - theta < 1e-6:  # near pi: axis from the symmetric part
-        b = (r + np.eye(3)) / 2
-        axis = np.sqrt(np.maximum(np.diag(b), 0))
-        i = int(np.argmax(axis))
-        axis = b[i] / np.sqrt(max(b[i, i], 1e-12))
-        return axis / np.linalg.norm(axis) * theta
-    v = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
-    return v / (2 * np.sin(theta)) * theta
+from eval.libero_env import OSC_POS_SCALE as POS_SCALE
+from eval.libero_env import OSC_ROT_SCALE as ROT_SCALE
+from wam.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 
 
 @dataclass
@@ -83,7 +55,7 @@ def _compose(a: np.ndarray, pos_scale: float, rot_scale: float, pos0=None, rot0=
     pos = a[:, :3].sum(0) * pos_scale + (0 if pos0 is None else pos0)
     rot = np.eye(3) if rot0 is None else rot0
     for w in a[:, 3:6] * rot_scale:  # later deltas multiply on the left
-        rot = rotvec_to_matrix(w) @ rot
+        rot = axis_angle_to_matrix(w) @ rot
     return pos, rot
 
 
@@ -184,7 +156,7 @@ def plan_groups(
         e = s + 1
         while e < min(s + k, n) and a[e, 6] == a[s, 6] and not fixed[s] and not fixed[e]:
             pos, rot = _compose(a[s : e + 1], pos_scale, rot_scale)
-            cmd = np.concatenate([pos / pos_scale, matrix_to_rotvec(rot) / rot_scale])
+            cmd = np.concatenate([pos / pos_scale, matrix_to_axis_angle(rot) / rot_scale])
             if np.abs(cmd).max() > 1.0:
                 break
             e += 1
@@ -217,7 +189,7 @@ def compose_actions(
     pos_carry, rot_carry = np.zeros(3), np.eye(3)
     for g, (s, e) in enumerate(groups):
         pos, rot = _compose(a[s:e], pos_scale, rot_scale, pos_carry, rot_carry)
-        want = np.concatenate([pos / pos_scale, matrix_to_rotvec(rot) / rot_scale])
+        want = np.concatenate([pos / pos_scale, matrix_to_axis_angle(rot) / rot_scale])
         got = np.clip(want, -1.0, 1.0)
         if np.any(got != want):
             rep.clipped_steps += 1
@@ -226,9 +198,9 @@ def compose_actions(
         if carry:
             pos_carry = pos - got[:3] * pos_scale
             # wanted = carry_next @ emitted; the carry is applied first in the next group
-            rot_carry = rot @ rotvec_to_matrix(got[3:6] * rot_scale).T
+            rot_carry = rot @ axis_angle_to_matrix(got[3:6] * rot_scale).T
     rep.residual_pos_m = float(np.linalg.norm(pos_carry))
-    rep.residual_rot_rad = float(np.linalg.norm(matrix_to_rotvec(rot_carry)))
+    rep.residual_rot_rad = float(np.linalg.norm(matrix_to_axis_angle(rot_carry)))
     return out.astype(np.float32), rep
 
 

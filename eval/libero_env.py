@@ -48,6 +48,9 @@ ROBOSUITE_CAMERA = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
 SETTLE_STEPS = 10
 SETTLE_ACTION = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
 DEFAULT_SEED = 7
+#: LIBERO's OSC_POSE controller (robosuite's ``output_max``): an action moves the eef by
+#: ``OSC_POS_SCALE * a[:3]`` m and turns it by the rotation vector ``OSC_ROT_SCALE * a[3:6]`` rad.
+OSC_POS_SCALE, OSC_ROT_SCALE = 0.05, 0.5
 #: robosuite observables the protocol needs besides the cameras; the rest are disabled (speed).
 _STATE_OBSERVABLES = ("robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos")
 

@@ -9,14 +9,8 @@ from data.features import AGENTVIEW, STATE, WRIST
 from data.mirror import LIBERO, ArmLayout, mirror_episode, mirror_text, mirror_vectors
 from data.reader import LeRobotDataset
 from data.synthetic import decode_code, synthetic_episode, write_synthetic_dataset
-from data.timescale import (
-    POS_SCALE,
-    ROT_SCALE,
-    compose_actions,
-    matrix_to_rotvec,
-    plan_groups,
-    rotvec_to_matrix,
-)
+from data.timescale import POS_SCALE, ROT_SCALE, compose_actions, plan_groups
+from wam.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 
 M = np.diag([1.0, -1.0, 1.0])
 
@@ -42,15 +36,17 @@ def test_mirror_is_the_reflection_through_the_xz_plane():
     m = mirror_vectors(state, LIBERO.state_arms)
     np.testing.assert_array_equal(m[:, :3], state[:, :3] * [1, -1, 1])
     for s, t in zip(state, m, strict=True):  # orientation R -> M R M exactly
-        np.testing.assert_allclose(rotvec_to_matrix(t[3:6]), M @ rotvec_to_matrix(s[3:6]) @ M, atol=1e-12)
+        np.testing.assert_allclose(
+            axis_angle_to_matrix(t[3:6]), M @ axis_angle_to_matrix(s[3:6]) @ M, atol=1e-12
+        )
     np.testing.assert_array_equal(m[:, 6:8], -state[:, [7, 6]])
     action = rng.uniform(-1, 1, size=(50, 7))
     ma = mirror_vectors(action, LIBERO.action_arms)
     np.testing.assert_array_equal(ma, action * [1, -1, 1, -1, 1, -1, 1])
     # a world-frame rotation delta applied to an orientation commutes with mirroring
-    r0, d = rotvec_to_matrix(state[0, 3:6]), rotvec_to_matrix(action[0, 3:6] * ROT_SCALE)
+    r0, d = axis_angle_to_matrix(state[0, 3:6]), axis_angle_to_matrix(action[0, 3:6] * ROT_SCALE)
     mirrored_after = M @ (d @ r0) @ M
-    after_mirrored = rotvec_to_matrix(ma[0, 3:6] * ROT_SCALE) @ rotvec_to_matrix(m[0, 3:6])
+    after_mirrored = axis_angle_to_matrix(ma[0, 3:6] * ROT_SCALE) @ axis_angle_to_matrix(m[0, 3:6])
     np.testing.assert_allclose(mirrored_after, after_mirrored, atol=1e-12)
 
 
@@ -73,7 +69,7 @@ def _integrate(actions):
     poses = [(p.copy(), r.copy())]
     for a in actions:
         p = p + POS_SCALE * a[:3]
-        r = rotvec_to_matrix(ROT_SCALE * a[3:6]) @ r
+        r = axis_angle_to_matrix(ROT_SCALE * a[3:6]) @ r
         poses.append((p.copy(), r.copy()))
     return poses
 
@@ -109,7 +105,7 @@ def test_time_scaling_respects_bounds_and_carries_the_rest():
     c, rep = compose_actions(a, 2)
     assert np.abs(c).max() <= 1.0
     assert c[:, 0].sum() + rep.residual_pos_m / POS_SCALE == pytest.approx(a[:, 0].sum())
-    np.testing.assert_allclose(matrix_to_rotvec(rotvec_to_matrix([0, 0, 3.0])), [0, 0, 3.0])
+    np.testing.assert_allclose(matrix_to_axis_angle(axis_angle_to_matrix([0, 0, 3.0])), [0, 0, 3.0])
 
 
 def test_partial_frame_skipping_keeps_bounds_and_gripper_timing():

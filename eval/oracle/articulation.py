@@ -1,0 +1,142 @@
+"""Articulated fixtures: stove knobs (``turnon`` / ``turnoff``), drawers and doors (``open`` / ``close``).
+
+* :func:`turn_knob` — pinch the knob's bar over its hinge and twist the wrist;
+* :func:`slide_drawer` — grasp the handle from the side (the gripper pointing at the drawer front)
+  and pull, or push it in with closed fingers.
+
+Geometry comes from the live model: the joint LIBERO's predicate reads (:func:`joints_of`), its world
+axis and anchor, and the collision geoms of the body it moves (:mod:`eval.scene`). Each skill ends
+when the predicate holds (privileged) and returns whether it does.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from eval.oracle.controller import (
+    CLOSE,
+    OPEN,
+    Controller,
+    Skill,
+    hold,
+    move_to,
+    nearest_equivalent,
+    open_fully,
+    wrap_half_turn,
+)
+from eval.scene import Scene
+from wam.rotation import rotation_about
+
+
+def joints_of(scene: Scene, name: str) -> list[str]:
+    """The joints LIBERO's predicate reads for ``name`` (a drawer's region site, or a fixture)."""
+    dom = scene.dom
+    if name in dom.object_sites_dict and name not in dom.obj_body_id:
+        return list(dom.object_sites_dict[name].joints)
+    return list(dom.get_object(name).joints)
+
+
+def knob_lever(scene: Scene, joint: str) -> tuple[float, float, float]:
+    """The knob's lever: ``(angle (rad, world, about the hinge), radius (m), centre height (m))``.
+
+    The lever is the knob body's collision geom farthest from the hinge (in xy) among those above
+    the knob's base ring.
+    """
+    anchor = scene.joint_anchor(joint)
+    geoms = scene.body_geoms(scene.joint_body(joint))
+    centres = scene.data.geom_xpos[geoms]
+    high = centres[centres[:, 2] > anchor[2] + 0.015]
+    rel = high[:, :2] - anchor[:2]
+    k = int(np.argmax(np.linalg.norm(rel, axis=1)))
+    return float(np.arctan2(rel[k, 1], rel[k, 0])), float(np.linalg.norm(rel[k])), float(high[:, 2].mean())
+
+
+def turn_knob(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 3) -> Skill:
+    """``turnon`` / ``turnoff(stove)``: pinch the knob's bar over its hinge (about z) and twist the wrist.
+
+    The fingers close across the bar (yaw along the bar's length, from :func:`knob_lever`) 2 cm below
+    its top, directly over the hinge, so a pure yaw turn (up to 1.2 rad, in the sense that raises or
+    lowers the joint position as the predicate needs) turns the knob. Ends when the predicate holds.
+    """
+    scene = ctl.scene
+    joint = joints_of(scene, conjunct[1])[0]
+    sense = 1.0 if (scene.joint_axis(joint)[2] > 0) == (conjunct[0] == "turnon") else -1.0
+    for _ in range(attempts):
+        anchor = scene.joint_anchor(joint)
+        phi = knob_lever(scene, joint)[0]
+        yaw = nearest_equivalent(wrap_half_turn(phi), ctl.yaw)
+        point = np.array([anchor[0], anchor[1], scene.body_box(scene.joint_body(joint))[1][2] - 0.02])
+        yield from move_to(ctl, point + np.array([0.0, 0.0, 0.08]), OPEN, yaw, tol=0.015, max_steps=80)
+        yield from move_to(ctl, point, OPEN, yaw, tol=0.006, max_steps=30)
+        yield from hold(ctl, point, CLOSE, yaw, steps=10)
+        for k in range(40):
+            if scene.dom._eval_predicate(list(conjunct)):
+                break
+            yield ctl.action(point, CLOSE, yaw + sense * min(1.2, 0.1 * (k + 1)))
+        yield from open_fully(ctl, scene.eef, ctl.yaw, max_steps=10)
+        lift = point + np.array([0.0, 0.0, 0.08])
+        yield from move_to(ctl, lift, OPEN, ctl.yaw, tol=0.02, max_steps=20)
+        if scene.dom._eval_predicate(list(conjunct)):
+            return True
+    return False
+
+
+def facing_mat(ctl: Controller, normal: np.ndarray) -> np.ndarray:
+    """Gripper orientation pointing along ``-normal`` (horizontal), fingers closing vertically."""
+    n = normal / np.linalg.norm(normal)
+    yaw = np.arctan2(n[1], n[0]) - np.pi / 2  # closing axis (world y at yaw 0) along the normal
+    return rotation_about(np.cross([0.0, 0.0, 1.0], n), np.pi / 2) @ ctl.mat_for_yaw(yaw)
+
+
+def drawer_geometry(scene: Scene, conjunct: tuple[str, ...]) -> tuple[str, np.ndarray, np.ndarray, float]:
+    """``(joint, opening direction (3,), handle centre (3,) m, travel m)`` of a drawer region's slide.
+
+    The opening direction is the slide axis signed by the fixture's ``is_open`` test; the handle is
+    the drawer body's collision geom farthest along it; the travel is what is left to the joint
+    limit in the direction the predicate needs.
+    """
+    name = conjunct[1]
+    joint = joints_of(scene, name)[0]
+    fixture = scene.dom.get_object(scene.dom.object_states_dict[name].parent_name)
+    jid = scene.model.joint_name2id(joint)
+    lo, hi = scene.model.jnt_range[jid]
+    sign = -1.0 if fixture.is_open(lo) else 1.0  # joint positions toward ``open`` have this sign
+    direction = sign * scene.joint_axis(joint)
+    geoms = scene.body_geoms(scene.joint_body(joint))
+    centres = scene.data.geom_xpos[geoms]
+    handle = centres[int(np.argmax(centres @ direction))].copy()
+    q = scene.joint_qpos(joint)
+    end = (lo if sign < 0 else hi) if conjunct[0] == "open" else (hi if sign < 0 else lo)
+    return joint, direction, handle, abs(end - q)
+
+
+def slide_drawer(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 2) -> Skill:
+    """``open`` / ``close(drawer region)``: grasp the handle from the side and pull, or push it in.
+
+    The gripper turns to point at the drawer front (fingers closing vertically), comes in 10 cm in
+    front of the handle, and either pinches the handle and pulls it out (``open``) or pushes it in
+    with closed fingers (``close``) until the predicate holds; then it lets go and backs off 10 cm.
+    """
+    scene = ctl.scene
+    for _ in range(attempts):
+        joint, d, handle, travel = drawer_geometry(scene, conjunct)
+        mat = facing_mat(ctl, d)
+        pull = conjunct[0] == "open"
+        grip = OPEN if pull else CLOSE
+        front = handle + 0.10 * d
+        yield from move_to(ctl, front + np.array([0.0, 0.0, 0.03]), grip, mat=mat, tol=0.02, max_steps=80)
+        yield from move_to(ctl, front, grip, mat=mat, tol=0.01, max_steps=40)
+        touch = handle + (0.0 if pull else 0.03) * d
+        yield from move_to(ctl, touch, grip, mat=mat, tol=0.006, max_steps=40)
+        if pull:
+            yield from hold(ctl, touch, CLOSE, steps=12, mat=mat)
+        goal = touch + (travel + 0.02) * (d if pull else -d)
+        for _ in range(60):
+            if scene.dom._eval_predicate(list(conjunct)):
+                break
+            yield ctl.action(goal, CLOSE, mat=mat)
+        yield from open_fully(ctl, scene.eef, 0.0, max_steps=10) if pull else iter(())
+        yield from move_to(ctl, scene.eef + 0.10 * d, OPEN, mat=mat, tol=0.02, max_steps=30)
+        if scene.dom._eval_predicate(list(conjunct)):
+            return True
+    return False

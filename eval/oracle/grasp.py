@@ -1,0 +1,73 @@
+"""Grasp planning: where to close the fingers on an object, and whether it is held.
+
+* :func:`grasp_plan` — a top grasp across the object's narrow horizontal side, or for bowl-like
+  objects (:data:`RIM_OBJECTS`) a pinch of the rim wall (:func:`rim_grasp`);
+* :func:`held` — whether the object hangs in the closed gripper (a geometric test; LIBERO's fingerpad
+  contact flag flickers on rim pinches).
+
+Grasp points are world positions ``(3,)`` (m) of the grip site; yaws are rad about world z from the
+controller's home orientation (fingers closing along world y at yaw 0).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from eval.oracle.controller import wrap_half_turn
+from eval.scene import Scene
+
+RIM_OBJECTS = ("bowl", "mug", "ramekin")  # grasped by pinching the rim wall
+MAX_OPENING = 0.075  # m, the widest object the open fingers take across
+
+
+def grasp_plan(scene: Scene, name: str) -> tuple[np.ndarray, float]:
+    """Grasp point ``(3,)`` (world, at the grip site) and gripper yaw (rad) for object ``name``."""
+    if any(k in name for k in RIM_OBJECTS):
+        return rim_grasp(scene, name)
+    lo, hi = scene.box(name)
+    height = hi[2] - lo[2]
+    r = scene.mat(name)
+    ext = scene.local_extent(name)
+    # top grasp: fingers (closing along world y at yaw 0) across the object's narrow horizontal side
+    axes = [r[:, 0], r[:, 1]]
+    ext_xy = [ext[0], ext[1]]
+    narrow = int(np.argmin(ext_xy))
+    axis = axes[narrow]
+    yaw = wrap_half_turn(np.arctan2(axis[1], axis[0]) - np.pi / 2)  # rotate world y onto the axis
+    if max(ext_xy) < MAX_OPENING and abs(yaw) > np.pi / 4:
+        yaw = wrap_half_turn(yaw + np.pi / 2)  # both sides fit: take the smaller turn
+    depth = min(0.025, 0.45 * height)
+    point = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2] - depth])
+    return point, float(yaw)
+
+
+def rim_grasp(scene: Scene, name: str) -> tuple[np.ndarray, float]:
+    """Pinch the rim wall of a bowl-like object where the outer finger has the most room.
+
+    Candidate pinch directions theta every 45 degrees (the fingers close radially, so the gripper
+    yaw is theta - 90 degrees); each is scored by the highest obstacle under the outer finger, ties
+    going to the +y side (yaw 0).
+    """
+    lo, hi = scene.box(name)
+    centre = 0.5 * (lo + hi)
+    radius = 0.5 * min(hi[0] - lo[0], hi[1] - lo[1])
+    z = hi[2] - min(0.02, 0.4 * (hi[2] - lo[2]))
+    best = None
+    for k in range(8):
+        theta = np.pi / 2 + k * np.pi / 4
+        u = np.array([np.cos(theta), np.sin(theta), 0.0])
+        point = centre + (radius - 0.012) * u
+        outer = point + 0.05 * u  # the open outer finger
+        obstacle = scene.surface_height(outer[:2], exclude={name}, radius=0.012)
+        score = (round(max(obstacle - lo[2], 0.0), 2), abs(wrap_half_turn(theta - np.pi / 2)))
+        if best is None or score < best[0]:
+            best = (score, np.array([point[0], point[1], z]), wrap_half_turn(theta - np.pi / 2))
+    return best[1], float(best[2])
+
+
+def held(scene: Scene, name: str) -> bool:
+    """Whether ``name`` hangs in the closed gripper: the eef within 3 cm of its box, clear of the surface."""
+    lo, hi = scene.box(name)
+    near = np.linalg.norm(scene.eef - np.clip(scene.eef, lo, hi)) < 0.03
+    below = scene.surface_height(scene.pos(name)[:2], exclude={name}, radius=0.0, z_from=lo[2] - 1e-3)
+    return bool(near and lo[2] - below > 0.01 and scene.finger_qpos[0] > 0.002)
