@@ -56,6 +56,19 @@ class Scene:
             return self.data.body_xmat[self.dom.obj_body_id[name]].reshape(3, 3).copy()
         return self.data.get_site_xmat(name).reshape(3, 3).copy()
 
+    def region_box(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """World box ``(lo, hi)`` of a region site, as LIBERO's ``in`` test sees it.
+
+        LIBERO's ``SiteObject.in_box``: half extents ``|R @ size|`` (``R`` the site's world orientation)
+        around the site's centre, the floor lowered by 1 cm; an object is ``in`` when its body
+        position lies strictly inside.
+        """
+        half = np.abs(self.mat(name) @ np.asarray(self.dom.object_sites_dict[name].size, dtype=float))
+        centre = self.pos(name)
+        lo, hi = centre - half, centre + half
+        lo[2] -= 0.01
+        return lo, hi
+
     @cached_property
     def _body_tree(self) -> dict[int, list[int]]:
         """Root body id -> every body id in its subtree (an object's links)."""

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from eval.oracle.clearance import transit
 from eval.oracle.controller import (
     CLOSE,
     OPEN,
@@ -22,6 +23,7 @@ from eval.oracle.controller import (
     move_to,
     nearest_equivalent,
     open_fully,
+    turn_in_place,
     wrap_half_turn,
 )
 from eval.scene import Scene
@@ -82,9 +84,14 @@ def turn_knob(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 3) -> 
 
 
 def facing_mat(ctl: Controller, normal: np.ndarray) -> np.ndarray:
-    """Gripper orientation pointing along ``-normal`` (horizontal), fingers closing vertically."""
+    """Gripper orientation pointing along ``-normal`` (horizontal), fingers closing vertically.
+
+    Of the two such orientations (a half turn apart about the pointing axis; the hand is symmetric)
+    the one whose yaw is nearer home's: a needless half turn of the last joint runs it into its limit
+    while the arm reaches sideways.
+    """
     n = normal / np.linalg.norm(normal)
-    yaw = np.arctan2(n[1], n[0]) - np.pi / 2  # closing axis (world y at yaw 0) along the normal
+    yaw = wrap_half_turn(np.arctan2(n[1], n[0]) - np.pi / 2)  # closing axis (world y at yaw 0) along n
     return rotation_about(np.cross([0.0, 0.0, 1.0], n), np.pi / 2) @ ctl.mat_for_yaw(yaw)
 
 
@@ -110,33 +117,90 @@ def drawer_geometry(scene: Scene, conjunct: tuple[str, ...]) -> tuple[str, np.nd
     return joint, direction, handle, abs(end - q)
 
 
-def slide_drawer(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 2) -> Skill:
-    """``open`` / ``close(drawer region)``: grasp the handle from the side and pull, or push it in.
+def drawer_sweep(scene: Scene, region: str) -> tuple[np.ndarray, np.ndarray]:
+    """World box ``(lo, hi)`` (m) the drawer of ``region`` fills between where it is and fully open."""
+    joint, d, _, travel = drawer_geometry(scene, ("open", region))
+    lo, hi = scene.body_box(scene.joint_body(joint))
+    shift = travel * d
+    return np.minimum(lo, lo + shift), np.maximum(hi, hi + shift)
 
-    The gripper turns to point at the drawer front (fingers closing vertically), comes in 10 cm in
-    front of the handle, and either pinches the handle and pulls it out (``open``) or pushes it in
-    with closed fingers (``close``) until the predicate holds; then it lets go and backs off 10 cm.
+
+def slide_drawer(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 2) -> Skill:
+    """``open`` / ``close(drawer region)``: pull the drawer out by its handle, or push it in.
+
+    ``open``: the gripper turns to point at the drawer front (fingers closing vertically), comes in
+    10 cm in front of the handle, pinches the handle and pulls it along the slide until the predicate
+    holds and the drawer has stopped (at its limit), lets go and backs off (still facing the drawer:
+    the next move turns in place first, :func:`~eval.oracle.clearance.transit`).
+    ``close``: :func:`push_drawer_in`. Returns whether the predicate holds.
     """
+    if conjunct[0] == "close":
+        return (yield from push_drawer_in(ctl, conjunct, attempts))
     scene = ctl.scene
     for _ in range(attempts):
         joint, d, handle, travel = drawer_geometry(scene, conjunct)
         mat = facing_mat(ctl, d)
-        pull = conjunct[0] == "open"
-        grip = OPEN if pull else CLOSE
         front = handle + 0.10 * d
-        yield from move_to(ctl, front + np.array([0.0, 0.0, 0.03]), grip, mat=mat, tol=0.02, max_steps=80)
-        yield from move_to(ctl, front, grip, mat=mat, tol=0.01, max_steps=40)
-        touch = handle + (0.0 if pull else 0.03) * d
-        yield from move_to(ctl, touch, grip, mat=mat, tol=0.006, max_steps=40)
-        if pull:
-            yield from hold(ctl, touch, CLOSE, steps=12, mat=mat)
-        goal = touch + (travel + 0.02) * (d if pull else -d)
-        for _ in range(60):
-            if scene.dom._eval_predicate(list(conjunct)):
-                break
-            yield ctl.action(goal, CLOSE, mat=mat)
-        yield from open_fully(ctl, scene.eef, 0.0, max_steps=10) if pull else iter(())
-        yield from move_to(ctl, scene.eef + 0.10 * d, OPEN, mat=mat, tol=0.02, max_steps=30)
+        # pointing down to the front of the drawer, then turn in place: the OSC tracks a big turn
+        # badly while it also translates, and the hand swings away from the drawer as it turns
+        yield from transit(ctl, front + np.array([0.0, 0.0, 0.03]), OPEN, ctl.yaw, tol=0.02, max_steps=80)
+        yield from turn_in_place(ctl, OPEN, mat=mat)
+        yield from move_to(ctl, front, OPEN, mat=mat, tol=0.01, max_steps=40)
+        yield from move_to(ctl, handle, OPEN, mat=mat, tol=0.006, max_steps=40)
+        yield from hold(ctl, handle, CLOSE, steps=12, mat=mat)
+        goal = handle + (travel + 0.02) * d
+        yield from _slide(ctl, conjunct, joint, goal, CLOSE, mat=mat)
+        yield from open_fully(ctl, scene.eef, 0.0, max_steps=10, mat=mat)
+        yield from move_to(ctl, scene.eef + 0.08 * d, OPEN, mat=mat, tol=0.02, max_steps=20)
+        yield from move_to(ctl, scene.eef + np.array([0.0, 0.0, 0.06]), OPEN, mat=mat, tol=0.02, max_steps=15)
+        if scene.dom._eval_predicate(list(conjunct)):
+            return True
+    return False
+
+
+def _slide(
+    ctl: Controller,
+    conjunct: tuple[str, ...],
+    joint: str,
+    goal: np.ndarray,
+    grip: float,
+    yaw: float = 0.0,
+    mat: np.ndarray | None = None,
+    max_steps: int = 60,
+    patience: int = 3,
+) -> Skill:
+    """Drive the eef toward ``goal`` until the predicate holds and ``joint`` has stopped moving
+    (< 1 mm for ``patience`` steps: at its limit), so it is not left at the predicate's edge."""
+    scene = ctl.scene
+    still, last = 0, scene.joint_qpos(joint)
+    for _ in range(max_steps):
+        q = scene.joint_qpos(joint)
+        still = still + 1 if abs(q - last) < 0.001 else 0
+        last = q
+        if scene.dom._eval_predicate(list(conjunct)) and still >= patience:
+            return
+        yield ctl.action(goal, grip, yaw, mat=mat)
+
+
+def push_drawer_in(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 2) -> Skill:
+    """``close(drawer region)``: push the drawer in by its handle with the gripper pointing down.
+
+    The closed fingers (closing across the slide, so the hand's thin side faces the push) go down
+    3.5 cm in front of the handle to its height, then push along the slide until the predicate
+    holds and the drawer has stopped; then back off and up. Pointing down keeps the arm away from
+    the joint limits a horizontal hand meets at a low drawer.
+    """
+    scene = ctl.scene
+    for _ in range(attempts):
+        joint, d, handle, travel = drawer_geometry(scene, conjunct)
+        yaw = wrap_half_turn(float(np.arctan2(d[1], d[0])))  # nearest home, as in facing_mat
+        start = handle + 0.035 * d
+        yield from move_to(ctl, start + np.array([0.0, 0.0, 0.10]), CLOSE, yaw, tol=0.015, max_steps=80)
+        yield from move_to(ctl, start, CLOSE, yaw, tol=0.008, max_steps=30)
+        goal = handle - (travel + 0.02) * d
+        yield from _slide(ctl, conjunct, joint, goal, CLOSE, yaw)
+        yield from move_to(ctl, scene.eef + 0.05 * d, CLOSE, yaw, tol=0.015, max_steps=10)
+        yield from move_to(ctl, scene.eef + np.array([0.0, 0.0, 0.08]), CLOSE, yaw, tol=0.02, max_steps=15)
         if scene.dom._eval_predicate(list(conjunct)):
             return True
     return False

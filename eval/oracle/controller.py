@@ -69,7 +69,12 @@ class Controller:
     @property
     def yaw(self) -> float:
         """The current gripper yaw relative to home (rad, in (-pi, pi]), to keep while carrying."""
-        r = self.scene.eef_mat @ self.home_mat.T
+        return self.yaw_of(self.scene.eef_mat)
+
+    def yaw_of(self, mat: np.ndarray) -> float:
+        """The yaw (rad, about world z, relative to home) of gripper orientation ``mat`` ``(3, 3)``:
+        the angle of its closing axis in the horizontal plane."""
+        r = mat @ self.home_mat.T
         return float(np.arctan2(r[1, 0], r[0, 0]))
 
     def action(
@@ -150,6 +155,34 @@ def hold(
     """Stay at ``target`` with gripper command ``grip`` for ``steps`` steps (closing / opening)."""
     for _ in range(steps):
         yield ctl.action(_at(target), grip, yaw, mat=mat)
+
+
+def turn_in_place(
+    ctl: Controller,
+    grip: float,
+    yaw: float = 0.0,
+    mat: np.ndarray | None = None,
+    yaw_tol: float = 0.06,
+    max_steps: int = 30,
+    patience: int = 5,
+) -> Skill:
+    """Turn the gripper to yaw ``yaw`` (or orientation ``mat``) holding the grip site where it is.
+
+    Ends within ``yaw_tol`` (rad), or when the error has not shrunk by 0.01 rad for ``patience`` steps.
+    """
+    at = ctl.scene.eef
+    best, since = np.inf, 0
+    for _ in range(max_steps):
+        err = ctl.yaw_error(yaw, mat)
+        if err < yaw_tol:
+            return
+        if err < best - 0.01:
+            best, since = err, 0
+        else:
+            since += 1
+            if since >= patience:
+                return
+        yield ctl.action(at, grip, yaw, mat=mat)
 
 
 def open_fully(

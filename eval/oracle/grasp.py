@@ -11,19 +11,32 @@ controller's home orientation (fingers closing along world y at yaw 0).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
+from eval.oracle.clearance import required_height
 from eval.oracle.controller import wrap_half_turn
 from eval.scene import Scene
 
 RIM_OBJECTS = ("bowl", "mug", "ramekin")  # grasped by pinching the rim wall
 MAX_OPENING = 0.075  # m, the widest object the open fingers take across
+BLOCK_TOL = 0.01  # m a footprint obstacle may rise above the clearance before a grasp pose counts as blocked
 
 
-def grasp_plan(scene: Scene, name: str) -> tuple[np.ndarray, float]:
+@dataclass(frozen=True)
+class Placement:
+    """Where a grasped object is going: its centre (``scene.pos``) over ``xy`` ``(2,)`` m, its bottom at
+    ``bottom`` m when it is let go. Grasp planning checks the gripper's room there too."""
+
+    xy: np.ndarray
+    bottom: float
+
+
+def grasp_plan(scene: Scene, name: str, placement: Placement | None = None) -> tuple[np.ndarray, float]:
     """Grasp point ``(3,)`` (world, at the grip site) and gripper yaw (rad) for object ``name``."""
     if any(k in name for k in RIM_OBJECTS):
-        return rim_grasp(scene, name)
+        return rim_grasp(scene, name, placement)
     lo, hi = scene.box(name)
     height = hi[2] - lo[2]
     r = scene.mat(name)
@@ -41,27 +54,52 @@ def grasp_plan(scene: Scene, name: str) -> tuple[np.ndarray, float]:
     return point, float(yaw)
 
 
-def rim_grasp(scene: Scene, name: str) -> tuple[np.ndarray, float]:
-    """Pinch the rim wall of a bowl-like object where the outer finger has the most room.
+def blocked(scene: Scene, point: np.ndarray, yaw: float, name: str, tol: float = BLOCK_TOL) -> bool:
+    """Whether the open gripper at grip-site ``point`` ``(3,)`` (yaw ``yaw``) meets something other than
+    ``name``: :func:`~eval.oracle.clearance.required_height` above ``point`` by more than ``tol`` m."""
+    return required_height(scene, point[:2], yaw, exclude={name}) > point[2] + tol
 
-    Candidate pinch directions theta every 45 degrees (the fingers close radially, so the gripper
-    yaw is theta - 90 degrees); each is scored by the highest obstacle under the outer finger, ties
-    going to the +y side (yaw 0).
-    """
+
+def rim_poses(scene: Scene, name: str, shift: np.ndarray | None = None) -> list[tuple[np.ndarray, float]]:
+    """The 8 rim pinches of a bowl-like object: ``(grip point (3,) m, yaw rad)``, pinch directions
+    theta every 45 degrees from +y (the fingers close radially, so the yaw is theta - 90 degrees),
+    2 cm below the rim (at most 40 % of the height); ``shift`` ``(2,)`` (m) moves the object first."""
     lo, hi = scene.box(name)
     centre = 0.5 * (lo + hi)
+    if shift is not None:
+        centre[:2] += shift
     radius = 0.5 * min(hi[0] - lo[0], hi[1] - lo[1])
     z = hi[2] - min(0.02, 0.4 * (hi[2] - lo[2]))
-    best = None
+    poses = []
     for k in range(8):
         theta = np.pi / 2 + k * np.pi / 4
-        u = np.array([np.cos(theta), np.sin(theta), 0.0])
-        point = centre + (radius - 0.012) * u
+        point = centre + (radius - 0.012) * np.array([np.cos(theta), np.sin(theta), 0.0])
+        point[2] = z
+        poses.append((point, wrap_half_turn(theta - np.pi / 2)))
+    return poses
+
+
+def rim_grasp(scene: Scene, name: str, placement: Placement | None = None) -> tuple[np.ndarray, float]:
+    """Pinch the rim wall of a bowl-like object where the gripper has room, at the pick and the place.
+
+    Of the :func:`rim_poses`, scored by, in order: how many of its two poses are :func:`blocked` (here,
+    and at ``placement`` with the object's centre over ``placement.xy``); the highest obstacle under
+    the outer finger; the size of the turn (ties go to the +y side, yaw 0).
+    """
+    lo = scene.box(name)[0]
+    pos = scene.pos(name)
+    best = None
+    for point, yaw in rim_poses(scene, name):
+        u = np.array([-np.sin(yaw), np.cos(yaw), 0.0])  # the pinch direction: outward, along the closing axis
         outer = point + 0.05 * u  # the open outer finger
         obstacle = scene.surface_height(outer[:2], exclude={name}, radius=0.012)
-        score = (round(max(obstacle - lo[2], 0.0), 2), abs(wrap_half_turn(theta - np.pi / 2)))
+        n_blocked = int(blocked(scene, point, yaw, name))
+        if placement is not None:
+            there = np.array([*(placement.xy + (point - pos)[:2]), placement.bottom + (point[2] - lo[2])])
+            n_blocked += int(blocked(scene, there, yaw, name))
+        score = (n_blocked, round(max(obstacle - lo[2], 0.0), 2), abs(yaw))
         if best is None or score < best[0]:
-            best = (score, np.array([point[0], point[1], z]), wrap_half_turn(theta - np.pi / 2))
+            best = (score, point, yaw)
     return best[1], float(best[2])
 
 

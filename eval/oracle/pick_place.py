@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from eval.oracle.clearance import TRACK_SLACK, path_height, transit
 from eval.oracle.controller import (
     CLOSE,
     OPEN,
@@ -21,18 +22,22 @@ from eval.oracle.controller import (
     open_fully,
     settle,
 )
-from eval.oracle.grasp import grasp_plan, held
+from eval.oracle.grasp import RIM_OBJECTS, Placement, blocked, grasp_plan, held
+from eval.oracle.push import drag, freeing_shift
 from eval.progress import PICK_AND_PLACE
 from eval.scene import Scene
 
 
-def pick(ctl: Controller, name: str, lift_height: float = 0.16) -> Skill:
-    """Grasp ``name``, lift it ``lift_height`` (m); returns whether it is held afterwards."""
+def pick(ctl: Controller, name: str, lift_height: float = 0.16, placement: Placement | None = None) -> Skill:
+    """Grasp ``name``, lift it ``lift_height`` (m); returns whether it is held afterwards.
+
+    ``placement`` (where it goes next) lets the grasp planner keep the gripper clear there too.
+    """
     scene = ctl.scene
-    point, yaw = grasp_plan(scene, name)
+    point, yaw = grasp_plan(scene, name, placement)
     yaw = nearest_equivalent(yaw, ctl.yaw)
     above = point + np.array([0.0, 0.0, 0.10])
-    yield from move_to(ctl, above, OPEN, yaw, tol=0.02, max_steps=80)
+    yield from transit(ctl, above, OPEN, yaw, exclude={name}, tol=0.02, max_steps=80)
     yield from move_to(ctl, point, OPEN, yaw, tol=0.006, max_steps=40)
     yield from hold(ctl, point, CLOSE, yaw, steps=12)
     lift = point + np.array([0.0, 0.0, lift_height])
@@ -41,13 +46,19 @@ def pick(ctl: Controller, name: str, lift_height: float = 0.16) -> Skill:
 
 
 def place(
-    ctl: Controller, name: str, target: str, inside: bool, yaw: float, slot: np.ndarray | None = None
+    ctl: Controller,
+    name: str,
+    target: str | np.ndarray,
+    inside: bool,
+    yaw: float,
+    slot: np.ndarray | None = None,
 ) -> Skill:
-    """Carry the held ``name`` so its centre is over ``target``'s centre, lower it until it lands, open.
+    """Carry the held ``name`` so its centre is over ``target``, lower it until it lands, open.
 
-    ``inside``: released 3 cm above the target surface (into a container) instead of set down on it.
-    ``slot``: an offset ``(2,)`` (m, world xy) from the target's centre. Returns False (after opening)
-    when the object is lost on the way.
+    ``target``: an object / fixture / region name (its centre, followed as it moves) or a fixed world
+    point ``(2,)`` / ``(3,)`` (m). ``inside``: released 3 cm above the target surface (into a container)
+    instead of set down on it. ``slot``: an offset ``(2,)`` (m, world xy) from the target's centre.
+    Returns False (after opening) when the object is lost on the way.
     """
     scene = ctl.scene
     offset0 = scene.eef - scene.pos(name)
@@ -60,18 +71,31 @@ def place(
         return target_xy() + offset()[:2]
 
     def target_xy() -> np.ndarray:  # the target's centre, or a slot of a region shared by several objects
-        return scene.pos(target)[:2] + (slot if slot is not None else 0.0)
+        at = scene.pos(target)[:2] if isinstance(target, str) else np.asarray(target, dtype=float)[:2]
+        return at + (slot if slot is not None else 0.0)
 
     lo, hi = scene.box(name)
     below = scene.pos(name)[2] - lo[2]  # object centre above its bottom
     surface = scene.surface_height(target_xy(), exclude={name})
     carry_z = max(scene.eef[2], surface + (hi[2] - lo[2]) + 0.06 + offset0[2])
 
+    height, blocked = path_height(
+        scene, scene.eef, np.array([*goal_xy(), carry_z]), yaw, CLOSE, carried=name, yaw_now=ctl.yaw
+    )
+    rise = None
+    if blocked:  # something on the way is higher than the straight line: rise just above it first
+        cross = height + TRACK_SLACK
+        carry_z = max(carry_z, cross)
+        if cross > scene.eef[2] + 0.005:
+            rise = np.array([*scene.eef[:2], cross])
+
     def carry() -> np.ndarray:
         return np.array([*goal_xy(), carry_z])
 
     lost = 0
-    for action in move_to(ctl, carry, CLOSE, yaw, tol=0.01, max_steps=120):
+    moves = [move_to(ctl, rise, CLOSE, yaw, tol=0.02, max_steps=40)] if rise is not None else []
+    moves.append(move_to(ctl, carry, CLOSE, yaw, tol=0.01, max_steps=120))
+    for action in (a for move in moves for a in move):
         lost = 0 if held(scene, name) else lost + 1
         if lost >= 3:
             yield from open_fully(ctl, scene.eef, yaw)
@@ -123,17 +147,25 @@ def pick_place(
     """``on(src, tgt)`` / ``in(src, tgt)``: pick, carry over ``tgt`` keeping the grasp yaw, place; retry.
 
     After each attempt the exact predicate is checked (privileged), and the attempt repeated if it
-    does not hold, up to ``attempts`` times. ``slot`` offsets the target point (m, world xy).
-    Returns whether the predicate holds.
+    does not hold, up to ``attempts`` times. ``slot`` offsets the target point (m, world xy); into a
+    drawer the target is the spot of the region nearest its centre that is open from above
+    (:func:`open_sky_slot`). Returns whether the predicate holds.
     """
     _, src, tgt = conjunct
     scene = ctl.scene
     dom = scene.dom
+    inside = conjunct[0] == "in"
     for _ in range(attempts):
+        if inside and articulated_region(scene, tgt):
+            slot = open_sky_slot(scene, src, tgt)
+        at = scene.pos(tgt)[:2] + (slot if slot is not None else 0.0)
+        surface = scene.surface_height(at, exclude={src})
+        placement = Placement(at, surface + (0.03 if inside else 0.015))
         # carrying downhill (off a cabinet, out of a drawer) needs less lift, and the steps are scarce
-        downhill = scene.surface_height(scene.pos(tgt)[:2], exclude={src}) < scene.box(src)[0][2] - 0.05
-        if (yield from pick(ctl, src, 0.10 if downhill else 0.16)) and (
-            yield from place(ctl, src, tgt, conjunct[0] == "in", ctl.yaw, slot)
+        downhill = surface < scene.box(src)[0][2] - 0.05
+        yield from free_grasp(ctl, src, placement)
+        if (yield from pick(ctl, src, 0.10 if downhill else 0.16, placement)) and (
+            yield from place(ctl, src, tgt, inside, ctl.yaw, slot)
         ):
             yield from settle(ctl)
             if dom._eval_predicate(list(conjunct)):
@@ -141,6 +173,62 @@ def pick_place(
         else:  # lost it: open where we are and go straight into the next attempt
             yield from open_fully(ctl, ctl.scene.eef, ctl.yaw, max_steps=8)
     return False
+
+
+def free_grasp(ctl: Controller, name: str, placement: Placement | None = None) -> Skill:
+    """If every grasp of a bowl-like ``name`` is :func:`~eval.oracle.grasp.blocked` (an open drawer
+    hangs over it), drag it out the shortest way that frees one (:func:`~eval.oracle.push.freeing_shift`).
+    Returns whether a grasp is free now."""
+    scene = ctl.scene
+    point, yaw = grasp_plan(scene, name, placement)
+    if not blocked(scene, point, yaw, name):
+        return True
+    if not any(k in name for k in RIM_OBJECTS):
+        return False
+    shift = freeing_shift(scene, name)
+    if shift is None or np.linalg.norm(shift) == 0:
+        return shift is not None
+    yield from drag(ctl, name, shift)
+    point, yaw = grasp_plan(scene, name, placement)
+    return not blocked(scene, point, yaw, name)
+
+
+def articulated_region(scene: Scene, name: str) -> bool:
+    """Whether ``name`` is a region site that moves with a joint (a drawer's inside)."""
+    site = scene.dom.object_sites_dict.get(name)
+    return site is not None and name not in scene.dom.obj_body_id and bool(getattr(site, "joints", None))
+
+
+def open_sky_slot(
+    scene: Scene, name: str, region: str, margin: float = 0.01, step: float = 0.01
+) -> np.ndarray:
+    """Offset ``(2,)`` (m) from ``region``'s centre to where ``name`` can be lowered in from above.
+
+    An open drawer sticks out of its cabinet only partly: over its back the cabinet hangs. Candidate
+    centres on a ``step`` grid inside the region's box (``margin`` from its sides) are scored by how
+    far the highest surface under the object's footprint (its box's half-diagonal in xy, 5 mm more)
+    rises above the surface under its centre; the best, then the nearest the centre, wins.
+    """
+    lo, hi = scene.region_box(region)
+    centre = scene.pos(region)[:2]
+    olo, ohi = scene.box(name)
+    r = 0.5 * float(np.max(ohi[:2] - olo[:2])) + 0.005
+    ring = r * np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0.0, 2 * np.pi, 12, endpoint=False)])
+    half = np.maximum(0.5 * (hi[:2] - lo[:2]) - margin, 0.0)
+    gx = np.arange(-half[0], half[0] + 1e-9, step)
+    gy = np.arange(-half[1], half[1] + 1e-9, step)
+    offsets = sorted(((x, y) for x in gx for y in gy), key=lambda o: o[0] ** 2 + o[1] ** 2)
+    best = None
+    for off in offsets:
+        p = centre + np.asarray(off)
+        floor = scene.ray_down(p, exclude={name})
+        rise = max(scene.ray_down(q, exclude={name}) for q in p + ring) - floor
+        score = round(max(rise - 0.005, 0.0), 3)
+        if best is None or score < best[0]:
+            best = (score, np.asarray(off, dtype=float))
+            if score == 0.0:
+                break
+    return best[1]
 
 
 def region_slots(scene: Scene, steps: list[tuple[str, tuple[str, ...]]]) -> dict[tuple[str, ...], np.ndarray]:

@@ -4,23 +4,58 @@ from __future__ import annotations
 
 import numpy as np
 
-from eval.oracle.articulation import slide_drawer, turn_knob
+from eval.oracle.articulation import drawer_sweep, slide_drawer, turn_knob
 from eval.oracle.controller import OPEN, Controller, Skill
-from eval.oracle.pick_place import pick_place, region_slots
-from eval.oracle.push import push
-from eval.progress import PICK_AND_PLACE, PUSH, subgoal_family
+from eval.oracle.grasp import RIM_OBJECTS
+from eval.oracle.pick_place import articulated_region, pick_place, region_slots
+from eval.oracle.push import drag, freeing_shift, push
+from eval.progress import ARTICULATION, PICK_AND_PLACE, PUSH, subgoal_family
 from eval.scene import Scene
 from wam.policy import Observation
 
-Step = tuple[str, tuple[str, ...]]  # (sub-goal family, goal conjunct)
+MAKE_ROOM = "make_room"  # an implicit step: drag an object out from under a drawer about to open
+Step = tuple[str, tuple[str, ...]]  # (sub-goal family, goal conjunct); MAKE_ROOM: ("make_room", obj, region)
 
 
 def plan_steps(scene: Scene, instruction: str) -> list[Step]:
-    """Order the goal conjuncts into ``(family, conjunct)`` steps; things go in before a lid closes."""
-    goal = [tuple(c) for c in scene.dom.parsed_problem["goal_state"]]
+    """Order the goal conjuncts into ``(family, conjunct)`` steps; things go in before a lid closes.
+
+    Implicit steps (not part of the goal): an object that goes ``in`` the region of a closed drawer
+    needs the drawer opened first (libero_goal 3: "open the top drawer and put the bowl inside" has no
+    ``open`` conjunct), so ``open(region)`` is planned before it; and before that, a bowl-like object
+    the open drawer would hang over so that no rim pinch is free is dragged out from under it
+    (``("make_room", obj, region)``, :func:`make_room`). Should the open drawer still hang over it,
+    :func:`~eval.oracle.pick_place.pick_place` drags it out further first.
+    """
+    dom = scene.dom
+    goal = [tuple(c) for c in dom.parsed_problem["goal_state"]]
     steps = [(subgoal_family(list(c), instruction), c) for c in goal]
     steps.sort(key=lambda s: 1 if s[1][0] == "close" else 0)
-    return steps
+    out: list[Step] = []
+    for family, c in steps:
+        implicit_open = (
+            family == PICK_AND_PLACE
+            and c[0] == "in"
+            and articulated_region(scene, c[2])
+            and not dom._eval_predicate(["open", c[2]])
+        )
+        if implicit_open:
+            out.append((MAKE_ROOM, (MAKE_ROOM, c[1], c[2])))
+            out.append((ARTICULATION, ("open", c[2])))
+        out.append((family, c))
+    return out
+
+
+def make_room(ctl: Controller, name: str, region: str) -> Skill:
+    """Before the drawer of ``region`` opens: drag a bowl-like ``name`` the shortest way that keeps one
+    of its rim pinches clear of where the open drawer will be (:func:`~eval.oracle.push.freeing_shift`
+    against :func:`~eval.oracle.articulation.drawer_sweep`); nothing if one is clear already."""
+    scene = ctl.scene
+    if not any(k in name for k in RIM_OBJECTS):
+        return
+    shift = freeing_shift(scene, name, drawer_sweep(scene, region))
+    if shift is not None and np.linalg.norm(shift) > 0:
+        yield from drag(ctl, name, shift)
 
 
 class OraclePolicy:
@@ -53,6 +88,10 @@ class OraclePolicy:
         slots = region_slots(self.scene, steps)
         for _ in range(2):  # a later skill may undo an earlier sub-goal: go round again
             for family, conjunct in steps:
+                if family == MAKE_ROOM:
+                    if not dom._eval_predicate(["open", conjunct[2]]):
+                        yield from make_room(self.ctl, conjunct[1], conjunct[2])
+                    continue
                 if dom._eval_predicate(list(conjunct)):
                     continue
                 if family == PICK_AND_PLACE:
