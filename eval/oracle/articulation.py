@@ -29,6 +29,8 @@ from eval.oracle.controller import (
 from eval.scene import Scene
 from wam.rotation import rotation_about
 
+PUSH_TILT = 0.6  # rad the fingers lean toward the push when they shut a drawer (push_drawer_in)
+
 
 def joints_of(scene: Scene, name: str) -> list[str]:
     """The joints LIBERO's predicate reads for ``name`` (a drawer's region site, or a fixture)."""
@@ -182,24 +184,29 @@ def _slide(
         yield ctl.action(goal, grip, yaw, mat=mat)
 
 
-def push_drawer_in(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 2) -> Skill:
-    """``close(drawer region)``: push the drawer in by its handle with the gripper pointing down.
+def push_drawer_in(
+    ctl: Controller, conjunct: tuple[str, ...], attempts: int = 2, tilt: float = PUSH_TILT
+) -> Skill:
+    """``close(drawer region)``: push the drawer in by its handle, the closed fingers leading.
 
-    The closed fingers (closing across the slide, so the hand's thin side faces the push) go down
-    3.5 cm in front of the handle to its height, then push along the slide until the predicate
-    holds and the drawer has stopped; then back off and up. Pointing down keeps the arm away from
-    the joint limits a horizontal hand meets at a low drawer.
+    The fingers (closing across the slide, so the hand's thin side faces the push) point down, tilted
+    ``tilt`` rad toward the push: the wrist and forearm trail behind, clear of the cabinet above a low
+    drawer (pointing straight down, the forearm meets the cabinet's top edge before the drawer is
+    shut; pointing horizontally, the wrist runs into its joint limits). They come down 3.5 cm in
+    front of the handle at its height and push along the slide until the predicate holds and the
+    drawer has stopped; then back off and up.
     """
     scene = ctl.scene
     for _ in range(attempts):
         joint, d, handle, travel = drawer_geometry(scene, conjunct)
         yaw = wrap_half_turn(float(np.arctan2(d[1], d[0])))  # nearest home, as in facing_mat
+        mat = rotation_about(np.cross([0.0, 0.0, -1.0], -d), tilt) @ ctl.mat_for_yaw(yaw)
         start = handle + 0.035 * d
-        yield from move_to(ctl, start + np.array([0.0, 0.0, 0.10]), CLOSE, yaw, tol=0.015, max_steps=80)
-        yield from move_to(ctl, start, CLOSE, yaw, tol=0.008, max_steps=30)
+        yield from transit(ctl, start + np.array([0.0, 0.0, 0.10]), CLOSE, yaw, tol=0.015, max_steps=80)
+        yield from move_to(ctl, start, CLOSE, mat=mat, tol=0.008, max_steps=30)
         goal = handle - (travel + 0.02) * d
-        yield from _slide(ctl, conjunct, joint, goal, CLOSE, yaw)
-        yield from move_to(ctl, scene.eef + 0.05 * d, CLOSE, yaw, tol=0.015, max_steps=10)
+        yield from _slide(ctl, conjunct, joint, goal, CLOSE, mat=mat)
+        yield from move_to(ctl, scene.eef + 0.05 * d, CLOSE, mat=mat, tol=0.015, max_steps=10)
         yield from move_to(ctl, scene.eef + np.array([0.0, 0.0, 0.08]), CLOSE, yaw, tol=0.02, max_steps=15)
         if scene.dom._eval_predicate(list(conjunct)):
             return True
