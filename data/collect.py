@@ -8,11 +8,15 @@ return finished episodes; the main process is the only writer (atomic per episod
 :mod:`data.writer`), so an interrupted collection keeps every episode it completed and a rerun
 skips the ``(suite, task_id, trial)`` items already in the output.
 
-Per frame: both views, state, action, ``stage_index`` (instantaneous stage sigma_j per goal conjunct,
+Per frame: the rendered views (none with ``cameras=()``: collection then runs at simulator speed), state,
+``observation.environment_state`` (the privileged scene state, always: :mod:`eval.environment_state`), action,
+``stage_index`` (instantaneous stage sigma_j per goal conjunct,
 ``-1`` padded to :data:`~data.features.MAX_CONJUNCTS`), ``stage_max`` (latched M_j), ``episode_success``,
 ``intervention`` (False here; True on DAgger corrections) and ``failure_type``. Per episode
 (``meta/episodes``): ``success``, ``suite``, ``task_id``, ``trial``, ``seed``, ``policy``,
-``stage_counts`` (K_j), ``conjuncts``, ``episode_progress``, ``failure_type``, ``error``.
+``stage_counts`` (K_j), ``conjuncts``, ``episode_progress``, ``failure_type``, ``error``, ``init``
+(``fixed``: LIBERO's init state ``trial``; ``sampled``: a scene drawn for the episode seed, never one of the
+evaluation's init states) and ``environment_objects`` (the object names of the environment-state slots).
 """
 
 from __future__ import annotations
@@ -28,15 +32,26 @@ import numpy as np
 from tqdm import tqdm
 
 from data.features import (
+    ACTION,
     AGENTVIEW,
+    ENVIRONMENT_OBJECTS,
+    ENVIRONMENT_STATE,
+    EPISODE_SUCCESS,
+    FAILURE_TYPE,
+    INTERVENTION,
     MAX_CONJUNCTS,
+    STAGE_INDEX,
+    STAGE_MAX,
+    STATE,
     WRIST,
-    FeatureSpec,
     Schema,
     dagger_features,
+    environment_state_feature,
     episode_success_feature,
     libero_features,
+    pack_environment_state,
     stage_feature,
+    stage_max_feature,
 )
 from data.writer import DatasetWriter, Episode
 
@@ -45,14 +60,24 @@ log = logging.getLogger(__name__)
 CAMERA_FEATURE = {"agentview": AGENTVIEW, "wrist": WRIST}
 
 
-def collection_schema(image_size: tuple[int, int] = (256, 256)) -> Schema:
-    """The schema of collected and DAgger datasets (one schema, so the two can be mixed)."""
+def collection_schema(
+    image_size: tuple[int, int] = (256, 256), cameras: tuple[str, ...] = ("agentview", "wrist")
+) -> Schema:
+    """The schema of collected and DAgger datasets (one schema, so the two can be mixed).
+
+    ``cameras``: the views recorded as videos (``()``: none, a state-only dataset).
+    """
+    unknown = [c for c in cameras if c not in CAMERA_FEATURE]
+    if unknown:
+        raise ValueError(f"cameras {unknown}: known cameras are {sorted(CAMERA_FEATURE)}")
     feats = libero_features(image_size)
-    feats["episode_success"] = episode_success_feature()
-    feats["stage_index"] = stage_feature()
-    feats["stage_max"] = FeatureSpec(
-        "stage_max", "int64", (MAX_CONJUNCTS,), [f"conjunct_{j}" for j in range(MAX_CONJUNCTS)]
-    )
+    for cam, key in CAMERA_FEATURE.items():
+        if cam not in cameras:
+            del feats[key]
+    feats[ENVIRONMENT_STATE] = environment_state_feature()
+    feats[EPISODE_SUCCESS] = episode_success_feature()
+    feats[STAGE_INDEX] = stage_feature()
+    feats[STAGE_MAX] = stage_max_feature()
     feats.update(dagger_features())
     return Schema(feats, fps=20, robot_type="panda", extras={"source": "LIBERO simulator (wam-data)"})
 
@@ -65,10 +90,11 @@ class CollectItem:
     task_id: int
     trial: int
     failure: str = "none"  # heuristic DAgger failure type (data.dagger), "none" for nominal episodes
+    init: str = "fixed"  # LiberoEnv.reset(init=...): LIBERO's init state `trial`, or a sampled scene
 
     @property
-    def key(self) -> tuple[str, int, int, str]:
-        return (self.suite, self.task_id, self.trial, self.failure)
+    def key(self) -> tuple[str, int, int, str, str]:
+        return (self.suite, self.task_id, self.trial, self.failure, self.init)
 
 
 @dataclass
@@ -78,6 +104,8 @@ class EpisodeRecorder:
     intervention: Callable[[int], bool] = lambda t: False
     images: dict[str, list[np.ndarray]] = field(default_factory=lambda: {k: [] for k in CAMERA_FEATURE})
     states: list[np.ndarray] = field(default_factory=list)
+    scene: list[np.ndarray] = field(default_factory=list)
+    objects: tuple[str, ...] = ()
     actions: list[np.ndarray] = field(default_factory=list)
     stages: list[list[int]] = field(default_factory=list)
     maxima: list[list[int]] = field(default_factory=list)
@@ -88,6 +116,10 @@ class EpisodeRecorder:
             if cam in rec.obs.images:  # (a Collector without cameras records no frames: tests, replays)
                 self.images[cam].append(rec.obs.images[cam])
         self.states.append(np.asarray(rec.obs.state, np.float32))
+        if rec.obs.environment_state is None:
+            raise ValueError("EpisodeRecorder: observation without environment_state (env built without it)")
+        self.scene.append(pack_environment_state(rec.obs.environment_state))
+        self.objects = tuple(rec.obs.environment_objects)
         self.actions.append(np.asarray(rec.action, np.float32))
         self.stages.append(list(rec.stages))
         self.maxima.append(list(rec.maxima))
@@ -110,15 +142,16 @@ class EpisodeRecorder:
             task=task,
             frames={CAMERA_FEATURE[c]: np.stack(v) for c, v in self.images.items() if v},
             columns={
-                "observation.state": np.stack(self.states),
-                "action": np.stack(self.actions),
-                "episode_success": np.full(n, success),
-                "stage_index": pad(self.stages),
-                "stage_max": pad(self.maxima),
-                "intervention": np.asarray(self.flags),
-                "failure_type": np.full(n, failure, dtype=object),
+                STATE: np.stack(self.states),
+                ENVIRONMENT_STATE: np.stack(self.scene),
+                ACTION: np.stack(self.actions),
+                EPISODE_SUCCESS: np.full(n, success),
+                STAGE_INDEX: pad(self.stages),
+                STAGE_MAX: pad(self.maxima),
+                INTERVENTION: np.asarray(self.flags),
+                FAILURE_TYPE: np.full(n, failure, dtype=object),
             },
-            meta=meta,
+            meta={**meta, ENVIRONMENT_OBJECTS: list(self.objects)},
         )
 
 
@@ -132,7 +165,11 @@ class Collector:
         seed: int = 7,
         max_steps: int | None = None,
         cameras: tuple[str, ...] = ("agentview", "wrist"),
+        action_noise: float = 0.0,
     ):
+        if action_noise < 0:
+            raise ValueError(f"action_noise must be >= 0, got {action_noise}")
+        self.action_noise = float(action_noise)
         self.cameras = tuple(cameras)
         self.policy_spec, self.image_size, self.seed, self.max_steps = (
             policy,
@@ -150,12 +187,14 @@ class Collector:
         if key not in self._envs:
             for other in list(self._envs):  # one env per worker at a time: items come ordered by task
                 self._envs.pop(other).close()
-            self._envs[key] = LiberoEnv(suite, task_id, cameras=self.cameras, image_size=self.image_size)
+            self._envs[key] = LiberoEnv(
+                suite, task_id, cameras=self.cameras, image_size=self.image_size, environment_state=True
+            )
         return self._envs[key]
 
     def policy(self):
         if self._policy is None:
-            from eval.policies import load_policy
+            from eval.policy_specs import load_policy
 
             self._policy = load_policy(self.policy_spec)
         return self._policy
@@ -180,6 +219,8 @@ class Collector:
             on_step=rec,
             modify_state=modify,
             max_steps=self.max_steps,
+            init=item.init,
+            perturb=self.perturbation(item),
         )
         meta.update(
             {
@@ -193,6 +234,8 @@ class Collector:
                 "conjuncts": [" ".join(c["predicate"]) for c in tracker.conjuncts],
                 "episode_progress": float(result.episode_progress),
                 "failure_type": item.failure,
+                "init": item.init,
+                "action_noise": self.action_noise,
                 "error": result.error or "",
                 "collect_seconds": time.perf_counter() - t0,
             }
@@ -200,6 +243,26 @@ class Collector:
         if result.steps == 0:
             return f"{item}: no step ran: {result.error}"
         return rec.episode(env.language, bool(result.success), item.failure, meta)
+
+    def perturbation(self, item: CollectItem) -> Callable[[int, np.ndarray], np.ndarray] | None:
+        """Noise injection (DART): the executed action is the chosen one plus N(0, sigma^2), per step.
+
+        ``sigma = action_noise`` on the three position commands and half of it on the rotation commands
+        (OSC units, 1 = the controller's full step), none on the gripper; clipped to [-1, 1]. The recorded
+        action stays the policy's own choice, so a reactive demonstrator (the oracle) labels the states it
+        is pushed into with its corrections. Seeded by the episode, so a rerun records the same episode.
+        """
+        if not self.action_noise:
+            return None
+        from eval.libero_env import episode_seed
+
+        rng = np.random.RandomState((episode_seed(self.seed, item.trial) * 31 + item.task_id) % 2**32)
+        scale = self.action_noise * np.array([1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.0])
+
+        def perturb(step: int, action: np.ndarray) -> np.ndarray:
+            return np.clip(action + scale * rng.standard_normal(7), -1.0, 1.0)
+
+        return perturb
 
     def prepare(self, item: CollectItem, env) -> tuple[EpisodeRecorder, Callable | None, dict]:
         """Recorder, ``modify_state`` hook and extra metadata of an item (DAgger overrides this)."""
@@ -219,7 +282,11 @@ def make_collector(cls: type = Collector, **kwargs) -> Collector:
 
 
 def expand_items(
-    suites: Iterable[str], tasks: list[int] | None, trials: Iterable[int], failures: Iterable[str] = ("none",)
+    suites: Iterable[str],
+    tasks: list[int] | None,
+    trials: Iterable[int],
+    failures: Iterable[str] = ("none",),
+    init: str = "fixed",
 ) -> list[CollectItem]:
     """All ``(suite, task, trial, failure)`` items, ordered by task (so a worker reuses its env)."""
     from eval.suites import n_tasks
@@ -228,7 +295,7 @@ def expand_items(
     for suite in suites:
         for task_id in tasks if tasks is not None else range(n_tasks(suite)):
             for failure in failures:
-                out.extend(CollectItem(suite, int(task_id), int(t), failure) for t in trials)
+                out.extend(CollectItem(suite, int(task_id), int(t), failure, init) for t in trials)
     return out
 
 
@@ -244,13 +311,20 @@ def collect(
     collector: type = Collector,
     max_steps: int | None = None,
     progress: bool = True,
+    cameras: tuple[str, ...] = ("agentview", "wrist"),
+    action_noise: float = 0.0,
 ) -> dict:
-    """Record ``items`` into the dataset at ``out`` (created or resumed); returns a summary."""
+    """Record ``items`` into the dataset at ``out`` (created or resumed); returns a summary.
+
+    ``cameras``: the views to render and record (``()``: none, at simulator speed). ``action_noise``:
+    sigma of the noise injected into the executed actions (:meth:`Collector.perturbation`; 0 = none).
+    """
     from eval.pool import imap_unordered
 
-    writer = DatasetWriter(out, collection_schema(image_size))
+    writer = DatasetWriter(out, collection_schema(image_size, tuple(cameras)))
     done = {
-        (r.get("suite"), r.get("task_id"), r.get("trial"), r.get("failure_type", "none"))
+        (r.get("suite"), r.get("task_id"), r.get("trial"), r.get("failure_type", "none"),
+         r.get("init", "fixed"))
         for r in writer.staged_meta()
     }
     todo = [it for it in items if it.key not in done]
@@ -264,7 +338,14 @@ def collect(
     }
     t0 = time.perf_counter()
     make = partial(
-        make_collector, collector, policy=policy, image_size=image_size, seed=seed, max_steps=max_steps
+        make_collector,
+        collector,
+        policy=policy,
+        image_size=image_size,
+        seed=seed,
+        max_steps=max_steps,
+        cameras=tuple(cameras),
+        action_noise=action_noise,
     )
     try:
         bar = tqdm(total=len(todo), desc=f"collect -> {Path(out).name}", disable=not progress)

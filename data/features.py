@@ -9,7 +9,8 @@ bookkeeping columns (:data:`BOOKKEEPING`).
 action) onto feature names; the default is LeRobot's LIBERO naming, so a public LIBERO dataset in
 LeRobot format is read without renaming. The extra per-frame columns this project writes (episode
 success, stage index per goal conjunct, DAgger intervention flag and failure type, advantage labels)
-are declared by the helpers at the bottom.
+are named by the constants below and declared by the helpers at the bottom: every module takes a
+feature name from here, never from a string literal of its own.
 """
 
 from __future__ import annotations
@@ -19,10 +20,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from wam.policy import ENV_STATE_FIELDS, MAX_ENV_OBJECTS
+
 AGENTVIEW = "observation.images.image"
 WRIST = "observation.images.wrist_image"
 STATE = "observation.state"
 ACTION = "action"
+ENVIRONMENT_STATE = "observation.environment_state"
+#: Episode column (``meta/episodes``): the scene's object names, slot by slot of ``ENVIRONMENT_STATE``.
+ENVIRONMENT_OBJECTS = "environment_objects"
 
 #: LeRobot's per-frame bookkeeping columns, present in every data parquet.
 BOOKKEEPING: dict[str, dict] = {
@@ -32,6 +38,17 @@ BOOKKEEPING: dict[str, dict] = {
     "index": {"dtype": "int64", "shape": [1], "names": None},
     "task_index": {"dtype": "int64", "shape": [1], "names": None},
 }
+
+#: Per-frame columns written by collection / DAgger (:func:`episode_success_feature`, :func:`stage_feature`,
+#: :func:`stage_max_feature`, :func:`dagger_features`) and by the stage-advantage labeller
+#: (:func:`advantage_feature`).
+EPISODE_SUCCESS = "episode_success"
+STAGE_INDEX = "stage_index"
+STAGE_MAX = "stage_max"
+INTERVENTION = "intervention"
+FAILURE_TYPE = "failure_type"
+ADVANTAGE = "advantage"
+ADVANTAGE_VALUE = "advantage_value"
 
 #: Maximum number of goal conjuncts a ``stage_index`` row holds (LIBERO's four suites need <= 3).
 MAX_CONJUNCTS = 4
@@ -128,27 +145,76 @@ def libero_features(
 
 def episode_success_feature() -> FeatureSpec:
     """Per-frame copy of the episode's success flag (so frame-level loaders can filter on it)."""
-    return FeatureSpec("episode_success", "bool", (1,))
+    return FeatureSpec(EPISODE_SUCCESS, "bool", (1,))
 
 
 def stage_feature(max_conjuncts: int = MAX_CONJUNCTS) -> FeatureSpec:
-    """Instantaneous latched stage per goal conjunct (``ProgressTracker`` maxima); -1 = no conjunct."""
+    """Instantaneous stage sigma_j per goal conjunct (``ProgressTracker.update``); -1 = no conjunct."""
     return FeatureSpec(
-        "stage_index", "int64", (max_conjuncts,), [f"conjunct_{j}" for j in range(max_conjuncts)]
+        STAGE_INDEX, "int64", (max_conjuncts,), [f"conjunct_{j}" for j in range(max_conjuncts)]
     )
+
+
+def stage_max_feature(max_conjuncts: int = MAX_CONJUNCTS) -> FeatureSpec:
+    """Latched stage M_j per goal conjunct (``ProgressTracker.stage_maxima``); -1 = no conjunct."""
+    return FeatureSpec(STAGE_MAX, "int64", (max_conjuncts,), [f"conjunct_{j}" for j in range(max_conjuncts)])
 
 
 def dagger_features() -> dict[str, FeatureSpec]:
     """``intervention``: True on frames where the corrective (oracle) controller acts;
     ``failure_type``: one of :data:`FAILURE_TYPES`, constant over an episode."""
     return {
-        "intervention": FeatureSpec("intervention", "bool", (1,)),
-        "failure_type": FeatureSpec("failure_type", "string", (1,)),
+        INTERVENTION: FeatureSpec(INTERVENTION, "bool", (1,)),
+        FAILURE_TYPE: FeatureSpec(FAILURE_TYPE, "string", (1,)),
     }
 
 
-def advantage_feature(name: str = "advantage") -> FeatureSpec:
-    """Binary stage-advantage indicator in {0, 1} per frame (written later by the labeller)."""
+def environment_state_feature(max_objects: int = MAX_ENV_OBJECTS) -> FeatureSpec:
+    """The privileged scene state (LeRobot's ``observation.environment_state``): one flat float32 row a frame.
+
+    The row holds ``max_objects`` slots of :data:`~wam.policy.ENV_STATE_FIELDS` each (position m, w-first
+    quaternion, joint positions; :mod:`eval.environment_state`): slot j is the j-th name of the episode's
+    ``environment_objects`` (``meta/episodes``), slots past the scene's objects are zero. Objects differ
+    per task, so the names live with the episode, and a policy reads the slots as a set with a mask.
+    """
+    names = [f"slot_{j}.{f}" for j in range(max_objects) for f in ENV_STATE_FIELDS]
+    info = {
+        "fields": list(ENV_STATE_FIELDS),
+        "max_objects": max_objects,
+        "objects": f"meta/episodes column {ENVIRONMENT_OBJECTS!r}: the scene's object names, slot by slot",
+    }
+    return FeatureSpec(ENVIRONMENT_STATE, "float32", (max_objects * len(ENV_STATE_FIELDS),), names, info)
+
+
+def pack_environment_state(rows: np.ndarray, max_objects: int = MAX_ENV_OBJECTS) -> np.ndarray:
+    """``(..., K, F)`` scene rows -> ``(..., max_objects * F)`` zero-padded slots (the dataset column)."""
+    rows = np.asarray(rows, dtype=np.float32)
+    k, f = rows.shape[-2:]
+    if f != len(ENV_STATE_FIELDS) or k > max_objects:
+        raise ValueError(
+            f"environment state rows of shape {rows.shape}: expected (..., K <= {max_objects}, "
+            f"{len(ENV_STATE_FIELDS)})"
+        )
+    out = np.zeros((*rows.shape[:-2], max_objects, f), dtype=np.float32)
+    out[..., :k, :] = rows
+    return out.reshape(*rows.shape[:-2], max_objects * f)
+
+
+def unpack_environment_state(flat: np.ndarray, n_objects: int) -> np.ndarray:
+    """``(..., max_objects * F)`` dataset column -> ``(..., n_objects, F)`` rows of the scene's objects."""
+    flat = np.asarray(flat, dtype=np.float32)
+    f = len(ENV_STATE_FIELDS)
+    if flat.shape[-1] % f or n_objects > flat.shape[-1] // f:
+        raise ValueError(
+            f"{ENVIRONMENT_STATE}: a row of {flat.shape[-1]} values does not hold {n_objects} objects "
+            f"of {f} fields"
+        )
+    return flat.reshape(*flat.shape[:-1], -1, f)[..., :n_objects, :]
+
+
+def advantage_feature(name: str = ADVANTAGE) -> FeatureSpec:
+    """A per-frame float32 stage-advantage column written by the labeller: ``advantage`` (the indicator
+    I in {0, 1}) or ``advantage_value`` (A in [-1, 1])."""
     return FeatureSpec(name, "float32", (1,))
 
 

@@ -21,6 +21,7 @@ raised by ``on_step`` (the caller's recorder) propagates.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import traceback
 from collections.abc import Callable
@@ -49,8 +50,10 @@ class StepRecord:
     """One executed step, as passed to ``on_step``.
 
     step: policy-step index; obs: the observation the action was chosen from; action: ``(7,)``
-    float32 executed; queried: a chunk was queried at this step; stages / maxima: sigma_j(t) and M_j
-    after the step, one per goal conjunct; done: the env's success check after the step.
+    float32 the policy chose (the demonstration label); queried: a chunk was queried at this step;
+    stages / maxima: sigma_j(t) and M_j after the step, one per goal conjunct; done: the env's success
+    check after the step; executed: the ``(7,)`` action sent to the env (differs from ``action`` only
+    under ``run_episode(perturb=...)``).
     """
 
     step: int
@@ -60,6 +63,7 @@ class StepRecord:
     stages: list[int]
     maxima: list[int]
     done: bool
+    executed: np.ndarray | None = None
 
 
 @dataclass
@@ -112,13 +116,8 @@ def _policy_view(obs: Observation, cameras: tuple[str, ...] | None) -> Observati
     """The observation restricted to the cameras the policy asked for."""
     if cameras is None or set(obs.images) <= set(cameras):
         return obs
-    return Observation(
-        images={c: obs.images[c] for c in cameras if c in obs.images},
-        state=obs.state,
-        task=obs.task,
-        step=obs.step,
-        extras=obs.extras,
-    )
+    # everything else (state, step, extras, the privileged environment state) is passed on unchanged
+    return dataclasses.replace(obs, images={c: obs.images[c] for c in cameras if c in obs.images})
 
 
 def run_episode(
@@ -132,13 +131,17 @@ def run_episode(
     modify_state: Callable[[LiberoEnv], None] | None = None,
     frames: list[np.ndarray] | None = None,
     max_steps: int | None = None,
+    init: str = "fixed",
+    perturb: Callable[[int, np.ndarray], np.ndarray] | None = None,
 ) -> EpisodeResult:
     """Run trial ``trial`` of ``env``'s task with ``policy``; see the module docstring.
 
     ``tracker`` defaults to a fresh :class:`ProgressTracker` (pass one to reuse it across episodes
     and to choose its thresholds). ``frames``, when given, receives one ``(H, W_total, 3) uint8``
     frame per observation (the rendered cameras side by side), for videos. ``max_steps`` overrides
-    the suite's cap (tests).
+    the suite's cap (tests). ``init``: :meth:`LiberoEnv.reset`'s initial-state mode (``"sampled"``
+    for demonstrations away from the evaluation's init states). ``perturb(step, action) -> action``
+    changes what is executed, not what is recorded as chosen (noise injection for demonstrations).
     """
     t_start = time.perf_counter()
     tracker = tracker if tracker is not None else ProgressTracker(env)
@@ -149,7 +152,7 @@ def run_episode(
     done = False
     error = None
     try:
-        obs = env.reset(trial, seed=seed, modify_state=modify_state)
+        obs = env.reset(trial, seed=seed, modify_state=modify_state, init=init)
     except Exception as e:  # the environment itself failed: nothing ran
         return EpisodeResult(
             env.spec.suite,
@@ -181,14 +184,17 @@ def run_episode(
                 execution.add_chunk(chunk, t)
                 queries += 1
             action = np.asarray(execution.action(t), dtype=np.float32)
+            executed = action if perturb is None else np.asarray(perturb(t, action), dtype=np.float32)
             stage = f"env.step at step {t}"
-            next_obs, done = env.step(action)
+            next_obs, done = env.step(executed)
             steps += 1
             sigma = tracker.update()
             if on_step is not None:
                 try:
                     on_step(
-                        StepRecord(t, obs, action, queried, list(sigma), list(tracker.stage_maxima), done)
+                        StepRecord(
+                            t, obs, action, queried, list(sigma), list(tracker.stage_maxima), done, executed
+                        )
                     )
                 except Exception as e:  # a recorder bug is the caller's, not the policy's: re-raise
                     raise _HookError(e) from e

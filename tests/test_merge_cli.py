@@ -6,14 +6,14 @@ from pathlib import Path
 
 import pytest
 import torch
+from _merge_helpers import TinyFlowPolicy, cached_family, one_thread
 from safetensors.torch import load_file
-from test_merge_standin import TinyFlowPolicy, cached_family, one_thread
 
 from data.normalize import load_stats
 from wam.merge import cli
 
-STANDIN = ["--model-class", "test_merge_standin:TinyFlowPolicy",
-           "--batches", "test_merge_standin:build_batches"]
+STANDIN = ["--model-class", "_merge_helpers:TinyFlowPolicy",
+           "--batches", "_merge_helpers:build_batches"]
 
 
 @pytest.fixture(scope="module")
@@ -121,3 +121,44 @@ def test_eval_flag_runs_wam_eval_on_the_merged_folder(setup, tmp_path, monkeypat
     assert report["eval"]["command"][:4] == ["wam-eval", "run", "--policy", str(out)]
     assert sorted(p.name for p in out.iterdir()) == [  # the checkpoint folder stays a checkpoint folder
         "config.json", "merge_report.json", "model.safetensors", "model_config.json", "norm_stats.json"]
+
+
+def test_a_failing_wam_eval_fails_the_merge_command(setup, tmp_path, capsys):
+    """The real wam-eval subprocess, refusing an unknown suite: the merge is kept, the report records the
+    failed evaluation, and wam-merge exits 1 (not 0)."""
+    folders, _ = setup
+    out = tmp_path / "ev"
+    rc = _run(["--checkpoints", *folders, "--method", "average", "--no-validation", "--out", str(out),
+               "--eval-suites", "libero_nope", "--eval-trials", "1"])
+    report = json.loads((out / "merge_report.json").read_text())
+    assert report["eval"]["returncode"] == 2 and report["eval"]["metrics"] is None
+    assert rc == 1 and "evaluation failed (exit 2)" in capsys.readouterr().err
+    assert (out / "model.safetensors").is_file()
+
+
+def test_non_finite_candidates_and_losses_are_named_errors_with_status_2(setup, tmp_path, capsys):
+    from safetensors.torch import save_file
+
+    folders, val = setup
+    bad = tmp_path / "bad"
+    import shutil
+
+    shutil.copytree(folders[0], bad)
+    state = load_file(bad / "model.safetensors")
+    state["net.0.weight"][0, 0] = float("nan")
+    save_file(state, str(bad / "model.safetensors"), metadata={"format": "pt"})
+    out = tmp_path / "merged"
+    assert _run(["--checkpoints", folders[1], str(bad), "--weights", "0.5", "0.5", "--no-validation",
+                 "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"candidate {bad}: tensor 'net.0.weight' holds 1 non-finite" in err and not out.exists()
+    # finite candidates, validation data with a NaN: the loss is not finite -> a named error, status 2
+    held = torch.load(val / "val.pt")
+    held["state"][0, 0] = float("nan")
+    nan_val = tmp_path / "nan_val"
+    nan_val.mkdir()
+    torch.save(held, nan_val / "val.pt")
+    assert _run(["--checkpoints", *folders, "--method", "greedy", "--val-data", str(nan_val), "--out",
+                 str(out), "--batch-size", "64", *STANDIN]) == 2
+    err = capsys.readouterr().err
+    assert "validation loss is not finite (nan) for candidate" in err and not out.exists()

@@ -22,19 +22,12 @@ from safetensors import safe_open
 from torch import nn
 
 from data.normalize import save_stats
+from wam.checkpoint import MODEL_CONFIG, NORM_STATS, RECIPE, WEIGHTS_INDEX
+from wam.fileio import write_json_atomic
 from wam.merge import search
-from wam.merge.candidates import (
-    GROUP_BYTES,
-    INDEX_FILE,
-    MODEL_CONFIG,
-    NORM_STATS,
-    RECIPE,
-    Candidates,
-    MergeInputError,
-    check_weights,
-)
+from wam.merge.candidates import GROUP_BYTES, Candidates, MergeInputError, check_weights
 from wam.merge.objective import LossFn, ValidationObjective, compute_loss
-from wam.merge.writer import StreamingSafetensorsWriter, check_output_folder, staged_folder, write_json_atomic
+from wam.merge.writer import StreamingSafetensorsWriter, check_output_folder, staged_folder
 
 REPORT = "merge_report.json"
 NEEDS_VALIDATION = ("inverse-loss", "greedy", "gradient")
@@ -53,11 +46,13 @@ def write_merged(candidates: Candidates, weights: Sequence[float], out: Path,
         try:
             for name, t in candidates.iter_mixed(weights, names, group_bytes):
                 writer.write(name, t)
-        finally:
-            writer.close()
+        except BaseException:
+            writer.abort()  # keep the original error (the staged folder is removed)
+            raise
+        writer.close()
     if candidates.sharded:
         index = {"metadata": {"total_size": candidates.total_bytes}, "weight_map": wm}
-        write_json_atomic(out / INDEX_FILE, index)
+        write_json_atomic(out / WEIGHTS_INDEX, index)
     shutil.copyfile(candidates.folders[0] / MODEL_CONFIG, out / MODEL_CONFIG)
     stats = candidates.mixed_norm_stats(weights)
     if stats is not None:
@@ -143,8 +138,9 @@ def run_merge(
         "trace": result.trace,
     }
     scorer = model = None  # free the resident model before writing
-    with staged_folder(out, overwrite) as stage:
-        write_merged(cands, result.weights, stage, group_bytes)
+    with staged_folder(out, overwrite) as stage:  # an error in here removes the stage; `out` is untouched
+        write_merged(cands, result.weights, stage, group_bytes)  # checks every mixed tensor for NaN / inf
+        cands.ensure_finite(group_bytes)  # and the candidates no mix covered (weight 0)
         report["seconds"] = {"setup": t_search - t0, "search": t_write - t_search,
                              "write": time.perf_counter() - t_write}
         write_json_atomic(stage / REPORT, report)

@@ -24,6 +24,7 @@ from typing import BinaryIO
 
 import torch
 
+from wam.fileio import publish_dir
 from wam.merge.candidates import TensorInfo, dtype_tag
 
 
@@ -56,6 +57,10 @@ class StreamingSafetensorsWriter:
         data = tensor.detach().to("cpu").contiguous().reshape(-1).view(torch.uint8).numpy()
         self._file.write(memoryview(data))
         self._next += 1
+
+    def abort(self) -> None:
+        """Close the file without the completeness check (the caller is failing; the file is discarded)."""
+        self._file.close()
 
     def close(self) -> None:
         """Flush to disk; raises if some tensors of the header were never written."""
@@ -98,18 +103,5 @@ def staged_folder(out: str | Path, overwrite: bool = False) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
-    if out.exists():
-        old = out.parent / f".{out.name}.old-{os.getpid()}"
-        os.replace(out, old)
-        os.replace(stage, out)
-        shutil.rmtree(old)
-    else:
-        os.replace(stage, out)
+    publish_dir(stage, out)
 
-
-def write_json_atomic(path: str | Path, obj: object) -> None:
-    """Write ``obj`` as indented JSON through a temporary file and a rename."""
-    path = Path(path)
-    tmp = path.parent / f".{path.name}.tmp-{os.getpid()}"
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
-    os.replace(tmp, path)
