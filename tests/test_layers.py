@@ -16,7 +16,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 #: The shared foundation (layer 0): the policy and execution interfaces and the one home of each shared
-#: fact (checkpoint layout, atomic writes, import strings, the flow-matching convention, the MP4 encoder).
+#: fact (checkpoint layout, atomic writes, import strings, the flow-matching convention, the MP4 encoder,
+#: rotation conversions).
 FOUNDATION = (
     "wam",  # the package's __init__ only
     "wam.policy",
@@ -26,6 +27,7 @@ FOUNDATION = (
     "wam.resolve",
     "wam.flow_matching",
     "wam.video",
+    "wam.rotation",
 )
 #: The simulator, the episode runner and the metrics (layer 1); datasets and collection (layer 2); models,
 #: training, merging and stage advantage (layer 3, the rest of ``wam``).

@@ -16,12 +16,13 @@ The skill API, one module per concept (everything named here is public):
   ``open_fully``, ``settle``, ``OPEN`` / ``CLOSE``, ``Skill``;
 * :mod:`~eval.oracle.grasp` — ``grasp_plan`` (top grasp or rim pinch), ``held``;
 * :mod:`~eval.oracle.pick_place` — ``pick``, ``place``, ``pick_place``, ``region_slots``;
-* :mod:`~eval.oracle.articulation` — ``turn_knob``, ``slide_drawer``;
+* :mod:`~eval.oracle.articulation` — ``turn_knob``, ``slide_drawer`` (open / close a drawer),
+  ``swing_door_shut`` (close a hinged door), ``is_door``;
 * :mod:`~eval.oracle.push` — ``push``;
 * :mod:`~eval.oracle.planner` — ``plan_steps``, ``OraclePolicy``.
 """
 
-from eval.oracle.articulation import slide_drawer, turn_knob
+from eval.oracle.articulation import is_door, slide_drawer, swing_door_shut, turn_knob
 from eval.oracle.controller import (
     CLOSE,
     OPEN,
@@ -48,6 +49,7 @@ __all__ = [
     "grasp_plan",
     "held",
     "hold",
+    "is_door",
     "move_to",
     "nearest_equivalent",
     "open_fully",
@@ -59,6 +61,7 @@ __all__ = [
     "region_slots",
     "settle",
     "slide_drawer",
+    "swing_door_shut",
     "turn_knob",
     "wrap_half_turn",
 ]

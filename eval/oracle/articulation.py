@@ -2,7 +2,8 @@
 
 * :func:`turn_knob` — pinch the knob's bar over its hinge and twist the wrist;
 * :func:`slide_drawer` — grasp the handle from the side (the gripper pointing at the drawer front)
-  and pull, or push it in with closed fingers.
+  and pull, or push it in with closed fingers;
+* :func:`swing_door_shut` — push a hinged door (the microwave's) round its hinge until it is shut.
 
 Geometry comes from the live model: the joint LIBERO's predicate reads (:func:`joints_of`), its world
 axis and anchor, and the collision geoms of the body it moves (:mod:`eval.scene`). Each skill ends
@@ -211,3 +212,107 @@ def push_drawer_in(
         if scene.dom._eval_predicate(list(conjunct)):
             return True
     return False
+
+
+def is_door(scene: Scene, name: str) -> bool:
+    """Whether ``name`` is a fixture whose predicate joint is a hinge (a door: the microwave's)."""
+    if name not in scene.dom.obj_body_id:
+        return False
+    joints = joints_of(scene, name)
+    return bool(joints) and int(scene.model.jnt_type[scene.model.joint_name2id(joints[0])]) == HINGE
+
+
+HINGE = 3  # MuJoCo's mjJNT_HINGE
+
+
+def door_geometry(scene: Scene, name: str) -> tuple[str, np.ndarray, np.ndarray, float, float, float]:
+    """``(joint, hinge anchor (3,), closing sense (3,) (signed axis), length m, outer offset m, top z m)``.
+
+    The door is the joint body's largest collision geom (its panel); ``length`` is how far its far
+    edge is from the hinge axis; the closing sense is the hinge axis signed by the fixture's
+    ``is_close`` test (turning about it closes the door); ``outer offset`` is the signed distance
+    (along the closing tangent, :func:`door_frame`) of the panel face the push has to meet.
+    """
+    joint = joints_of(scene, name)[0]
+    fixture = scene.dom.get_object(name)
+    lo, hi = scene.model.jnt_range[scene.model.joint_name2id(joint)]
+    sense = (1.0 if fixture.is_close(hi) else -1.0) * scene.joint_axis(joint)
+    anchor = scene.joint_anchor(joint)
+    geoms = scene.body_geoms(scene.joint_body(joint))
+    panel = max(geoms, key=lambda g: float(np.prod(scene.model.geom_size[g])))
+    corners = scene.geom_corners([panel])
+    u, t = door_frame(scene, joint, sense)
+    rel = corners - anchor
+    length = float(np.max(rel @ u))
+    outer = float(np.min(rel @ t))  # the face on the side the push comes from (it moves along +t)
+    top = float(corners[:, 2].max())
+    return joint, anchor, sense, length, outer, top
+
+
+def door_frame(scene: Scene, joint: str, sense: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(u, t)``: horizontal unit vectors from the hinge along the door (to its panel's centre) and
+    the tangent its far edge moves along as the door closes."""
+    anchor = scene.joint_anchor(joint)
+    geoms = scene.body_geoms(scene.joint_body(joint))
+    panel = max(geoms, key=lambda g: float(np.prod(scene.model.geom_size[g])))
+    u = scene.data.geom_xpos[panel] - anchor
+    u[2] = 0.0
+    u /= np.linalg.norm(u)
+    t = np.cross(sense, u)
+    t[2] = 0.0
+    return u, t / np.linalg.norm(t)
+
+
+def swing_door_shut(
+    ctl: Controller,
+    conjunct: tuple[str, ...],
+    attempts: int = 2,
+    reach: float = 0.6,
+    ahead: float = 0.08,
+    max_steps: int = 120,
+) -> Skill:
+    """``close(door fixture)``: push the open door shut about its hinge with the closed fingers.
+
+    The fingers (pointing down, closing along the door so the hand stays beside it) come down at
+    ``reach`` of the door's length from the hinge, just outside the face that leads as the door
+    closes, 2 cm below the door's top (the hand clears it); then follow the door round its hinge,
+    each step aiming ``ahead`` m past that face along the closing tangent, until the predicate holds and the
+    door has stopped (at its limit); then back off and up. Returns whether the predicate holds.
+    """
+    scene = ctl.scene
+    for _ in range(attempts):
+        joint, anchor, sense, length, outer, top = door_geometry(scene, conjunct[1])
+        r, z, standoff = reach * length, top - 0.02, outer - FINGER_CLEARANCE
+        start, yaw = door_push_pose(ctl, joint, anchor, sense, r, standoff - 0.03, z)
+        yield from transit(ctl, start + np.array([0.0, 0.0, 0.08]), CLOSE, yaw, tol=0.015, max_steps=80)
+        yield from move_to(ctl, start, CLOSE, yaw, tol=0.01, max_steps=30)
+        still, last = 0, scene.joint_qpos(joint)
+        for _ in range(max_steps):
+            q = scene.joint_qpos(joint)
+            still = still + 1 if abs(q - last) < 0.001 else 0
+            last = q
+            if scene.dom._eval_predicate(list(conjunct)) and still >= 3:
+                break
+            point, yaw = door_push_pose(ctl, joint, anchor, sense, r, standoff + ahead, z)
+            yield ctl.action(point, CLOSE, yaw)
+        _, t = door_frame(scene, joint, sense)
+        yield from move_to(ctl, scene.eef - 0.05 * t, CLOSE, ctl.yaw, tol=0.015, max_steps=10)
+        up = scene.eef + np.array([0.0, 0.0, 0.08])
+        yield from move_to(ctl, up, CLOSE, ctl.yaw, tol=0.02, max_steps=15)
+        if scene.dom._eval_predicate(list(conjunct)):
+            return True
+    return False
+
+
+def door_push_pose(
+    ctl: Controller, joint: str, anchor: np.ndarray, sense: np.ndarray, r: float, offset: float, z: float
+) -> tuple[np.ndarray, float]:
+    """Grip-site point ``(3,)`` (m) ``r`` m from the hinge along the door as it is now, ``offset`` m along
+    its closing tangent, at height ``z``; and the yaw (rad) that closes the fingers along the door."""
+    u, t = door_frame(ctl.scene, joint, sense)
+    p = anchor + r * u + offset * t
+    yaw = nearest_equivalent(wrap_half_turn(float(np.arctan2(-u[0], u[1]))), ctl.yaw)
+    return np.array([p[0], p[1], z]), yaw
+
+
+FINGER_CLEARANCE = 0.02  # m from a door's face to the grip site (the fingers' half width + 9 mm)

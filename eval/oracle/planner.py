@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from eval.oracle.articulation import drawer_sweep, slide_drawer, turn_knob
+from eval.oracle.articulation import drawer_sweep, is_door, slide_drawer, swing_door_shut, turn_knob
 from eval.oracle.controller import OPEN, Controller, Skill
 from eval.oracle.grasp import RIM_OBJECTS
 from eval.oracle.pick_place import articulated_region, pick_place, region_slots
@@ -102,7 +102,9 @@ class OraclePolicy:
                     yield from turn_knob(self.ctl, conjunct)
                 elif conjunct[0] in ("open", "close") and conjunct[1] in dom.object_sites_dict:
                     yield from slide_drawer(self.ctl, conjunct)
-                # doors (the microwave) have no skill yet: skipped
+                elif conjunct[0] == "close" and is_door(self.scene, conjunct[1]):
+                    yield from swing_door_shut(self.ctl, conjunct)
+                # opening a door has no skill (no task of the four suites needs one): skipped
             if dom._check_success():
                 break
         while True:  # done (or out of ideas): hold still, open

@@ -1,0 +1,55 @@
+"""The oracle's skills one at a time on the real simulator (one init state each, no rendering)."""
+
+import pytest
+
+from eval.libero_env import LiberoEnv
+from eval.oracle import Controller
+from eval.oracle.articulation import is_door, swing_door_shut
+from eval.scene import Scene
+
+pytestmark = pytest.mark.sim
+
+
+def _run(env, skill, cap: int) -> int:
+    """Step ``env`` with ``skill``'s actions until it ends (at most ``cap`` steps); the steps taken."""
+    for n, action in enumerate(skill):
+        if n >= cap:
+            raise AssertionError(f"the skill took more than {cap} steps")
+        env.step(action)
+    return n + 1
+
+
+def test_swing_door_shut_closes_the_open_microwave():
+    """libero_10 9 starts with the microwave door open about 90 degrees; the push shuts it."""
+    env = LiberoEnv("libero_10", 9, cameras=())
+    try:
+        env.reset(0)
+        scene = Scene(env)
+        conjunct = ("close", "microwave_1")
+        assert is_door(scene, "microwave_1") and not is_door(scene, "white_yellow_mug_1")
+        assert not scene.dom._eval_predicate(list(conjunct))
+        steps = _run(env, swing_door_shut(Controller(scene), conjunct), cap=300)
+        assert scene.dom._eval_predicate(list(conjunct)), f"door still open after {steps} steps"
+    finally:
+        env.close()
+
+
+def test_oracle_opens_the_implicit_drawer_and_puts_the_bowl_inside():
+    """libero_goal 3 ("open the top drawer and put the bowl inside") has no ``open`` conjunct: the plan
+    opens the drawer first (and drags the bowl from under it), within the suite's 300-step cap."""
+    from eval.episode import run_episode
+    from eval.oracle import OraclePolicy
+    from eval.oracle.planner import MAKE_ROOM, plan_steps
+    from eval.progress import ProgressTracker
+    from wam.execution import Sync
+
+    env = LiberoEnv("libero_goal", 3, cameras=())
+    try:
+        env.reset(0)
+        steps = plan_steps(Scene(env), env.language)
+        assert [c[0] for _, c in steps] == [MAKE_ROOM, "open", "in"]
+        result = run_episode(env, OraclePolicy(), Sync(), 0, tracker=ProgressTracker(env))
+    finally:
+        env.close()
+    assert result.success and result.error is None and result.episode_progress == 1.0
+    assert result.steps <= env.max_steps
