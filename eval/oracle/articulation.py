@@ -30,6 +30,7 @@ from eval.oracle.controller import (
 from eval.scene import Scene
 from wam.rotation import rotation_about
 
+TURN_STANDOFF = 0.20  # m in front of a drawer's handle where the gripper turns to face it (slide_drawer)
 PUSH_TILT = 0.6  # rad the fingers lean toward the push when they shut a drawer (push_drawer_in)
 
 
@@ -131,10 +132,11 @@ def drawer_sweep(scene: Scene, region: str) -> tuple[np.ndarray, np.ndarray]:
 def slide_drawer(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 2) -> Skill:
     """``open`` / ``close(drawer region)``: pull the drawer out by its handle, or push it in.
 
-    ``open``: the gripper turns to point at the drawer front (fingers closing vertically), comes in
-    10 cm in front of the handle, pinches the handle and pulls it along the slide until the predicate
-    holds and the drawer has stopped (at its limit), lets go and backs off (still facing the drawer:
-    the next move turns in place first, :func:`~eval.oracle.clearance.transit`).
+    ``open``: the gripper turns (in place, ``TURN_STANDOFF`` in front of the handle) to point at the
+    drawer front (fingers closing vertically), comes in to 10 cm in front of the handle, pinches the
+    handle and pulls it along the slide until the predicate holds and the drawer has stopped (at its
+    limit), lets go and backs off (still facing the drawer: the next move turns in place first,
+    :func:`~eval.oracle.clearance.transit`).
     ``close``: :func:`push_drawer_in`. Returns whether the predicate holds.
     """
     if conjunct[0] == "close":
@@ -144,10 +146,13 @@ def slide_drawer(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 2) 
         joint, d, handle, travel = drawer_geometry(scene, conjunct)
         mat = facing_mat(ctl, d)
         front = handle + 0.10 * d
-        # pointing down to the front of the drawer, then turn in place: the OSC tracks a big turn
-        # badly while it also translates, and the hand swings away from the drawer as it turns
-        yield from transit(ctl, front + np.array([0.0, 0.0, 0.03]), OPEN, ctl.yaw, tol=0.02, max_steps=80)
+        # pointing down to TURN_STANDOFF in front of the handle, then turn in place: the OSC tracks a
+        # big turn badly while it also translates, and the hand, still long along the slide when it
+        # points down, must be clear of the cabinet's front while it turns
+        turn_at = handle + TURN_STANDOFF * d + np.array([0.0, 0.0, 0.03])
+        yield from transit(ctl, turn_at, OPEN, ctl.yaw, tol=0.02, max_steps=80)
         yield from turn_in_place(ctl, OPEN, mat=mat)
+        yield from move_to(ctl, front + np.array([0.0, 0.0, 0.03]), OPEN, mat=mat, tol=0.02, max_steps=30)
         yield from move_to(ctl, front, OPEN, mat=mat, tol=0.01, max_steps=40)
         yield from move_to(ctl, handle, OPEN, mat=mat, tol=0.006, max_steps=40)
         yield from hold(ctl, handle, CLOSE, steps=12, mat=mat)
