@@ -1,8 +1,7 @@
 """Free-space motion: the gripper's footprint, the height a path needs, and :func:`transit`.
 
 The Panda hand pointing down is modelled as two boxes in the grip-site frame (measured from the
-collision geoms of robosuite's ``PandaGripper``; ``tests/test_oracle_skills.py`` checks them against
-the live model):
+collision geoms of robosuite's ``PandaGripper``):
 
 * the hand: ``HAND_HALF_LENGTH`` along the fingers' closing axis, ``HAND_HALF_WIDTH`` across it,
   its lowest face ``HAND_BOTTOM`` above the grip site;
