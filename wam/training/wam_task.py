@@ -50,6 +50,7 @@ class WAMDataConfig(DatasetConfig):
     frame_stride: int = 3  # action steps between consecutive video frames
     start_stride: int = 1  # spacing of clip starts within an episode
     advantage_key: str | None = None  # per-frame column with the stage-advantage indicator
+    cache_frames: bool = False  # decode each episode once and keep it in memory (small datasets)
 
     def __post_init__(self):
         super().__post_init__()
@@ -69,6 +70,7 @@ class WAMTask(Task):
 
         sec: WAMModelSection = self.recipe.model
         cfg = sec.model_config()
+        self._check_window(cfg)
         if sec.pretrained:
             overrides = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(WAMConfig)
                          if f.name not in ("backbone", "components_path")}
@@ -91,12 +93,41 @@ class WAMTask(Task):
             model.load_state_dict(state, strict=True)
         return model
 
+    def _check_window(self, cfg: WAMConfig) -> None:
+        """The checkpoints this run starts from (``init_from``, ``resume_from``) hold the recipe's window."""
+        from wam import checkpoint
+
+        r = self.recipe
+        starts = [("model.init_from", r.model.init_from)] if r.model.init_from else []
+        if r.resume_from in ("latest", "auto"):
+            ckpts = checkpoint.list_checkpoints(r.output_dir)
+            full = [p for _, p in ckpts if (p / checkpoint.TRAINER_STATE).is_dir()]
+            if full:
+                starts.append((f"resume_from={r.resume_from}", str(full[-1])))
+        elif r.resume_from:
+            starts.append(("resume_from", r.resume_from))
+        for key, folder in starts:
+            raw = checkpoint.read_model_config(folder, MODEL_TYPE)
+            got = WAMConfig.from_dict(raw, where=f"{folder}/{checkpoint.MODEL_CONFIG}").window
+            if got != cfg.window:
+                raise ValueError(
+                    f"{key}: {folder}/{checkpoint.MODEL_CONFIG} was trained with window={got}, but the "
+                    f"recipe has model.window={cfg.window}; train on with the checkpoint's window "
+                    f"(model.window={got})"
+                )
+
     def build_datasets(self) -> Datasets:
-        from data.clips import ClipConfig, WAMClipDataset, collate_clips
+        from data.clips import CachedWAMClipDataset, ClipConfig, WAMClipDataset, collate_clips
         from data.reader import LeRobotDataset
 
         d: WAMDataConfig = self.recipe.data
         cfg = self.recipe.model.model_config()
+        if d.frame_stride * cfg.frames_per_block != cfg.action_horizon:
+            raise ValueError(
+                f"data.frame_stride={d.frame_stride} x model.frames_per_block={cfg.frames_per_block} != "
+                f"model.action_horizon={cfg.action_horizon}: a block's video must span its action chunk, so "
+                "that each block's context frame is the observation at its first action step"
+            )
         split = self.open_dataset((STATE, ACTION))
         clip = ClipConfig(
             n_blocks=cfg.n_blocks, n_video_blocks=cfg.n_video_blocks, frames_per_block=cfg.frames_per_block,
@@ -104,8 +135,10 @@ class WAMTask(Task):
             width=cfg.image_size[1], start_stride=d.start_stride, advantage_key=d.advantage_key,
         )
 
+        clip_class = CachedWAMClipDataset if d.cache_frames else WAMClipDataset
+
         def clips(eps: list[int]) -> WAMClipDataset:
-            return WAMClipDataset(LeRobotDataset(d.path, episodes=eps, check_videos=False), clip, split.stats)
+            return clip_class(LeRobotDataset(d.path, episodes=eps, check_videos=False), clip, split.stats)
 
         val = clips(split.val) if split.val else None
         return Datasets(train=clips(split.train), val=val, collate_fn=collate_clips)
