@@ -1,16 +1,22 @@
-"""Demo: oracle demonstrations in LIBERO -> the tiny joint-denoising world-action model -> evaluation.
+"""Demo: oracle demonstrations in LIBERO -> two policies (the tiny world-action model and the privileged-state
+flow policy) -> evaluation beside the oracle.
 
 Stages, one function each, every one resumable (a rerun skips what is done; outputs in ``demo_out/``):
 
-1. ``collect``: ``wam-data collect --policy oracle`` on libero_spatial task 0, init states 10..15;
-2. ``train``: ``wam-train recipes/tiny/joint.yaml`` on that dataset, 1500 steps, a checkpoint every 500;
-3. ``evaluate``: every checkpoint (``wam-eval watch --once``) and the oracle on init states 0..2 (not
-   trained on), with the progress metric;
-4. ``report``: Tables 1-3 (oracle vs the final checkpoint), bar charts, success rate and progress against
-   training step (``wam-eval curve``), and the training loss curve.
+1. ``collect``: ``wam-data collect --policy oracle`` on libero_spatial task 0: six episodes with two cameras
+   (init states 10..15) for the world-action model, and 40 without cameras, at simulator speed, from sampled
+   scenes (``--init sampled``, seeds 1000..1039, none of them an evaluation state) for the state policy;
+2. ``train``: ``wam-train recipes/tiny/joint.yaml`` (1500 steps, a checkpoint every 500) and
+   ``wam-train recipes/state/libero_spatial.yaml`` (1500 steps, batch 64, a checkpoint every 500);
+3. ``evaluate``: every checkpoint of both (``wam-eval watch --once``) and the oracle on held-out init states
+   (0..2 for the world-action model, whose episodes render and run a video model; 0..9 for the state policy
+   and the oracle), with the progress metric;
+4. ``report``: Tables 1-3 (oracle, state policy, world-action model), bar charts, success rate and progress
+   against training step for both policies (``wam-eval curve``), and the loss curves.
 
-The tiny model (2 layers, 64x128 images, 1500 steps on six demonstrations) shows the pipeline end to
-end; it is not expected to solve the task. Run times: ``benchmarks/RESULTS.md`` ("Training").
+The tiny world-action model (2 layers, 64x128 images, six demonstrations) shows the pipeline end to end and
+is not expected to solve the task; the state policy is: it succeeds on held-out init states. Run times and
+results: ``benchmarks/RESULTS.md`` ("Training").
 """
 
 from __future__ import annotations
@@ -22,10 +28,15 @@ from pathlib import Path
 OUT = Path("demo_out")
 SUITES = ("libero_spatial",)
 TASKS = (0,)
-TRIALS = 3  # evaluation: init states 0..2
+TRIALS = 3  # evaluation of the world-action model: init states 0..2
+STATE_TRIALS = 10  # evaluation of the state policy and the oracle: init states 0..9
 COLLECT_EPISODES, FIRST_INIT = 6, 10  # demonstrations: init states 10..15
-RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "tiny" / "joint.yaml"
+STATE_EPISODES, STATE_FIRST_SEED = 40, 1000  # state-policy demonstrations: sampled scenes 1000..1039
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+RECIPE = RECIPES / "tiny" / "joint.yaml"
+STATE_RECIPE = RECIPES / "state" / "libero_spatial.yaml"
 TRAIN_STEPS, SAVE_EVERY = 1500, 500
+STATE_EXECUTION = "sync:4"  # the state policy re-plans every 4 of its 16 actions
 
 
 def collect() -> Path:
@@ -42,6 +53,35 @@ def collect() -> Path:
     return out
 
 
+def collect_state() -> Path:
+    """Oracle demonstrations without cameras from sampled scenes, for the state policy."""
+    from data.cli import main as wam_data
+
+    out = OUT / "data_state"
+    print(f"== collecting {STATE_EPISODES} oracle demonstrations without cameras -> {out}", flush=True)
+    rc = wam_data(["collect", "--policy", "oracle", "--suites", *SUITES, "--tasks", *map(str, TASKS),
+                   "--episodes", str(STATE_EPISODES), "--first-trial", str(STATE_FIRST_SEED),
+                   "--init", "sampled", "--cameras", "none", "--workers", "2", "--only-success",
+                   "--out", str(out)])
+    if rc:
+        raise SystemExit(f"wam-data collect failed with status {rc}")
+    return out
+
+
+def train_state(data: Path) -> Path:
+    """The privileged-state flow policy on ``data`` (``wam-train``; resumes an interrupted run)."""
+    from wam.training.cli import main as wam_train
+
+    run = OUT / "train" / "state"
+    print(f"== training {STATE_RECIPE.name} (state policy) for {TRAIN_STEPS} steps -> {run}", flush=True)
+    rc = wam_train([str(STATE_RECIPE), f"data.path={data}", f"output_dir={run}", f"max_steps={TRAIN_STEPS}",
+                    "batch_size=64", f"save_every={SAVE_EVERY}", "eval_every=0", "keep_last=0",
+                    "log_every=10", "resume_from=auto"])
+    if rc:
+        raise SystemExit(f"wam-train failed with status {rc}")
+    return run
+
+
 def train(data: Path) -> Path:
     """The tiny joint-denoising recipe on ``data`` (``wam-train``; resumes an interrupted run)."""
     from wam.training.cli import main as wam_train
@@ -55,27 +95,28 @@ def train(data: Path) -> Path:
     return run
 
 
-def evaluate_checkpoints(run: Path) -> Path:
+def evaluate_checkpoints(run: Path, trials: int = TRIALS, execution: str = "sync") -> Path:
     """Every checkpoint of ``run`` into ``run/eval/checkpoint-STEP`` (``wam-eval watch --once``)."""
     from eval.runner import EvalConfig
     from eval.watch import watch
 
     print(f"== evaluating the checkpoints of {run}", flush=True)
-    watch(run, EvalConfig(policy="zero", suites=SUITES, tasks=TASKS, trials=TRIALS, workers=2), once=True)
+    cfg = EvalConfig(policy="zero", suites=SUITES, tasks=TASKS, trials=trials, workers=2, execution=execution)
+    watch(run, cfg, once=True)
     from wam.checkpoint import latest_checkpoint
 
     return run / "eval" / latest_checkpoint(run).name
 
 
-def evaluate_policies(policies: tuple[str, ...] = ("oracle",)) -> list[Path]:
-    """Run each policy on SUITES x TASKS x TRIALS episodes; returns the run folders (resumable)."""
+def evaluate_policies(policies: tuple[str, ...] = ("oracle",), trials: int = STATE_TRIALS) -> list[Path]:
+    """Run each policy on SUITES x TASKS x ``trials`` episodes; returns the run folders (resumable)."""
     from eval.runner import EvalConfig, evaluate
 
     runs = []
     for policy in policies:
         out = OUT / "eval" / policy
         print(f"== evaluating {policy} -> {out}", flush=True)
-        evaluate(EvalConfig(policy=policy, suites=SUITES, tasks=TASKS, trials=TRIALS, out=str(out),
+        evaluate(EvalConfig(policy=policy, suites=SUITES, tasks=TASKS, trials=trials, out=str(out),
                             workers=2))
         runs.append(out)
     return runs
@@ -91,8 +132,8 @@ def report(runs: list[Path], names: list[str] | None = None) -> None:
         print(f"wrote {path}")
 
 
-def plot_training(run: Path) -> None:
-    """Success / progress against step (``wam-eval curve``) and the loss curve of ``run``."""
+def plot_training(run: Path, state_run: Path) -> None:
+    """Success / progress against step (``wam-eval curve``) and the loss curves of both runs."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -102,14 +143,17 @@ def plot_training(run: Path) -> None:
     from wam.fileio import atomic_write
     from wam.training.metrics import read_metrics
 
-    curve([run], out=OUT / "eval" / "curve.png", labels=["tiny joint"])
-    recs = read_metrics(run / "metrics.jsonl")
+    curve([run, state_run], out=OUT / "eval" / "curve.png", labels=["tiny joint", "state policy"])
     fig, ax = plt.subplots(figsize=(5, 3.5))
-    for key in ("loss", "loss_action", "loss_video"):
-        ax.plot([r["step"] for r in recs], [r[key] for r in recs], label=key)
+    for label, folder, keys in (("tiny joint", run, ("loss", "loss_action", "loss_video")),
+                                ("state policy", state_run, ("loss",))):
+        recs = [r for r in read_metrics(folder / "metrics.jsonl") if "loss" in r]
+        for key in keys:
+            ax.plot([r["step"] for r in recs], [r[key] for r in recs], label=f"{label}: {key}")
     ax.set_xlabel("training step")
     ax.set_ylabel("flow-matching loss")
-    ax.legend()
+    ax.set_yscale("log")
+    ax.legend(fontsize=7)
     fig.tight_layout()
     atomic_write(OUT / "train" / "loss.png", lambda tmp: fig.savefig(tmp, format="png", dpi=120))
     plt.close(fig)
@@ -119,15 +163,17 @@ def plot_training(run: Path) -> None:
 def main() -> int:
     t0 = time.monotonic()
     stamps = {}
-    data = collect()
+    data, state_data = collect(), collect_state()
     stamps["collect"] = time.monotonic()
-    run = train(data)
+    run, state_run = train(data), train_state(state_data)
     stamps["train"] = time.monotonic()
     final = evaluate_checkpoints(run)
+    state_final = evaluate_checkpoints(state_run, trials=STATE_TRIALS, execution=STATE_EXECUTION)
     oracle = evaluate_policies(("oracle",))[0]
     stamps["evaluate"] = time.monotonic()
-    report([oracle, final], ["oracle", f"tiny joint, {final.name}"])
-    plot_training(run)
+    report([oracle, state_final, final],
+           ["oracle", f"state policy, {state_final.name}", f"tiny joint, {final.name}"])
+    plot_training(run, state_run)
     last = t0
     for name, t in stamps.items():
         print(f"{name}: {t - last:.0f} s", end="; ")
