@@ -153,7 +153,9 @@ def test_bad_servers_are_named_before_any_episode_runs(tmp_path):
     ):
         evaluate(cfg(tmp_path / "b", srv.url), show_progress=False)
     with ServerThread(PolicyServer("_serving_helpers:echo_blind", port=0)) as srv:  # horizon 8
-        with pytest.raises(ValueError, match="runs 10 actions per chunk, .* declares chunks of 8"):
+        with pytest.raises(
+            ValueError, match=r"declares chunks of 8 \(action_horizon\): sync: execute=10 outside \[1, 8\]"
+        ):
             evaluate(cfg(tmp_path / "c", srv.url, execution="sync:10"), show_progress=False)
         assert srv.server.policies[0].calls == 0
     assert not any((tmp_path / d / "metrics.json").exists() for d in "abc")

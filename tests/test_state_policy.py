@@ -5,14 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from _state_policy_helpers import OBJECTS, TASK, feature_stats, observation, small_config, stats
 
-from data.features import ACTION, STATE, pack_environment_state, unpack_environment_state
-from data.normalize import FeatureStats
-from wam.policy import ENV_STATE_FIELDS, FlowPolicy, Observation, sample_flow
+from data.features import STATE, pack_environment_state, unpack_environment_state
+from wam.policy import ENV_STATE_FIELDS, FlowPolicy, sample_flow
 from wam.state_policy.config import StatePolicyConfig, instruction_words
 from wam.state_policy.features import (
-    SCENE_JOINTS,
-    SCENE_POSITION,
     Featurizer,
     axis_angle_to_matrix,
     quat_wxyz_to_matrix,
@@ -20,34 +18,6 @@ from wam.state_policy.features import (
 )
 from wam.state_policy.model import StateFlowModel
 from wam.state_policy.policy import StateFlowPolicy
-
-OBJECTS = ["bowl_1", "plate_1", "cabinet_1"]
-TASK = "put the bowl on the plate"
-
-
-def _stats(dim: int, lo: float = -1.0, hi: float = 1.0) -> FeatureStats:
-    z = np.zeros(dim)
-    return FeatureStats(z, z + 1, z + lo, z + hi, z + lo, z + hi, 10)
-
-
-def stats() -> dict[str, FeatureStats]:
-    return {STATE: _stats(8), ACTION: _stats(7), SCENE_POSITION: _stats(3), SCENE_JOINTS: _stats(3, 0.0, 0.5)}
-
-
-def small_config(**kw) -> StatePolicyConfig:
-    base = dict(
-        horizon=8, action_patch=2, dim=32, heads=2, encoder_layers=1, expert_layers=1, inference_steps=4
-    )
-    base.update(kw)
-    return StatePolicyConfig(**base).with_vocabulary(OBJECTS, [TASK], [("libero_spatial", 0, TASK)])
-
-
-def observation(rng: np.random.Generator, objects=OBJECTS) -> Observation:
-    rows = np.zeros((len(objects), len(ENV_STATE_FIELDS)), np.float32)
-    rows[:, :3] = rng.normal(0, 0.2, (len(objects), 3))
-    rows[:, 3] = 1.0  # identity quaternion
-    state = np.concatenate([rng.normal(0, 0.2, 3), [np.pi, 0, 0], [0.04, -0.04]]).astype(np.float32)
-    return Observation({}, state, TASK, environment_state=rows, environment_objects=tuple(objects))
 
 
 def test_config_vocabulary_and_named_errors():
@@ -188,4 +158,4 @@ def test_policy_bad_input():
     with pytest.raises(ValueError, match="needs obs.environment_state"):
         policy.infer(blind)
     with pytest.raises(KeyError, match="lack"):
-        StateFlowPolicy(StateFlowModel(small_config()), {STATE: _stats(8)})
+        StateFlowPolicy(StateFlowModel(small_config()), {STATE: feature_stats(8)})
