@@ -39,33 +39,28 @@ TRAIN_STEPS, SAVE_EVERY = 1500, 500
 STATE_EXECUTION = "sync:4"  # the state policy re-plans every 4 of its 16 actions
 
 
-def collect() -> Path:
-    """Oracle demonstrations as a LeRobot dataset (``wam-data collect``)."""
+def _collect(out: Path, what: str, episodes: int, first: int, extra: list[str]) -> Path:
+    """``wam-data collect --policy oracle`` of ``episodes`` episodes from trial ``first`` into ``out``."""
     from data.cli import main as wam_data
 
-    out = OUT / "data"
-    print(f"== collecting {COLLECT_EPISODES} oracle demonstrations -> {out}", flush=True)
+    print(f"== collecting {episodes} oracle demonstrations{what} -> {out}", flush=True)
     rc = wam_data(["collect", "--policy", "oracle", "--suites", *SUITES, "--tasks", *map(str, TASKS),
-                   "--episodes", str(COLLECT_EPISODES), "--first-trial", str(FIRST_INIT), "--workers", "2",
-                   "--image-size", "128", "128", "--only-success", "--out", str(out)])
+                   "--episodes", str(episodes), "--first-trial", str(first), "--workers", "2",
+                   "--only-success", *extra, "--out", str(out)])
     if rc:
         raise SystemExit(f"wam-data collect failed with status {rc}")
     return out
+
+
+def collect() -> Path:
+    """Oracle demonstrations with two cameras, for the world-action model."""
+    return _collect(OUT / "data", "", COLLECT_EPISODES, FIRST_INIT, ["--image-size", "128", "128"])
 
 
 def collect_state() -> Path:
     """Oracle demonstrations without cameras from sampled scenes, for the state policy."""
-    from data.cli import main as wam_data
-
-    out = OUT / "data_state"
-    print(f"== collecting {STATE_EPISODES} oracle demonstrations without cameras -> {out}", flush=True)
-    rc = wam_data(["collect", "--policy", "oracle", "--suites", *SUITES, "--tasks", *map(str, TASKS),
-                   "--episodes", str(STATE_EPISODES), "--first-trial", str(STATE_FIRST_SEED),
-                   "--init", "sampled", "--cameras", "none", "--workers", "2", "--only-success",
-                   "--out", str(out)])
-    if rc:
-        raise SystemExit(f"wam-data collect failed with status {rc}")
-    return out
+    return _collect(OUT / "data_state", " without cameras", STATE_EPISODES, STATE_FIRST_SEED,
+                    ["--init", "sampled", "--cameras", "none"])
 
 
 def train_state(data: Path) -> Path:

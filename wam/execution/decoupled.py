@@ -21,12 +21,13 @@ from typing import Any
 
 import numpy as np
 
-from wam.execution.base import ChunkTimeline, ExecutionConfigError, ExecutionPolicy, check_range
+from wam.execution.base import ChunkTimeline, ExecutionConfigError, check_range
+from wam.execution.sync import SingleChunk
 
 PRESETS = ("oft", "act")
 
 
-class Decoupled(ExecutionPolicy):
+class Decoupled(SingleChunk):
     """Execute ``a(k) .. a(k+e-1)`` of each chunk, re-query every ``e`` steps (module docstring)."""
 
     name = "decoupled"
@@ -71,18 +72,9 @@ class Decoupled(ExecutionPolicy):
             and self.options["count"] == self.horizon
         )
 
-    def reset(self) -> None:
-        self._reset_hold()
-        self._current: ChunkTimeline | None = None
-
-    def wants_query(self, step: int) -> bool:
-        return self._current is None or self._current.used_up(step)
-
     def receive(self, chunk: np.ndarray, query_step: int, step: int, chunk_id: int) -> None:
         if self.horizon is None:  # "oft" resolves against the chunk itself when nothing declared H
             self.horizon = len(chunk)
         k, e = self.offset(), self.options["count"]
         self._current = ChunkTimeline(chunk, origin=step - k, chunk_id=chunk_id, first=k, stop=k + e)
 
-    def _select(self, step: int):
-        return None if self._current is None else self._current.pick(step)

@@ -18,7 +18,21 @@ import numpy as np
 from wam.execution.base import ChunkTimeline, ExecutionPolicy, check_range
 
 
-class Sync(ExecutionPolicy):
+class SingleChunk(ExecutionPolicy):
+    """Base of the policies that run one chunk at a time: query when the current chunk is used up."""
+
+    def reset(self) -> None:
+        self._reset_hold()
+        self._current: ChunkTimeline | None = None
+
+    def wants_query(self, step: int) -> bool:
+        return self._current is None or self._current.used_up(step)
+
+    def _select(self, step: int):
+        return None if self._current is None else self._current.pick(step)
+
+
+class Sync(SingleChunk):
     """Hold while inference runs, then positions ``0 .. s-1`` (``execute=s``, default: all ``H``).
 
     Valid: ``1 <= s <= H``. Runs every chunk whole (:meth:`whole_chunks`) when ``s = H`` at ``d = 0``.
@@ -36,22 +50,12 @@ class Sync(ExecutionPolicy):
         s = self.options["execute"]
         return self.delay == 0 and not self.measured and (s is None or s == self.horizon)
 
-    def reset(self) -> None:
-        self._reset_hold()
-        self._current: ChunkTimeline | None = None
-
-    def wants_query(self, step: int) -> bool:
-        return self._current is None or self._current.used_up(step)
-
     def receive(self, chunk: np.ndarray, query_step: int, step: int, chunk_id: int) -> None:
         s = self.options["execute"]
         self._current = ChunkTimeline(chunk, origin=step, chunk_id=chunk_id, stop=s)
 
-    def _select(self, step: int):
-        return None if self._current is None else self._current.pick(step)
 
-
-class SyncDiscard(ExecutionPolicy):
+class SyncDiscard(Sync):
     """Hold while inference runs, skip the ``d`` elapsed positions, run the next ``s`` (``execute=s``).
 
     ``s`` defaults to the rest of the chunk (``H - d``). Valid: ``1 <= s <= H - d``. Under a measured
@@ -67,22 +71,8 @@ class SyncDiscard(ExecutionPolicy):
             hi = None if horizon is None else horizon - self.delay
             check_range(self.name, "execute", s, 1, hi, f"need d + s <= H with d={self.delay}")
 
-    def whole_chunks(self) -> bool:
-        s = self.options["execute"]
-        return self.delay == 0 and not self.measured and (s is None or s == self.horizon)
-
-    def reset(self) -> None:
-        self._reset_hold()
-        self._current: ChunkTimeline | None = None
-
-    def wants_query(self, step: int) -> bool:
-        return self._current is None or self._current.used_up(step)
-
     def receive(self, chunk: np.ndarray, query_step: int, step: int, chunk_id: int) -> None:
         skip = step - query_step
         s = self.options["execute"]
         stop = None if s is None else skip + s
         self._current = ChunkTimeline(chunk, origin=query_step, chunk_id=chunk_id, first=skip, stop=stop)
-
-    def _select(self, step: int):
-        return None if self._current is None else self._current.pick(step)
