@@ -172,6 +172,8 @@ def test_labels_reach_the_world_action_model(toy, tmp_path):
             "data.advantage_key=advantage",
             "model.advantage_condition=true",
             "model.n_blocks=1",
+            "model.window=1",
+            "data.frame_stride=1",
             "model.action_horizon=8",
             "logging.tensorboard=false",
         ],

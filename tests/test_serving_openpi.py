@@ -78,7 +78,10 @@ def drive(tmp_path, port: int, n: int, size: int) -> tuple[dict, np.lib.npyio.Np
     return json.loads(out.read_text()), np.load(str(out) + ".npz")
 
 
-def observations(sent, n: int) -> list[Observation]:
+def observations(sent, n: int, replies: list[dict]) -> list[Observation]:
+    """The ``n`` observations openpi's client sent, at the control steps the server gives a request
+    without ``observation/step``: each chunk taken as executed whole (0, len(chunk 0), ...)."""
+    steps = np.cumsum([0] + [len(r["actions"]) for r in replies[: n - 1]])
     return [
         Observation(
             images={
@@ -87,6 +90,7 @@ def observations(sent, n: int) -> list[Observation]:
             },
             state=sent[f"{k}/observation/state"].astype(np.float32),
             task="put the black bowl on the plate",
+            step=int(steps[k]),
         )
         for k in range(n)
     ]
@@ -104,7 +108,7 @@ def test_openpi_client_gets_the_in_process_actions(tmp_path):
     assert meta["action_dim"] == 7 and meta["image_size"] == [32, 32] and meta["server"] == "wam-serve"
     reference = Echo()
     reference.reset("put the black bowl on the plate")
-    for obs, reply in zip(observations(sent, 3), doc["replies"], strict=True):
+    for obs, reply in zip(observations(sent, 3, doc["replies"]), doc["replies"], strict=True):
         assert reply["dtype"] == "float32" and reply["timing"]["infer_ms"] >= 0
         np.testing.assert_array_equal(np.array(reply["actions"], np.float32), reference.infer(obs))
     assert "prev_total_ms" in doc["replies"][1]["timing"]
@@ -121,5 +125,5 @@ def test_openpi_client_drives_a_served_checkpoint(tmp_path):
         doc, sent = drive(tmp_path, srv.port, n=2, size=size)
     reference = load_checkpoint_policy(ckpt, device="cpu")
     reference.reset("put the black bowl on the plate")
-    for obs, reply in zip(observations(sent, 2), doc["replies"], strict=True):
+    for obs, reply in zip(observations(sent, 2, doc["replies"]), doc["replies"], strict=True):
         np.testing.assert_allclose(np.array(reply["actions"]), reference.infer(obs), rtol=1e-5, atol=1e-6)

@@ -12,7 +12,8 @@ Per connection (openpi's ``WebsocketPolicyServer``, plus the extensions of :mod:
    message and whenever an observation's ``prompt`` differs from the previous one on this connection
    (so the first observation of a connection resets it): openpi's client never sends ``reset``, and a
    client that runs two episodes of one task on one connection without it keeps the policy's episode
-   state (our client always resets);
+   state (our client always resets). A request without ``observation/step`` (openpi's client sends
+   none) is given the step that follows the previous chunk executed whole, 0 after a reset;
 3. a request the server cannot serve -- malformed msgpack, a text frame, a missing or mis-shaped key
    (:class:`~eval.serving.wire.RequestError`), or the policy raising -- is answered with a text frame
    (the error, with the traceback for policy errors) and the connection is closed (1008 for a bad
@@ -39,7 +40,7 @@ import threading
 import time
 import traceback
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from websockets.asyncio.server import Request, Response, ServerConnection, serve
@@ -70,6 +71,7 @@ class _Session:
     policy: object
     prompt: str | None = None
     prev_total_s: float | None = None
+    next_step: int = 0  # the control step of a request without ``observation/step`` (see _observe)
 
 
 def _health_check(connection: ServerConnection, request: Request) -> Response | None:
@@ -227,13 +229,19 @@ class PolicyServer:
                 raise wire.RequestError(f"a reset message needs a string {wire.PROMPT_KEY!r}")
             t0 = time.monotonic()
             await asyncio.to_thread(session.policy.reset, prompt)
-            session.prompt = prompt
+            session.prompt, session.next_step = prompt, 0
             return {wire.RESET_KEY: True, wire.TIMING_KEY: {"reset_ms": (time.monotonic() - t0) * 1e3}}
         obs = wire.decode_observation(msg, self.cameras, self.environment_state)
         if obs.task != session.prompt:
             await asyncio.to_thread(session.policy.reset, obs.task)
             session.prompt = obs.task
+            session.next_step = 0
+        if wire.STEP_KEY not in msg:
+            # openpi's client sends no step: take each chunk as executed whole, so the steps a policy with
+            # episode state sees (the world-action model's context cache) increase by the chunk length
+            obs = replace(obs, step=session.next_step)
         actions, infer_s = await asyncio.to_thread(_timed_infer, session.policy, obs)
+        session.next_step = obs.step + len(actions)
         timing = {"infer_ms": infer_s * 1e3}
         if session.prev_total_s is not None:
             timing["prev_total_ms"] = session.prev_total_s * 1e3
