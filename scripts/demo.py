@@ -21,9 +21,14 @@ results: ``benchmarks/RESULTS.md`` ("Training").
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
+
+# One torch thread per process: the stages run up to two processes on a two-core machine, and small
+# models lose far more to oversubscribed threads than they gain from a second one (benchmarks/RESULTS.md).
+os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 OUT = Path("demo_out")
 SUITES = ("libero_spatial",)

@@ -47,6 +47,7 @@ def test_yaml_1e_minus_5_reads_as_a_number(tmp_path):
         ("optim.betas=[0.9]", r"optim.betas must have 2 items, got 1"),
         ("optim.warmup_ratio=1.5", r"optim: warmup_ratio must lie in \[0, 1\)"),
         ("max_steps=0", r"recipe: max_steps must be > 0"),
+        ("cpu_threads=-1", r"recipe: cpu_threads must be >= 0"),
         ("model.dropout=2", r"model: dropout must lie in \[0, 1\)"),
         ("optim=3", r"optim must be a mapping"),
         ("max_steps", r"override 'max_steps' is not of the form key=value"),

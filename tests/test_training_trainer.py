@@ -320,3 +320,13 @@ def test_resume_refuses_a_folder_the_trainer_did_not_write_or_that_changed(tmp_p
         resume_from(foreign, "r3")
     _, result = resume_from(ckpt, "r4")  # the untouched folder resumes, moved: the paths are relative
     assert result.step == 8
+
+
+def test_cpu_threads_sets_torch_threads_for_the_run(tmp_path):
+    before = torch.get_num_threads()
+    want = 1 if before != 1 else 2
+    try:
+        train(tmp_path / "run", "max_steps=2", f"cpu_threads={want}")
+        assert torch.get_num_threads() == want
+    finally:
+        torch.set_num_threads(before)

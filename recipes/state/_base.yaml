@@ -11,6 +11,7 @@ max_steps: 6000
 batch_size: 128
 mixed_precision: fp32  # bf16 is slower than fp32 on CPU for a model this small
 seed: 0
+cpu_threads: 1  # a 1.85 M-parameter model: one thread is as fast idle and far faster on a busy machine
 save_every: 2000
 keep_last: 3
 log_every: 100

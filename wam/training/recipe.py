@@ -85,6 +85,7 @@ class Recipe:
     mixed_precision: Literal["fp32", "bf16", "fp16"] = "bf16"  # fp32 = no autocast
     gradient_checkpointing: bool = False
     seed: int = 42
+    cpu_threads: int = 0  # torch intra-op threads when training on CPU (0 = torch's default)
     save_every: int = 1000
     keep_last: int = 3  # full checkpoints kept (0 = all)
     keep_old_weights: bool = False  # older checkpoints lose trainer_state/ only, not their weights
@@ -107,6 +108,7 @@ class Recipe:
         _check(self.eval_every >= 0, "eval_every must be >= 0 (0 = off)")
         _check(self.eval_batches > 0, "eval_batches must be > 0")
         _check(self.num_workers >= 0, "num_workers must be >= 0")
+        _check(self.cpu_threads >= 0, "cpu_threads must be >= 0 (0 = torch's default)")
         _check(bool(self.output_dir), "output_dir must not be empty")
 
     def to_dict(self) -> dict:

@@ -191,6 +191,8 @@ class Trainer:
                 f"{acc.num_processes}; exact resume needs the same number"
             )
 
+        if r.cpu_threads and acc.device.type == "cpu":
+            torch.set_num_threads(r.cpu_threads)  # small models: one thread beats two on a busy machine
         set_seed(r.seed)  # identical init on every rank
         model = self.task.build_model()
         if resume is not None:
