@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 # One torch thread per process: the stages run up to two processes on a two-core machine, and small
-# models lose far more to oversubscribed threads than they gain from a second one (benchmarks/RESULTS.md).
+# models lose far more to oversubscribed threads than they gain from a second one.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 OUT = Path("demo_out")
