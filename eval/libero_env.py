@@ -49,6 +49,9 @@ ROBOSUITE_CAMERA = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}
 SETTLE_STEPS = 10
 SETTLE_ACTION = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
 DEFAULT_SEED = 7
+#: LIBERO's OSC_POSE controller (robosuite's ``output_max``): an action moves the eef by
+#: ``OSC_POS_SCALE * a[:3]`` m and turns it by the rotation vector ``OSC_ROT_SCALE * a[3:6]`` rad.
+OSC_POS_SCALE, OSC_ROT_SCALE = 0.05, 0.5
 #: ``reset(init=...)``: LIBERO's fixed init state ``trial``, or a scene drawn by the task's own samplers.
 INIT_MODES = ("fixed", "sampled")
 ARM_INIT_NOISE = 0.02  # rad, std of the arm joints around home in LIBERO's init states (robosuite default)

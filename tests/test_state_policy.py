@@ -9,11 +9,11 @@ from _state_policy_helpers import OBJECTS, TASK, feature_stats, observation, sma
 
 from data.features import STATE, pack_environment_state, unpack_environment_state
 from wam.policy import ENV_STATE_FIELDS, FlowPolicy, sample_flow
+from wam.rotation import axis_angle_to_matrix
 from wam.state_policy.config import StatePolicyConfig, instruction_words
 from wam.state_policy.features import (
     Featurizer,
-    axis_angle_to_matrix,
-    quat_wxyz_to_matrix,
+    object_rotations,
     rotation_6d,
 )
 from wam.state_policy.model import StateFlowModel
@@ -40,7 +40,8 @@ def test_rotations_match_known_matrices():
     # a quarter turn about z, as a w-first quaternion and as an axis-angle vector
     rz = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
     q = np.array([np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)])
-    np.testing.assert_allclose(quat_wxyz_to_matrix(q), rz, atol=1e-12)
+    np.testing.assert_allclose(object_rotations(q), rz, atol=1e-12)
+    np.testing.assert_allclose(object_rotations(np.zeros(4)), np.eye(3))  # an absent object's padding
     np.testing.assert_allclose(axis_angle_to_matrix(np.array([0.0, 0.0, np.pi / 2])), rz, atol=1e-12)
     # axis-angle near a half turn flips sign (pi - e vs -(pi - e) about x) but the 6D feature is continuous
     a, b = rotation_6d(axis_angle_to_matrix(np.array([[np.pi - 1e-4, 0, 0], [-(np.pi - 1e-4), 0, 0]])))

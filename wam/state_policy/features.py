@@ -21,6 +21,7 @@ import numpy as np
 
 from data.features import ACTION, STATE
 from data.normalize import FeatureStats, normalize
+from wam.rotation import axis_angle_to_matrix, quat_to_matrix
 
 SCENE_POSITION = "observation.environment_state.position"
 SCENE_JOINTS = "observation.environment_state.joints"
@@ -30,36 +31,12 @@ ROBOT_FEATURES = 11
 OBJECT_FEATURES = 15
 
 
-def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
-    """``(..., 4)`` w-first quaternions (normalised here) -> ``(..., 3, 3)`` rotation matrices."""
+def object_rotations(q: np.ndarray) -> np.ndarray:
+    """``(..., 4)`` w-first quaternions -> ``(..., 3, 3)`` matrices; an all-zero row (an absent object's
+    padding) maps to the identity."""
     q = np.asarray(q, dtype=np.float64)
-    q = q / np.maximum(np.linalg.norm(q, axis=-1, keepdims=True), 1e-12)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    r = np.stack(
-        [
-            1 - 2 * (y * y + z * z),
-            2 * (x * y - w * z),
-            2 * (x * z + w * y),
-            2 * (x * y + w * z),
-            1 - 2 * (x * x + z * z),
-            2 * (y * z - w * x),
-            2 * (x * z - w * y),
-            2 * (y * z + w * x),
-            1 - 2 * (x * x + y * y),
-        ],
-        axis=-1,
-    )
-    return r.reshape(*q.shape[:-1], 3, 3)
-
-
-def axis_angle_to_matrix(v: np.ndarray) -> np.ndarray:
-    """``(..., 3)`` axis-angle vectors (rad) -> ``(..., 3, 3)`` rotation matrices (Rodrigues)."""
-    v = np.asarray(v, dtype=np.float64)
-    angle = np.linalg.norm(v, axis=-1, keepdims=True)
-    axis = v / np.maximum(angle, 1e-12)
-    half = angle / 2.0
-    q = np.concatenate([np.cos(half), axis * np.sin(half)], axis=-1)
-    return quat_wxyz_to_matrix(q)
+    absent = ~np.any(q != 0.0, axis=-1, keepdims=True)
+    return quat_to_matrix(np.where(absent, np.array([1.0, 0.0, 0.0, 0.0]), q))
 
 
 def rotation_6d(m: np.ndarray) -> np.ndarray:
@@ -101,7 +78,7 @@ class Featurizer:
             [
                 (pos - eef) / REL_SCALE,
                 normalize(pos, self.pos_stats),
-                rotation_6d(quat_wxyz_to_matrix(rows[..., 3:7])),
+                rotation_6d(object_rotations(rows[..., 3:7])),
                 normalize(rows[..., 7:10], self.joint_stats),
             ],
             axis=-1,
