@@ -47,8 +47,10 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(PY) scripts/demo.py
 
+# One torch thread: the suite runs small models serially on a 2-core machine, where a second thread
+# gains little idle and loses many times over when other work shares the cores.
 test: $(STAMP) $(LEROBOT_STAMP) $(OPENPI_STAMP)
-	WAM_LEROBOT_PYTHON=$(abspath $(LEROBOT_VENV))/bin/python \
+	OMP_NUM_THREADS=1 WAM_LEROBOT_PYTHON=$(abspath $(LEROBOT_VENV))/bin/python \
 	WAM_OPENPI_PYTHON=$(abspath $(OPENPI_VENV))/bin/python $(PY) -m pytest -q
 
 test-slow: $(STAMP)
