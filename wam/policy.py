@@ -119,16 +119,28 @@ class FlowPolicy(Policy, Protocol):
     def flow_sampler(self, obs: Observation) -> FlowSampler: ...
 
 
+def euler_integrate(sampler: FlowSampler, velocity=None):
+    """Explicit Euler over ``sampler.time_grid()`` from ``sampler.noise()``: the normalised ``(H, A)`` tensor.
+
+    ``velocity(x, tau)`` defaults to ``sampler.velocity``; a latency-aware sampler passes a guided one (RTC).
+    Gradients are not switched off here: callers that want none wrap the call in ``torch.no_grad()``.
+    """
+    from wam.flow_matching import euler_step
+
+    v = velocity or sampler.velocity
+    x = sampler.noise()
+    grid = [float(t) for t in sampler.time_grid()]
+    for tau, nxt in zip(grid[:-1], grid[1:], strict=False):
+        x = euler_step(x, v(x, tau).to(x.dtype), tau, nxt)
+    return x
+
+
 def sample_flow(sampler: FlowSampler) -> np.ndarray:
     """Plain Euler integration of ``sampler`` from its noise to data: the unguided ``(H, 7)`` chunk."""
     import torch
 
     with torch.no_grad():
-        x = sampler.noise()
-        grid = sampler.time_grid()
-        for i in range(len(grid) - 1):
-            tau, nxt = float(grid[i]), float(grid[i + 1])
-            x = x + (nxt - tau) * sampler.velocity(x, tau)
+        x = euler_integrate(sampler)
     return sampler.unnormalize(x)
 
 

@@ -40,6 +40,7 @@ import numpy as np
 
 from wam.execution.base import ExecutionConfigError
 from wam.execution.naive_async import NaiveAsync
+from wam.policy import euler_integrate
 
 SCHEDULES = ("zeros", "ones", "linear", "exp")
 DEFAULT_BETA = 5.0
@@ -145,10 +146,9 @@ class RTC(NaiveAsync):
         target = torch.zeros(horizon, int(sampler.action_dim))
         target[:n] = torch.as_tensor(sampler.normalize(np.asarray(tail[:n])), dtype=torch.float32)
         beta = float(self.options["beta"])
-        x = sampler.noise()
-        target = target.to(dtype=x.dtype, device=x.device)
-        grid = sampler.time_grid()
-        for i in range(len(grid) - 1):
-            tau, nxt = float(grid[i]), float(grid[i + 1])
-            x = x + (nxt - tau) * guided_velocity(sampler.velocity, x, tau, target, weights, beta)
-        return sampler.unnormalize(x.detach())
+
+        def guided(x, tau: float):
+            goal = target.to(dtype=x.dtype, device=x.device)
+            return guided_velocity(sampler.velocity, x, tau, goal, weights, beta)
+
+        return sampler.unnormalize(euler_integrate(sampler, guided).detach())

@@ -39,6 +39,7 @@ import torch
 from wam import flow_matching as fm
 from wam.models import backbone as bb
 from wam.models.model import Context, WorldActionModel
+from wam.policy import euler_integrate
 
 
 class PartialExecutionError(RuntimeError):
@@ -170,11 +171,8 @@ def sample_chunk(
 
 
 def integrate(sampler: BlockSampler) -> ChunkSample:
-    """Plain Euler over ``sampler.time_grid()`` from ``sampler.noise()``."""
-    x = sampler.noise()
-    grid = sampler.time_grid().tolist()
-    for k in range(len(grid) - 1):
-        x = fm.euler_step(x, sampler.velocity(x, grid[k]).to(x.dtype), grid[k], grid[k + 1])
+    """Plain Euler from the sampler's noise (:func:`wam.policy.euler_integrate`), and its video block."""
+    x = euler_integrate(sampler)
     return ChunkSample(actions=x.float(), video=sampler.final_video())
 
 
