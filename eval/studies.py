@@ -25,7 +25,9 @@ listed in ``study.json``):
   Figure: success heat maps.
 * ``matched_budget`` (staleness paper Table 2): at the paper's ``(e, S)`` rows, the chunk-forced
   ``k = H - e`` (OFT-style) against the decoupled ``k = min(S, 4)``, same ``e``, same compute, on
-  libero_spatial. Table: both success rates and the gap.
+  libero_spatial; for ``H`` > the paper's ``K = 8`` also ``chunk_paper``, ``k = 8 - e``: the offset the
+  paper's chunk-forced protocol runs (the chunk's last ``e`` of its first 8 positions), which is what
+  its numbers measure. Table: the success rates and the gap (decoupled - chunk-forced).
 
 The plan on this machine (2 shared cores). A cell costs ``episodes x seconds per episode``. Seconds per
 episode (:data:`SECONDS_PER_EPISODE`) are CPU seconds of one worker through the runner without rendering
@@ -84,6 +86,8 @@ TABLE2 = {
     (2, 7): (85.4, 90.8),
     (3, 5): (90.4, 97.4),
 }
+#: The staleness paper's chunk length K (OpenVLA-OFT's): its chunk-forced offset is ``k = K - e``.
+PAPER_CHUNK = 8
 #: CPU seconds per episode at the step cap (no rendering, runner included, one worker;
 #: benchmarks/study_cost.py, benchmarks/RESULTS.md "LIBERO-LQ").
 SECONDS_PER_EPISODE = {"libero_spatial": 6.2, "libero_object": 4.8, "libero_goal": 5.3, "libero_10": 9.7}
@@ -160,7 +164,10 @@ def matched_budget_cells(suites, horizon: int, rows=tuple(TABLE2)) -> list[Cell]
     cells = []
     for suite in suites:
         for e, S in rows:
-            for label, k in (("chunk", horizon - e), ("decoupled", min(S, 4))):
+            protocols = [("chunk", horizon - e), ("decoupled", min(S, 4))]
+            if horizon > PAPER_CHUNK:  # the paper's chunk-forced offset, from the first K positions
+                protocols.insert(1, ("chunk_paper", PAPER_CHUNK - e))
+            for label, k in protocols:
                 spec = f"decoupled:offset={k},count={e}"
                 cells.append(
                     Cell(

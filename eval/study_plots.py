@@ -10,8 +10,9 @@ study's own table) and the study's figure:
   dashed reference lines (LIBERO-LQ Fig. 1 / 3);
 * ``staleness.png``: success-rate heat maps over staleness ``S`` (rows) and offset ``k`` (columns) per
   suite (staleness paper Fig. 3);
-* ``matched_budget.png`` and its table in ``study.md``: chunk-forced ``k = H - e`` against decoupled
-  ``k = min(S, 4)`` per ``(e, S)`` row, with the paper's numbers beside ours (Table 2).
+* ``matched_budget.png`` and its table in ``study.md``: chunk-forced ``k = H - e`` (and, for H > 8,
+  ``k = 8 - e``, the paper's) against decoupled ``k = min(S, 4)`` per ``(e, S)`` row, with the paper's
+  numbers beside ours (Table 2).
 
 Cells without results yet are left out (a partial study draws what it has); a cell's value is the
 suite's pooled success rate (%) and its quality aggregate (:mod:`eval.metrics`).
@@ -71,21 +72,25 @@ def matched_budget_table(manifest: dict, docs: dict) -> str:
             continue
         lab = c["labels"]
         rows.setdefault((c["suite"], lab["e"], lab["S"]), {})[lab["protocol"]] = (lab["k"], v["sr"], v["n"])
-    head = (
-        "| suite | (e, S) | chunk k | chunk SR % | decoupled k | decoupled SR % | gap "
-        "| paper chunk / decoupled / gap |"
-    )
-    lines = [head, "|" + "---|" * 8]
+    paper_k = any("chunk_paper" in r for r in rows.values())
+    protocols = ("chunk", "chunk_paper", "decoupled") if paper_k else ("chunk", "decoupled")
+    names = {"chunk": "chunk", "chunk_paper": "chunk (paper K = 8)", "decoupled": "decoupled"}
+    gap_of = "chunk_paper" if paper_k else "chunk"
+    head = "| suite | (e, S) | " + " | ".join(f"{names[p]} k | {names[p]} SR %" for p in protocols)
+    head += f" | gap (decoupled - {names[gap_of]}) | paper chunk / decoupled / gap |"
+    lines = [head, "|" + "---|" * (2 * len(protocols) + 4)]
     for (suite, e, S), r in sorted(rows.items()):
-        ck, csr, _ = r.get("chunk", (None, None, 0))
-        dk, dsr, _ = r.get("decoupled", (None, None, 0))
-        gap = None if csr is None or dsr is None else dsr - csr
+        cols = []
+        for proto in protocols:
+            k, sr, _ = r.get(proto, (None, None, 0))
+            cols.append(f"{_fmt(k, 1, '{}')} | {_fmt(sr, 1, '{:.1f}')}")
+        base, dsr = r.get(gap_of, (None, None, 0))[1], r.get("decoupled", (None, None, 0))[1]
+        gap = None if base is None or dsr is None else dsr - base
         paper = TABLE2.get((e, S))
         ptxt = "–" if paper is None else f"{paper[0]:.1f} / {paper[1]:.1f} / {paper[1] - paper[0]:+.1f}"
         lines.append(
-            f"| {SUITE_LABEL.get(suite, suite)} | ({e}, {S}) | {_fmt(ck, 1, '{}')} "
-            f"| {_fmt(csr, 1, '{:.1f}')} | {_fmt(dk, 1, '{}')} | {_fmt(dsr, 1, '{:.1f}')} "
-            f"| {_fmt(gap, 1, '{:+.1f}')} | {ptxt} |"
+            f"| {SUITE_LABEL.get(suite, suite)} | ({e}, {S}) | " + " | ".join(cols)
+            + f" | {_fmt(gap, 1, '{:+.1f}')} | {ptxt} |"
         )
     return "\n".join(lines)
 
@@ -212,10 +217,13 @@ def matched_budget_figure(manifest: dict, docs: dict, path: Path) -> Path:
     keys = [k for k in TABLE2 if k in rows] + sorted(set(rows) - set(TABLE2))
     fig, ax = plt.subplots(figsize=(max(5, 1.0 * len(keys) + 2), 3.6))
     x = np.arange(len(keys))
-    for i, (proto, label) in enumerate(
-        (("chunk", "chunk k = H - e"), ("decoupled", "decoupled k = min(S, 4)"))
-    ):
-        ax.bar(x + (i - 0.5) * 0.4, [rows[k].get(proto, np.nan) for k in keys], 0.4, label=label)
+    protocols = [("chunk", "chunk k = H - e"), ("decoupled", "decoupled k = min(S, 4)")]
+    if any("chunk_paper" in r for r in rows.values()):
+        protocols.insert(1, ("chunk_paper", "chunk k = 8 - e (paper's K)"))
+    width = 0.8 / len(protocols)
+    for i, (proto, label) in enumerate(protocols):
+        offset = (i - (len(protocols) - 1) / 2) * width
+        ax.bar(x + offset, [rows[k].get(proto, np.nan) for k in keys], width, label=label)
     ax.set_xticks(x, [f"e={e}, S={S}" for e, S in keys], fontsize=8, rotation=20)
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(0, 105)

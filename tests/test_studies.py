@@ -101,3 +101,41 @@ def test_a_study_runs_cell_by_cell_resumes_and_plots(tmp_path, capsys):
         == 0
     )
     assert "144 cells x 3 tasks x 2 trials = 864 episodes" in capsys.readouterr().out
+
+
+def test_matched_budget_adds_the_papers_chunk_offset_for_longer_chunks():
+    cells, _ = build_cells("matched_budget", ("libero_spatial",), 16)
+    pairs = {(c.labels["e"], c.labels["S"], c.labels["protocol"]): c.execution for c in cells}
+    assert len(cells) == 8 * 3
+    assert pairs[(2, 7, "chunk")] == "decoupled:count=2,offset=14"  # k = H - e
+    assert pairs[(2, 7, "chunk_paper")] == "decoupled:count=2,offset=6"  # k = 8 - e, the paper's K
+    assert pairs[(3, 0, "decoupled")] == "decoupled:count=3"  # k = min(S, 4) = 0
+    cells8, _ = build_cells("matched_budget", ("libero_spatial",), 8)
+    assert {c.labels["protocol"] for c in cells8} == {"chunk", "decoupled"}  # k = 8 - e is "chunk"
+
+
+def test_matched_budget_table_puts_the_papers_offset_beside_ours():
+    from dataclasses import asdict
+
+    from eval.study_plots import matched_budget_table
+
+    cells, _ = build_cells("matched_budget", ("libero_spatial",), 16)
+    rate = {"chunk": 0.0, "chunk_paper": 0.25, "decoupled": 0.75}
+    docs = {
+        c.key: {
+            "suites": {
+                "libero_spatial": {
+                    "success_rate": rate[c.labels["protocol"]],
+                    "overall_mean_progress": 0.5,
+                    "n_episodes": 8,
+                }
+            }
+        }
+        for c in cells
+        if (c.labels["e"], c.labels["S"]) == (2, 7)
+    }
+    table = matched_budget_table({"cells": [asdict(c) for c in cells]}, docs)
+    head, _, row = table.splitlines()
+    assert "chunk (paper K = 8) k" in head and "gap (decoupled - chunk (paper K = 8))" in head
+    # chunk k = 14: 0 %, paper's k = 6: 25 %, decoupled k = 4: 75 %, gap +50, the paper's 85.4 / 90.8
+    assert row == "| SPATIAL | (2, 7) | 14 | 0.0 | 6 | 25.0 | 4 | 75.0 | +50.0 | 85.4 / 90.8 / +5.4 |"
