@@ -129,6 +129,10 @@ class Scene:
         geom group 0 (robosuite's collision geoms), so meshes count with their real shape (a drawer's
         floor, not its bounding box).
         """
+        return self._ray_down_hit(xy, z_from, exclude)[0]
+
+    def _ray_down_hit(self, xy, z_from: float = 2.0, exclude=frozenset()) -> tuple[float, int]:
+        """:meth:`ray_down`'s ``(height, body id)`` of the hit; ``(-inf, -1)`` if none."""
         import mujoco
 
         skip = self._robot_bodies | self._bodies_of(exclude)
@@ -141,12 +145,27 @@ class Scene:
                 m, d, np.array([xy[0], xy[1], z]), np.array([0.0, 0.0, -1.0]), group, 1, -1, gid
             )
             if dist < 0:
-                return -np.inf
+                return -np.inf, -1
             z -= dist
-            if int(m.geom_bodyid[gid[0]]) not in skip:
-                return z
+            body = int(m.geom_bodyid[gid[0]])
+            if body not in skip:
+                return z, body
             z -= 1e-4
-        return -np.inf
+        return -np.inf, -1
+
+    def rests_on_slide(self, name: str) -> bool:
+        """Whether the body under the centre of ``name``'s bottom moves on a slide joint (a drawer):
+        the object lies in a drawer, which carries it along."""
+        import mujoco
+
+        lo, hi = self.box(name)
+        centre = 0.5 * (lo + hi)
+        _, body = self._ray_down_hit(centre[:2], z_from=lo[2] + 0.01, exclude={name})
+        if body < 0:
+            return False
+        m = self.model._model
+        first, n = int(m.body_jntadr[body]), int(m.body_jntnum[body])
+        return any(int(m.jnt_type[j]) == mujoco.mjtJoint.mjJNT_SLIDE for j in range(first, first + n))
 
     @cached_property
     def floor_height(self) -> float:

@@ -53,3 +53,30 @@ def test_oracle_opens_the_implicit_drawer_and_puts_the_bowl_inside():
         env.close()
     assert result.success and result.error is None and result.episode_progress == 1.0
     assert result.steps <= env.max_steps
+
+
+def test_a_bowl_in_a_drawer_is_grasped_where_the_outer_finger_has_room_and_never_dragged():
+    """libero_spatial 4 (the bowl in the open top drawer), init state 1: every rim pose reads as blocked
+    (the drawer's walls, the cabinet over its back), so the plan must not drag the bowl, and the pinch
+    goes where the outer finger is free (measured outward from the bowl's centre on every side)."""
+    import numpy as np
+
+    from eval.oracle.grasp import grasp_plan
+    from eval.oracle.pick_place import free_grasp
+
+    env = LiberoEnv("libero_spatial", 4, cameras=())
+    try:
+        env.reset(1)
+        scene = Scene(env)
+        bowl = "akita_black_bowl_1"
+        assert scene.rests_on_slide(bowl)
+        assert list(free_grasp(Controller(scene), bowl)) == []  # no drag: not a single action
+        point, _ = grasp_plan(scene, bowl)
+        lo, hi = scene.box(bowl)
+        out = np.array([*(point - 0.5 * (lo + hi))[:2], 0.0])
+        outer = point + 0.05 * out / np.linalg.norm(out)
+        assert scene.surface_height(outer[:2], exclude={bowl}, radius=0.012) < lo[2] + 0.005
+        env.reset(0)
+        assert not Scene(env).rests_on_slide("akita_black_bowl_2")  # the other bowl, on the cabinet top
+    finally:
+        env.close()

@@ -86,11 +86,15 @@ def rim_grasp(scene: Scene, name: str, placement: Placement | None = None) -> tu
     and at ``placement`` with the object's centre over ``placement.xy``); the highest obstacle under
     the outer finger; the size of the turn (ties go to the +y side, yaw 0).
     """
-    lo = scene.box(name)[0]
+    lo, hi = scene.box(name)
+    centre = 0.5 * (lo + hi)
     pos = scene.pos(name)
     best = None
     for point, yaw in rim_poses(scene, name):
-        u = np.array([-np.sin(yaw), np.cos(yaw), 0.0])  # the pinch direction: outward, along the closing axis
+        # the pinch direction, outward from the centre (the yaw is wrapped to a half turn: it cannot say
+        # which of the two opposite rim points this is)
+        u = np.array([*(point - centre)[:2], 0.0])
+        u /= np.linalg.norm(u)
         outer = point + 0.05 * u  # the open outer finger
         obstacle = scene.surface_height(outer[:2], exclude={name}, radius=0.012)
         n_blocked = int(blocked(scene, point, yaw, name))

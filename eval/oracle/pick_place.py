@@ -178,12 +178,13 @@ def pick_place(
 def free_grasp(ctl: Controller, name: str, placement: Placement | None = None) -> Skill:
     """If every grasp of a bowl-like ``name`` is :func:`~eval.oracle.grasp.blocked` (an open drawer
     hangs over it), drag it out the shortest way that frees one (:func:`~eval.oracle.push.freeing_shift`).
-    Returns whether a grasp is free now."""
+    An object lying in a drawer is never dragged (the drawer's walls and the cabinet over its back read
+    as blocked, yet the top-down pinch fits: libero_spatial task 4). Returns whether a grasp is free now."""
     scene = ctl.scene
     point, yaw = grasp_plan(scene, name, placement)
     if not blocked(scene, point, yaw, name):
         return True
-    if not any(k in name for k in RIM_OBJECTS):
+    if not any(k in name for k in RIM_OBJECTS) or scene.rests_on_slide(name):
         return False
     shift = freeing_shift(scene, name)
     if shift is None or np.linalg.norm(shift) == 0:
