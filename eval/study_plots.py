@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from eval.report import SUITE_LABEL, _save
-from eval.studies import TABLE2, load_study
+from eval.studies import PAPER_CHUNK, TABLE2, load_study
 from wam.fileio import atomic_write
 
 
@@ -64,6 +64,13 @@ def cells_table(manifest: dict, docs: dict) -> str:
     return "\n".join(lines)
 
 
+def _matched_protocols(rows: dict) -> tuple[str, ...]:
+    """The matched-budget protocols present in ``rows`` (``{row: {protocol: ...}}``), in column order."""
+    if any("chunk_paper" in r for r in rows.values()):  # H > the paper's K: its offset beside ours
+        return ("chunk", "chunk_paper", "decoupled")
+    return ("chunk", "decoupled")
+
+
 def matched_budget_table(manifest: dict, docs: dict) -> str:
     rows: dict[tuple[str, int, int], dict] = {}
     for c in manifest["cells"]:
@@ -72,10 +79,9 @@ def matched_budget_table(manifest: dict, docs: dict) -> str:
             continue
         lab = c["labels"]
         rows.setdefault((c["suite"], lab["e"], lab["S"]), {})[lab["protocol"]] = (lab["k"], v["sr"], v["n"])
-    paper_k = any("chunk_paper" in r for r in rows.values())
-    protocols = ("chunk", "chunk_paper", "decoupled") if paper_k else ("chunk", "decoupled")
-    names = {"chunk": "chunk", "chunk_paper": "chunk (paper K = 8)", "decoupled": "decoupled"}
-    gap_of = "chunk_paper" if paper_k else "chunk"
+    protocols = _matched_protocols(rows)
+    names = {"chunk": "chunk", "chunk_paper": f"chunk (paper K = {PAPER_CHUNK})", "decoupled": "decoupled"}
+    gap_of = "chunk_paper" if "chunk_paper" in protocols else "chunk"
     head = "| suite | (e, S) | " + " | ".join(f"{names[p]} k | {names[p]} SR %" for p in protocols)
     head += f" | gap (decoupled - {names[gap_of]}) | paper chunk / decoupled / gap |"
     lines = [head, "|" + "---|" * (2 * len(protocols) + 4)]
@@ -217,13 +223,16 @@ def matched_budget_figure(manifest: dict, docs: dict, path: Path) -> Path:
     keys = [k for k in TABLE2 if k in rows] + sorted(set(rows) - set(TABLE2))
     fig, ax = plt.subplots(figsize=(max(5, 1.0 * len(keys) + 2), 3.6))
     x = np.arange(len(keys))
-    protocols = [("chunk", "chunk k = H - e"), ("decoupled", "decoupled k = min(S, 4)")]
-    if any("chunk_paper" in r for r in rows.values()):
-        protocols.insert(1, ("chunk_paper", "chunk k = 8 - e (paper's K)"))
+    labels = {
+        "chunk": "chunk k = H - e",
+        "chunk_paper": f"chunk k = {PAPER_CHUNK} - e (paper's K)",
+        "decoupled": "decoupled k = min(S, 4)",
+    }
+    protocols = _matched_protocols(rows)
     width = 0.8 / len(protocols)
-    for i, (proto, label) in enumerate(protocols):
+    for i, proto in enumerate(protocols):
         offset = (i - (len(protocols) - 1) / 2) * width
-        ax.bar(x + offset, [rows[k].get(proto, np.nan) for k in keys], width, label=label)
+        ax.bar(x + offset, [rows[k].get(proto, np.nan) for k in keys], width, label=labels[proto])
     ax.set_xticks(x, [f"e={e}, S={S}" for e, S in keys], fontsize=8, rotation=20)
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(0, 105)
