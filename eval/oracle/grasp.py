@@ -22,6 +22,7 @@ from eval.scene import Scene
 RIM_OBJECTS = ("bowl", "mug", "ramekin")  # grasped by pinching the rim wall
 MAX_OPENING = 0.075  # m, the widest object the open fingers take across
 BLOCK_TOL = 0.01  # m a footprint obstacle may rise above the clearance before a grasp pose counts as blocked
+HELD_MIN_FINGER = 0.001  # m, finger joint position above which the closed fingers hold something between them
 
 
 @dataclass(frozen=True)
@@ -108,8 +109,10 @@ def rim_grasp(scene: Scene, name: str, placement: Placement | None = None) -> tu
 
 
 def held(scene: Scene, name: str) -> bool:
-    """Whether ``name`` hangs in the closed gripper: the eef within 3 cm of its box, clear of the surface."""
+    """Whether ``name`` hangs in the closed gripper: the eef within 3 cm of its box, clear of the surface,
+    the fingers not shut on nothing (above ``HELD_MIN_FINGER``; a pinched bowl rim, a few mm thick,
+    leaves them at ~2 mm, and less as the bowl tips in the pinch)."""
     lo, hi = scene.box(name)
     near = np.linalg.norm(scene.eef - np.clip(scene.eef, lo, hi)) < 0.03
     below = scene.surface_height(scene.pos(name)[:2], exclude={name}, radius=0.0, z_from=lo[2] - 1e-3)
-    return bool(near and lo[2] - below > 0.01 and scene.finger_qpos[0] > 0.002)
+    return bool(near and lo[2] - below > 0.01 and scene.finger_qpos[0] > HELD_MIN_FINGER)
