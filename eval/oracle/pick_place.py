@@ -201,34 +201,45 @@ def articulated_region(scene: Scene, name: str) -> bool:
 
 
 def open_sky_slot(
-    scene: Scene, name: str, region: str, margin: float = 0.01, step: float = 0.01
+    scene: Scene,
+    name: str,
+    region: str,
+    margin: float = 0.01,
+    step: float = 0.005,
+    clear: float = 0.005,
+    tol: float = 0.005,
 ) -> np.ndarray:
     """Offset ``(2,)`` (m) from ``region``'s centre to where ``name`` can be lowered in from above.
 
-    An open drawer sticks out of its cabinet only partly: over its back the cabinet hangs. Candidate
-    centres on a ``step`` grid inside the region's box (``margin`` from its sides) are scored by how
-    far the highest surface under the object's footprint (its box's half-diagonal in xy, 5 mm more)
-    rises above the surface under its centre; the best, then the nearest the centre, wins.
+    An open drawer sticks out of its cabinet only partly: over its back the cabinet hangs, and the
+    handle of the drawer above sticks out over it, so the part open from above may be barely wider
+    than the object (libero_10 3: 11-12 cm for a 10.7 cm bowl). A height map (rays cast down every
+    ``step`` m over the region and the object's reach around it) gives, for each candidate centre on
+    that grid inside the region's box (``margin`` from its sides), the distance to the nearest point
+    whose surface is not level (more than ``tol`` m off) with the surface under the centre: a wall, a
+    handle overhead, a drop. The footprint is a disc of half the object's wider side plus ``clear``;
+    candidates are scored by how far that distance falls short of it (mm), then by their distance
+    from the region's centre: the clear spot nearest the centre, or else the least overlapping one
+    (the middle of a gap narrower than the disc), never the lowest-walled overlap.
     """
     lo, hi = scene.region_box(region)
     centre = scene.pos(region)[:2]
     olo, ohi = scene.box(name)
-    r = 0.5 * float(np.max(ohi[:2] - olo[:2])) + 0.005
-    ring = r * np.array([[np.cos(a), np.sin(a)] for a in np.linspace(0.0, 2 * np.pi, 12, endpoint=False)])
+    radius = 0.5 * float(np.max(ohi[:2] - olo[:2])) + clear
     half = np.maximum(0.5 * (hi[:2] - lo[:2]) - margin, 0.0)
-    gx = np.arange(-half[0], half[0] + 1e-9, step)
-    gy = np.arange(-half[1], half[1] + 1e-9, step)
-    offsets = sorted(((x, y) for x in gx for y in gy), key=lambda o: o[0] ** 2 + o[1] ** 2)
+    reach = 0.5 * (hi[:2] - lo[:2]) + radius + step
+    kx, ky = (np.arange(-np.ceil(r / step), np.ceil(r / step) + 1) * step for r in reach)
+    grid = np.stack(np.meshgrid(kx, ky, indexing="ij"), axis=-1).reshape(-1, 2)  # offsets from the centre
+    heights = np.array([scene.ray_down(centre + o, exclude={name}) for o in grid])
+    candidates = np.flatnonzero(np.all(np.abs(grid) <= half + 1e-9, axis=1))
     best = None
-    for off in offsets:
-        p = centre + np.asarray(off)
-        floor = scene.ray_down(p, exclude={name})
-        rise = max(scene.ray_down(q, exclude={name}) for q in p + ring) - floor
-        score = round(max(rise - 0.005, 0.0), 3)
+    for k in candidates:
+        off = grid[k]
+        uneven = np.abs(heights - heights[k]) > tol  # -inf (nothing below) counts too
+        gap = float(np.min(np.linalg.norm(grid[uneven] - off, axis=1))) if uneven.any() else np.inf
+        score = (round(max(radius - gap, 0.0), 3), round(float(off @ off), 6))
         if best is None or score < best[0]:
-            best = (score, np.asarray(off, dtype=float))
-            if score == 0.0:
-                break
+            best = (score, off.copy())
     return best[1]
 
 
