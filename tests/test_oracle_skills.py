@@ -80,3 +80,64 @@ def test_a_bowl_in_a_drawer_is_grasped_where_the_outer_finger_has_room_and_never
         assert not Scene(env).rests_on_slide("akita_black_bowl_2")  # the other bowl, on the cabinet top
     finally:
         env.close()
+
+
+def test_oracle_puts_the_bowl_level_into_a_barely_wide_enough_drawer_and_shuts_it():
+    """libero_10 3 ("put the black bowl in the bottom drawer of the cabinet and close it"), init state 1:
+    the open drawer is free from above over only ~11 cm (its front wall, the middle drawer's handle)
+    for a 10.7 cm bowl. The rim pinch holds on the first grasp (the fingers close to under 2 mm on
+    the thin rim), the bowl goes in the middle of the gap, level on the drawer's floor (not tilted on
+    its front wall), and the drawer then shuts."""
+    import numpy as np
+
+    from eval.episode import run_episode
+    from eval.oracle import OraclePolicy
+    from eval.progress import ProgressTracker
+    from wam.execution import Sync
+
+    bowl, region = "akita_black_bowl_1", "white_cabinet_1_bottom_region"
+    env = LiberoEnv("libero_10", 3, cameras=())
+    grips, inside = [], []
+
+    def record(rec):
+        grips.append(float(rec.action[6]))
+        inside.append(bool(env.domain._eval_predicate(["in", bowl, region])))
+
+    try:
+        result = run_episode(env, OraclePolicy(), Sync(), 1, tracker=ProgressTracker(env), on_step=record)
+        tilt = np.degrees(np.arccos(np.clip(Scene(env).mat(bowl)[2, 2], -1.0, 1.0)))
+    finally:
+        env.close()
+    assert result.success and result.error is None and result.steps <= env.max_steps
+    first_in = inside.index(True)
+    closes = sum(1 for a, b in zip(grips[:first_in], grips[1:first_in], strict=False) if a < 0 < b)
+    assert closes == 1, f"the bowl was grasped {closes} times before it went in"
+    assert tilt < 5.0, f"the bowl lies tilted {tilt:.1f} degrees in the drawer"
+
+
+def test_a_rim_pinch_that_closes_under_two_mm_still_holds_the_bowl():
+    """libero_10 3, init state 2: the pinch of the black bowl's thin rim (-x side, as planned for the
+    drawer) closes the fingers to under 2 mm once the bowl tips in it; ``pick`` must report it held
+    (it used to read as lost, and the lifted bowl was dropped)."""
+    from eval.oracle.grasp import Placement
+    from eval.oracle.pick_place import open_sky_slot, pick
+
+    bowl, region = "akita_black_bowl_1", "white_cabinet_1_bottom_region"
+    env = LiberoEnv("libero_10", 3, cameras=())
+    try:
+        env.reset(2)
+        scene = Scene(env)
+        at = scene.pos(region)[:2] + open_sky_slot(scene, bowl, region)
+        placement = Placement(at, scene.surface_height(at, exclude={bowl}) + 0.03)
+        z0 = scene.pos(bowl)[2]
+        skill = pick(Controller(scene), bowl, 0.16, placement)
+        while True:
+            try:
+                env.step(next(skill))
+            except StopIteration as stop:
+                holds = stop.value
+                break
+        assert scene.finger_qpos[0] < 0.002  # the case: fingers nearly shut on the rim wall
+        assert scene.pos(bowl)[2] > z0 + 0.10 and holds
+    finally:
+        env.close()
