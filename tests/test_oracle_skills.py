@@ -141,3 +141,29 @@ def test_a_rim_pinch_that_closes_under_two_mm_still_holds_the_bowl():
         assert scene.pos(bowl)[2] > z0 + 0.10 and holds
     finally:
         env.close()
+
+
+def test_a_box_beside_a_tall_carton_is_grasped_where_the_fingers_have_room():
+    """libero_10 1 ("put both the cream cheese box and the butter in the basket"), init state 4: the milk
+    carton stands 2.8 cm off the cream cheese box's long side, under the open finger of the plain top
+    grasp (which came down on the carton's top, three times). The grasp slides along the box and turns
+    15 degrees where nothing but the table is under the fingers and the hand; the episode succeeds."""
+    from eval.episode import run_episode
+    from eval.oracle import OraclePolicy, grasp_plan
+    from eval.oracle.grasp import crowded, top_grasp
+    from eval.progress import ProgressTracker
+    from wam.execution import Sync
+
+    box = "cream_cheese_1"
+    env = LiberoEnv("libero_10", 1, cameras=())
+    try:
+        env.reset(4)
+        scene = Scene(env)
+        plain = top_grasp(scene, box)
+        assert crowded(scene, *plain, box)
+        point, yaw = grasp_plan(scene, box)
+        assert not crowded(scene, point, yaw, box)
+        result = run_episode(env, OraclePolicy(), Sync(), 4, tracker=ProgressTracker(env))
+    finally:
+        env.close()
+    assert result.success and result.error is None

@@ -1,6 +1,7 @@
 """Grasp planning: where to close the fingers on an object, and whether it is held.
 
-* :func:`grasp_plan` — a top grasp across the object's narrow horizontal side, or for bowl-like
+* :func:`grasp_plan` — a top grasp across the object's narrow horizontal side (slid along it or
+  turned a little where a neighbour blocks a finger, :func:`top_grasp_poses`), or for bowl-like
   objects (:data:`RIM_OBJECTS`) a pinch of the rim wall (:func:`rim_grasp`);
 * :func:`held` — whether the object hangs in the closed gripper (a geometric test; LIBERO's fingerpad
   contact flag flickers on rim pinches).
@@ -15,13 +16,25 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eval.oracle.clearance import required_height
+from eval.oracle.clearance import (
+    CLEARANCE,
+    FINGER_DEPTH,
+    FINGER_HALF_SPAN,
+    FINGER_HALF_WIDTH,
+    HAND_BOTTOM,
+    HAND_HALF_LENGTH,
+    HAND_HALF_WIDTH,
+    closing_axis,
+    rectangle,
+    required_height,
+)
 from eval.oracle.controller import wrap_half_turn
 from eval.scene import Scene
 
 RIM_OBJECTS = ("bowl", "mug", "ramekin")  # grasped by pinching the rim wall
 MAX_OPENING = 0.075  # m, the widest object the open fingers take across
 BLOCK_TOL = 0.01  # m a footprint obstacle may rise above the clearance before a grasp pose counts as blocked
+TOP_GRASP_TURNS = tuple(np.radians([0.0, 15.0, -15.0, 30.0, -30.0]))  # rad, tried off the narrow side
 HELD_MIN_FINGER = 0.001  # m, finger joint position above which the closed fingers hold something between them
 
 
@@ -35,9 +48,21 @@ class Placement:
 
 
 def grasp_plan(scene: Scene, name: str, placement: Placement | None = None) -> tuple[np.ndarray, float]:
-    """Grasp point ``(3,)`` (world, at the grip site) and gripper yaw (rad) for object ``name``."""
+    """Grasp point ``(3,)`` (world, at the grip site) and gripper yaw (rad) for object ``name``.
+
+    Bowl-like objects: :func:`rim_grasp`. Anything else: the first of :func:`top_grasp_poses` that is
+    not :func:`crowded` (a tall neighbour where a finger or the hand would come down), else the plain
+    top grasp.
+    """
     if any(k in name for k in RIM_OBJECTS):
         return rim_grasp(scene, name, placement)
+    poses = top_grasp_poses(scene, name)
+    return next(((p, y) for p, y in poses if not crowded(scene, p, y, name)), poses[0])
+
+
+def top_grasp(scene: Scene, name: str) -> tuple[np.ndarray, float]:
+    """The plain top grasp: fingers across the object's narrow horizontal side over its centre,
+    ``min(2.5 cm, 45 % of its height)`` below its top; ``(grip point (3,) m, yaw rad)``."""
     lo, hi = scene.box(name)
     height = hi[2] - lo[2]
     r = scene.mat(name)
@@ -53,6 +78,68 @@ def grasp_plan(scene: Scene, name: str, placement: Placement | None = None) -> t
     depth = min(0.025, 0.45 * height)
     point = np.array([0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1]), hi[2] - depth])
     return point, float(yaw)
+
+
+def top_grasp_poses(scene: Scene, name: str, step: float = 0.01) -> list[tuple[np.ndarray, float]]:
+    """:func:`top_grasp` and its variants, in order of preference (the smaller turn, then the smaller
+    slide): the grip point slid across the closing axis along the object (``step`` m apart, the
+    fingers kept 5 mm inside its ends), the closing axis turned by up to ``TOP_GRASP_TURNS`` where
+    the chord across the object through the grip point still fits the open fingers (``MAX_OPENING``).
+    """
+    point0, yaw0 = top_grasp(scene, name)
+    r = scene.mat(name)
+    ax, ay = r[:2, 0], r[:2, 1]  # the object's horizontal axes (world xy)
+    half = 0.5 * scene.local_extent(name)[:2]
+    lo, hi = scene.box(name)
+    centre = 0.5 * (lo + hi)[:2]
+    c0 = closing_axis(yaw0)
+    u = np.array([-c0[1], c0[0]])  # along the object, across the closing axis
+    reach = abs(u @ ax) * half[0] + abs(u @ ay) * half[1] - FINGER_HALF_WIDTH - 0.005
+    slides = np.arange(step, max(reach, 0.0) + 1e-9, step)
+    slides = np.concatenate([[0.0], np.ravel(np.column_stack([slides, -slides]))])
+    poses = []
+    for turn in TOP_GRASP_TURNS:
+        yaw = float(wrap_half_turn(yaw0 + turn))
+        c = closing_axis(yaw)
+        for s in slides:
+            xy = point0[:2] + s * u
+            rel = xy - centre
+            chord = box_chord(half, np.array([rel @ ax, rel @ ay]), np.array([c @ ax, c @ ay]))
+            if turn == 0.0 or chord < MAX_OPENING:
+                poses.append((np.array([*xy, point0[2]]), yaw))
+    return poses
+
+
+def box_chord(half: np.ndarray, p: np.ndarray, d: np.ndarray) -> float:
+    """Length (m) of the line through ``p`` ``(2,)`` along ``d`` ``(2,)`` inside the rectangle of half
+    extents ``half`` ``(2,)`` (all in the rectangle's frame, centred on it); 0 if it misses it."""
+    d = d / np.linalg.norm(d)
+    t0, t1 = -np.inf, np.inf
+    for k in range(2):
+        if abs(d[k]) < 1e-9:
+            if abs(p[k]) > half[k]:
+                return 0.0
+            continue
+        a, b = sorted(((-half[k] - p[k]) / d[k], (half[k] - p[k]) / d[k]))
+        t0, t1 = max(t0, a), min(t1, b)
+    return float(max(t1 - t0, 0.0))
+
+
+def crowded(scene: Scene, point: np.ndarray, yaw: float, name: str, tol: float = BLOCK_TOL) -> bool:
+    """Whether the open gripper coming down to grip-site ``point`` ``(3,)`` (yaw ``yaw``) meets a
+    neighbour of ``name``: like :func:`blocked`, but what ``name`` stands on (any surface no more than
+    5 mm above its bottom) does not count; a flat object's top grasp has the fingertips at the table.
+    The open fingers are sampled every 1.7 cm along the closing axis."""
+    bottom = scene.box(name)[0][2]
+    axis = closing_axis(yaw)
+
+    def top(points: np.ndarray) -> float:
+        heights = [scene.ray_down(p, exclude={name}) for p in points]
+        return max((h for h in heights if h > bottom + 0.005), default=-np.inf)
+
+    hand = top(rectangle(point, axis, HAND_HALF_LENGTH, HAND_HALF_WIDTH)) - HAND_BOTTOM
+    fingers = top(rectangle(point, axis, FINGER_HALF_SPAN, FINGER_HALF_WIDTH, n=9)) + FINGER_DEPTH
+    return max(hand, fingers) + CLEARANCE > point[2] + tol
 
 
 def blocked(scene: Scene, point: np.ndarray, yaw: float, name: str, tol: float = BLOCK_TOL) -> bool:
