@@ -46,10 +46,12 @@ def rectangle(centre: np.ndarray, axis: np.ndarray, half_length: float, half_wid
     return (centre[None, None, :2] + s[:, None, None] * axis + t[None, :, None] * across).reshape(-1, 2)
 
 
-def surface_under(scene: Scene, points: np.ndarray, exclude=frozenset()) -> float:
-    """Highest collision surface (m) under any of ``points`` ``(..., 2)`` (``-inf`` if none)."""
+def surface_under(scene: Scene, points: np.ndarray, exclude=frozenset(), above: float = -np.inf) -> float:
+    """Highest collision surface (m) under any of ``points`` ``(..., 2)`` higher than ``above`` (m;
+    ``-inf`` if none)."""
     pts = np.asarray(points, dtype=float).reshape(-1, 2)
-    return max((scene.ray_down(p, exclude=exclude) for p in pts), default=-np.inf)
+    heights = (scene.ray_down(p, exclude=exclude) for p in pts)
+    return max((h for h in heights if h > above), default=-np.inf)
 
 
 def required_height(
@@ -61,19 +63,23 @@ def required_height(
     carried_offset: np.ndarray | None = None,
     hang: float = 0.0,
     open_fingers: bool = True,
+    above: float = -np.inf,
+    finger_samples: int = 3,
 ) -> float:
     """Lowest grip-site height (m) at ``xy`` (yaw ``yaw``) clearing what is below by ``CLEARANCE``.
 
     ``carried``: an object held below the grip site, its bottom ``hang`` (m) below it and its centre at
     ``xy + carried_offset`` (``(2,)`` m); its footprint is its current box. ``exclude`` names objects
-    that do not count (the one about to be grasped).
+    that do not count (the one about to be grasped); surfaces no higher than ``above`` (m) do not count
+    either (what the object to be grasped stands on). ``finger_samples``: points per finger row.
     """
     skip = set(exclude) | ({carried} if carried else set())
     axis = closing_axis(yaw)
     xy = np.asarray(xy, dtype=float)[:2]
-    hand = surface_under(scene, rectangle(xy, axis, HAND_HALF_LENGTH, HAND_HALF_WIDTH), skip)
+    hand = surface_under(scene, rectangle(xy, axis, HAND_HALF_LENGTH, HAND_HALF_WIDTH), skip, above)
     span = FINGER_HALF_SPAN if open_fingers else FINGER_HALF_WIDTH
-    fingers = surface_under(scene, rectangle(xy, axis, span, FINGER_HALF_WIDTH, n=3), skip)
+    finger_row = rectangle(xy, axis, span, FINGER_HALF_WIDTH, n=finger_samples)
+    fingers = surface_under(scene, finger_row, skip, above)
     need = max(hand - HAND_BOTTOM, fingers + FINGER_DEPTH)
     if carried is not None:
         lo, hi = scene.box(carried)

@@ -16,18 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eval.oracle.clearance import (
-    CLEARANCE,
-    FINGER_DEPTH,
-    FINGER_HALF_SPAN,
-    FINGER_HALF_WIDTH,
-    HAND_BOTTOM,
-    HAND_HALF_LENGTH,
-    HAND_HALF_WIDTH,
-    closing_axis,
-    rectangle,
-    required_height,
-)
+from eval.oracle.clearance import FINGER_HALF_WIDTH, closing_axis, required_height
 from eval.oracle.controller import wrap_half_turn
 from eval.scene import Scene
 
@@ -129,17 +118,10 @@ def crowded(scene: Scene, point: np.ndarray, yaw: float, name: str, tol: float =
     """Whether the open gripper coming down to grip-site ``point`` ``(3,)`` (yaw ``yaw``) meets a
     neighbour of ``name``: like :func:`blocked`, but what ``name`` stands on (any surface no more than
     5 mm above its bottom) does not count; a flat object's top grasp has the fingertips at the table.
-    The open fingers are sampled every 1.7 cm along the closing axis."""
+    The open fingers are sampled at 9 points along the closing axis."""
     bottom = scene.box(name)[0][2]
-    axis = closing_axis(yaw)
-
-    def top(points: np.ndarray) -> float:
-        heights = [scene.ray_down(p, exclude={name}) for p in points]
-        return max((h for h in heights if h > bottom + 0.005), default=-np.inf)
-
-    hand = top(rectangle(point, axis, HAND_HALF_LENGTH, HAND_HALF_WIDTH)) - HAND_BOTTOM
-    fingers = top(rectangle(point, axis, FINGER_HALF_SPAN, FINGER_HALF_WIDTH, n=9)) + FINGER_DEPTH
-    return max(hand, fingers) + CLEARANCE > point[2] + tol
+    need = required_height(scene, point[:2], yaw, exclude={name}, above=bottom + 0.005, finger_samples=9)
+    return need > point[2] + tol
 
 
 def blocked(scene: Scene, point: np.ndarray, yaw: float, name: str, tol: float = BLOCK_TOL) -> bool:
