@@ -167,3 +167,36 @@ def test_a_box_beside_a_tall_carton_is_grasped_where_the_fingers_have_room():
     finally:
         env.close()
     assert result.success and result.error is None
+
+
+def test_a_carried_object_clears_the_thin_rim_of_a_basket():
+    """libero_object 5 (the tomato sauce into the basket), init state 4: the basket's rim is a band ~1.5 cm
+    wide at 13.6 cm. Wherever the carried can's footprint crosses that band, the height the gripper needs
+    must clear it: sampled every 3 cm, half of the can's positions over the wall read the basket's floor,
+    and the carried can pushed the basket away on half of the first attempts."""
+    import numpy as np
+
+    from eval.oracle.clearance import CLEARANCE, required_height
+
+    env = LiberoEnv("libero_object", 5, cameras=())
+    try:
+        env.reset(4)
+        scene = Scene(env)
+        can, basket = "tomato_sauce_1", "basket_1"
+        lo, hi = scene.box(can)
+        half = 0.5 * (hi[:2] - lo[:2])
+        hang = 0.08  # m, the can's bottom below the grip site
+        centre = scene.pos(basket)[:2]
+        blo, _ = scene.box(basket)
+        for y in np.arange(blo[1] - half[1], blo[1] + 0.03, 0.002):  # the can's centre across the near wall
+            xy = np.array([centre[0], y])
+            dense = [
+                scene.ray_down(xy + np.array([dx, dy]), exclude={can})
+                for dx in np.linspace(-half[0], half[0], 31)
+                for dy in np.linspace(-half[1], half[1], 31)
+            ]
+            rim = max(dense)
+            need = required_height(scene, xy, 0.0, carried=can, carried_offset=np.zeros(2), hang=hang)
+            assert need >= rim + hang + CLEARANCE - 0.01, f"can at y={y:.3f}: needs {need:.3f}, rim {rim:.3f}"
+    finally:
+        env.close()

@@ -29,6 +29,8 @@ FINGER_HALF_SPAN = 0.068  # m, outer faces of the open fingers along the closing
 FINGER_HALF_WIDTH = 0.011  # m
 FINGER_DEPTH = 0.012  # m, fingertips below the grip site
 CLEARANCE = 0.015  # m kept between the gripper (or a carried object) and what it passes over
+SAMPLE_STEP = 0.01  # m between the rays under a carried object's footprint and between a path's samples:
+# finer than a container's rim (a basket's is ~1.5 cm wide), which a 3 cm grid steps over half the time
 TRACK_SLACK = 0.03  # m the OSC may sag below a straight line while it moves
 BIG_TURN = 0.6  # rad of yaw change above which transit turns in place before it moves
 
@@ -38,11 +40,14 @@ def closing_axis(yaw: float) -> np.ndarray:
     return np.array([-np.sin(yaw), np.cos(yaw)])
 
 
-def rectangle(centre: np.ndarray, axis: np.ndarray, half_length: float, half_width: float, n: int = 5):
-    """Sample points ``(n * 3, 2)`` of a rectangle centred at ``centre`` with its long side along ``axis``."""
+def rectangle(
+    centre: np.ndarray, axis: np.ndarray, half_length: float, half_width: float, n: int = 5, n_across: int = 3
+):
+    """Sample points ``(n * n_across, 2)`` of a rectangle centred at ``centre`` with its long side along
+    ``axis`` (a grid, its outer rows on the edges)."""
     across = np.array([-axis[1], axis[0]])
     s = np.linspace(-half_length, half_length, n)
-    t = np.array([-half_width, 0.0, half_width])
+    t = np.linspace(-half_width, half_width, n_across)
     return (centre[None, None, :2] + s[:, None, None] * axis + t[None, :, None] * across).reshape(-1, 2)
 
 
@@ -69,9 +74,10 @@ def required_height(
     """Lowest grip-site height (m) at ``xy`` (yaw ``yaw``) clearing what is below by ``CLEARANCE``.
 
     ``carried``: an object held below the grip site, its bottom ``hang`` (m) below it and its centre at
-    ``xy + carried_offset`` (``(2,)`` m); its footprint is its current box. ``exclude`` names objects
-    that do not count (the one about to be grasped); surfaces no higher than ``above`` (m) do not count
-    either (what the object to be grasped stands on). ``finger_samples``: points per finger row.
+    ``xy + carried_offset`` (``(2,)`` m); its footprint is its current box, sampled every ``SAMPLE_STEP``.
+    ``exclude`` names objects that do not count (the one about to be grasped); surfaces no higher than
+    ``above`` (m) do not count either (what the object to be grasped stands on). ``finger_samples``: points
+    per finger row.
     """
     skip = set(exclude) | ({carried} if carried else set())
     axis = closing_axis(yaw)
@@ -85,7 +91,9 @@ def required_height(
         lo, hi = scene.box(carried)
         centre = xy + (np.zeros(2) if carried_offset is None else np.asarray(carried_offset)[:2])
         half = 0.5 * (hi[:2] - lo[:2])
-        below = surface_under(scene, rectangle(centre, np.array([1.0, 0.0]), half[0], half[1], n=3), skip)
+        nx, ny = (max(3, int(np.ceil(2.0 * h / SAMPLE_STEP)) + 1) for h in half)
+        footprint = rectangle(centre, np.array([1.0, 0.0]), half[0], half[1], n=nx, n_across=ny)
+        below = surface_under(scene, footprint, skip)
         need = max(need, below + hang)
     return float(need + CLEARANCE)
 
@@ -98,7 +106,7 @@ def path_height(
     grip: float,
     exclude=frozenset(),
     carried: str | None = None,
-    step: float = 0.03,
+    step: float = SAMPLE_STEP,
     yaw_now: float | None = None,
     slack: float = 0.0,
 ) -> tuple[float, bool]:
