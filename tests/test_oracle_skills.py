@@ -200,3 +200,25 @@ def test_a_carried_object_clears_the_thin_rim_of_a_basket():
             assert need >= rim + hang + CLEARANCE - 0.01, f"can at y={y:.3f}: needs {need:.3f}, rim {rim:.3f}"
     finally:
         env.close()
+
+
+def test_the_rim_side_of_a_pinch_does_not_flip_with_a_neighbour_brushed_at_the_place():
+    """libero_spatial 2 ("the black bowl from the table centre onto the plate"), sampled scenes 1025 and
+    1028: at the plate, the +y pinch's open outer finger reaches over the other bowl's rim by a few mm.
+    That must not turn the pinch to the -y side (it did on a quarter of this task's scenes, and a policy
+    trained on both sides closed between them, over the bowl's centre): every scene pinches +y."""
+    from eval.oracle.grasp import Placement, rim_grasp
+
+    bowl, plate = "akita_black_bowl_1", "plate_1"
+    env = LiberoEnv("libero_spatial", 2, cameras=())
+    try:
+        for trial in (1025, 1028):
+            env.reset(trial, init="sampled")
+            scene = Scene(env)
+            at = scene.pos(plate)[:2]
+            placement = Placement(at, scene.surface_height(at, exclude={bowl}) + 0.015)
+            point, yaw = rim_grasp(scene, bowl, placement)
+            lo, hi = scene.box(bowl)
+            assert point[1] > 0.5 * (lo[1] + hi[1]) + 0.02 and abs(yaw) < 1e-6, f"scene {trial}: {point}"
+    finally:
+        env.close()

@@ -25,6 +25,10 @@ MAX_OPENING = 0.075  # m, the widest object the open fingers take across
 BLOCK_TOL = 0.01  # m a footprint obstacle may rise above the clearance before a grasp pose counts as blocked
 TOP_GRASP_TURNS = tuple(np.radians([0.0, 15.0, -15.0, 30.0, -30.0]))  # rad, tried off the narrow side
 HELD_MIN_FINGER = 0.001  # m, finger joint position above which the closed fingers hold something between them
+PLACE_BLOCK_TOL = 0.03  # m, the same at the place: the fingers open there and rise, so a neighbour's rim
+# under an open finger's outer corner is brushed, not hit; a wall or a tall object still counts
+OBSTACLE_STEP = 0.01  # m, a rim pinch's outer-finger obstacle is compared in whole steps of this (floored),
+# so a plate's ~7 mm rim is no obstacle and the rim side does not flip with where the finger meets it
 
 
 @dataclass(frozen=True)
@@ -153,8 +157,11 @@ def rim_grasp(scene: Scene, name: str, placement: Placement | None = None) -> tu
     """Pinch the rim wall of a bowl-like object where the gripper has room, at the pick and the place.
 
     Of the :func:`rim_poses`, scored by, in order: how many of its two poses are :func:`blocked` (here,
-    and at ``placement`` with the object's centre over ``placement.xy``); the highest obstacle under
-    the outer finger; the size of the turn (ties go to the +y side, yaw 0).
+    and at ``placement`` with the object's centre over ``placement.xy``, there with ``PLACE_BLOCK_TOL``);
+    the highest obstacle under the outer finger, in whole ``OBSTACLE_STEP``; the size of the turn (ties
+    go to the +y side, yaw 0). The tolerances keep one rim side per task across its scenes unless a
+    side is really blocked: demonstrations that pinch either side at random teach a policy to close
+    between the two.
     """
     lo, hi = scene.box(name)
     centre = 0.5 * (lo + hi)
@@ -170,8 +177,8 @@ def rim_grasp(scene: Scene, name: str, placement: Placement | None = None) -> tu
         n_blocked = int(blocked(scene, point, yaw, name))
         if placement is not None:
             there = np.array([*(placement.xy + (point - pos)[:2]), placement.bottom + (point[2] - lo[2])])
-            n_blocked += int(blocked(scene, there, yaw, name))
-        score = (n_blocked, round(max(obstacle - lo[2], 0.0), 2), abs(yaw))
+            n_blocked += int(blocked(scene, there, yaw, name, tol=PLACE_BLOCK_TOL))
+        score = (n_blocked, int(max(obstacle - lo[2], 0.0) // OBSTACLE_STEP), abs(yaw))
         if best is None or score < best[0]:
             best = (score, point, yaw)
     return best[1], float(best[2])
