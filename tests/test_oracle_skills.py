@@ -222,3 +222,21 @@ def test_the_rim_side_of_a_pinch_does_not_flip_with_a_neighbour_brushed_at_the_p
             assert point[1] > 0.5 * (lo[1] + hi[1]) + 0.02 and abs(yaw) < 1e-6, f"scene {trial}: {point}"
     finally:
         env.close()
+
+
+def test_a_push_whose_fingers_slip_over_the_plate_rim_starts_again():
+    """libero_goal 5 ("push the plate to the front of the stove"), init state 2: the fingers pressing the
+    plate's floor slide over its rim after ~5 cm and wait at their aim point while the plate stays; the
+    attempt must end there (nothing moves) and start again from the plate's new place, well within the
+    300-step cap (it used to idle out its 120 steps twice and time out)."""
+    from eval.episode import run_episode
+    from eval.oracle import OraclePolicy
+    from eval.progress import ProgressTracker
+    from wam.execution import Sync
+
+    env = LiberoEnv("libero_goal", 5, cameras=())
+    try:
+        result = run_episode(env, OraclePolicy(), Sync(), 2, tracker=ProgressTracker(env))
+    finally:
+        env.close()
+    assert result.success and result.error is None and result.steps < 200

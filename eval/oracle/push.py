@@ -30,14 +30,19 @@ def push_point(scene: Scene, name: str, region: str, offset: float, z: float) ->
     return np.array([*(scene.pos(name)[:2] + offset * u), z])
 
 
-def push(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 2) -> Skill:
+PUSH_STALL_STEPS = 4  # steps in a row in which neither the object nor the hand moves 0.5 mm: the attempt ends
+
+
+def push(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 4) -> Skill:
     """``on(obj, main_table_region)``: slide ``obj`` over the table with closed fingers into the region.
 
     A plate is dragged by its floor and the inside of its rim: the fingers press on the floor 4.5 cm
     inside the rim on the region's side. Anything else is pushed from 1 cm behind its far side, 2 cm
     above its bottom. Each step the fingers aim 8 cm further along the line from the object's centre
-    to the region's centre (re-aimed as it moves), with the hand's long side across the push. Ends
-    when the predicate holds (and 3 steps more).
+    to the region's centre (re-aimed as it moves), with the hand's long side across the push. An
+    attempt ends when the predicate holds (and 3 steps more), or after ``PUSH_STALL_STEPS`` steps in which
+    neither the object nor the hand moved (the fingers slipped over a plate's rim and wait at their aim
+    point): the hand rises and the next attempt starts from the object's new place.
     """
     _, name, region = conjunct
     scene = ctl.scene
@@ -53,11 +58,15 @@ def push(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 2) -> Skill
         yield from move_to(ctl, start + np.array([0.0, 0.0, 0.10]), CLOSE, yaw, tol=0.015, max_steps=80)
         yield from move_to(ctl, start, CLOSE, yaw, tol=0.008, max_steps=30)
         done = 0
+        still = 0
         for _ in range(120):
             done += scene.dom._eval_predicate(list(conjunct))
-            if done > 3:
+            if done > 3 or still >= PUSH_STALL_STEPS:
                 break
+            before = np.concatenate([scene.pos(name)[:2], scene.eef[:2]])
             yield ctl.action(push_point(scene, name, region, offset + 0.08, z), CLOSE, yaw)
+            after = np.concatenate([scene.pos(name)[:2], scene.eef[:2]])
+            still = still + 1 if np.abs(after - before).max() < 0.0005 else 0
         yield from move_to(ctl, scene.eef + np.array([0.0, 0.0, 0.10]), CLOSE, yaw, tol=0.02, max_steps=20)
         if scene.dom._eval_predicate(list(conjunct)):
             return True
