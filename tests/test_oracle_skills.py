@@ -55,6 +55,32 @@ def test_oracle_opens_the_implicit_drawer_and_puts_the_bowl_inside():
     assert result.steps <= env.max_steps
 
 
+def test_the_bowl_is_dragged_out_from_under_the_drawer_so_that_its_lift_is_free():
+    """libero_goal 3, init state 5: a drag that only frees a rim pinch leaves the bowl half under the
+    drawer, which the lift then knocks it against and out of the pinch (the second grasp came too late
+    for the 300-step cap). The drag takes the bowl's footprint out from under the open drawer."""
+    import numpy as np
+
+    from eval.episode import run_episode
+    from eval.oracle import OraclePolicy
+    from eval.oracle.articulation import drawer_sweep
+    from eval.progress import ProgressTracker
+    from wam.execution import Sync
+
+    bowl, region = "akita_black_bowl_1", "wooden_cabinet_1_top_region"
+    env = LiberoEnv("libero_goal", 3, cameras=())
+    try:
+        env.reset(5)
+        scene = Scene(env)
+        k0, k1 = (b[:2] for b in drawer_sweep(scene, region))
+        lo, hi = scene.box(bowl)
+        assert np.all(lo[:2] < k1) and np.all(hi[:2] > k0)  # the case: it starts under the drawer's sweep
+        result = run_episode(env, OraclePolicy(), Sync(), 5, tracker=ProgressTracker(env))
+    finally:
+        env.close()
+    assert result.success and result.error is None and result.steps <= env.max_steps
+
+
 def test_a_bowl_in_a_drawer_is_grasped_where_the_outer_finger_has_room_and_never_dragged():
     """libero_spatial 4 (the bowl in the open top drawer), init state 1: every rim pose reads as blocked
     (the drawer's walls, the cabinet over its back), so the plan must not drag the bowl, and the pinch

@@ -49,11 +49,15 @@ def plan_steps(scene: Scene, instruction: str) -> list[Step]:
 def make_room(ctl: Controller, name: str, region: str) -> Skill:
     """Before the drawer of ``region`` opens: drag a bowl-like ``name`` the shortest way that keeps one
     of its rim pinches clear of where the open drawer will be (:func:`~eval.oracle.push.freeing_shift`
-    against :func:`~eval.oracle.articulation.drawer_sweep`); nothing if one is clear already."""
+    against :func:`~eval.oracle.articulation.drawer_sweep`), and the object itself out from under it so
+    that its lift is free (where a drag within reach does that); nothing if both are clear already."""
     scene = ctl.scene
     if not any(k in name for k in RIM_OBJECTS):
         return
-    shift = freeing_shift(scene, name, drawer_sweep(scene, region))
+    sweep = drawer_sweep(scene, region)
+    shift = freeing_shift(scene, name, sweep, clear_lift=True)
+    if shift is None:  # no drag within reach takes it out from under the drawer: a free pinch at least
+        shift = freeing_shift(scene, name, sweep)
     if shift is not None and np.linalg.norm(shift) > 0:
         yield from drag(ctl, name, shift)
 

@@ -125,14 +125,20 @@ def drag_pose(scene: Scene, name: str, direction: np.ndarray) -> tuple[np.ndarra
 
 
 def freeing_shift(
-    scene: Scene, name: str, keep_out: tuple[np.ndarray, np.ndarray] | None = None, max_shift: float = 0.10
+    scene: Scene,
+    name: str,
+    keep_out: tuple[np.ndarray, np.ndarray] | None = None,
+    max_shift: float = 0.10,
+    clear_lift: bool = False,
 ) -> np.ndarray | None:
     """The smallest :func:`drag` ``(2,)`` (m; zero, then 8 directions in 1 cm steps) after which
     one of ``name``'s rim pinches (:func:`~eval.oracle.grasp.rim_poses`) is not
     :func:`~eval.oracle.grasp.blocked` (an open drawer hanging over it), while nothing stands within
     3 mm of its rim between its bottom and its top where it would be; ``None`` if no drag up to
     ``max_shift`` does. With ``keep_out`` (a world box where something will hang: a drawer about to
-    open) a pinch is also blocked when the hand's footprint there enters that box in xy (1 cm margin)."""
+    open) a pinch is also blocked when the hand's footprint there enters that box in xy (1 cm margin);
+    with ``clear_lift`` too, so is every pinch while ``name``'s own footprint is under that box (the lift
+    would knock the object against the open drawer and out of the pinch)."""
     lo, hi = scene.box(name)
     r = 0.5 * float(min(hi[0] - lo[0], hi[1] - lo[1])) + 0.003  # round: its rim, 3 mm out
     angles = np.linspace(0.0, 2 * np.pi, 12, endpoint=False)
@@ -152,10 +158,18 @@ def freeing_shift(
         k0, k1 = np.asarray(keep_out[0])[:2] - 0.01, np.asarray(keep_out[1])[:2] + 0.01
         return not bool(np.any(np.all((hand >= k0) & (hand <= k1), axis=1)))
 
+    def under_keep_out(shift: np.ndarray) -> bool:  # its footprint, moved by shift, overlaps keep_out in xy
+        if keep_out is None or not clear_lift:
+            return False
+        k0, k1 = np.asarray(keep_out[0])[:2], np.asarray(keep_out[1])[:2]
+        return bool(np.all(lo[:2] + shift < k1) and np.all(hi[:2] + shift > k0))
+
     for dist in np.arange(0.0, max_shift + 1e-9, 0.01):
         for ang in np.radians(np.arange(0.0, 360.0, 45.0)) if dist > 0 else [0.0]:
             shift = dist * np.array([np.cos(ang), np.sin(ang)])
             if dist > 0 and (hits(shift) or drag_pose(scene, name, shift) is None):
+                continue
+            if under_keep_out(shift):
                 continue
             if any(free(point, yaw) for point, yaw in rim_poses(scene, name, shift)):
                 return shift
