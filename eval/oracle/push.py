@@ -30,7 +30,29 @@ def push_point(scene: Scene, name: str, region: str, offset: float, z: float) ->
     return np.array([*(scene.pos(name)[:2] + offset * u), z])
 
 
-PUSH_STALL_STEPS = 4  # steps in a row in which neither the object nor the hand moves 0.5 mm: the attempt ends
+STALL_STEPS = 4  # steps in a row with neither the object nor the hand moving STILL_MOVE: a push or drag ends
+STILL_MOVE = 0.0005  # m
+
+
+class StallCounter:
+    """Counts the steps in a row in which neither ``name`` nor the hand moved ``STILL_MOVE`` in xy; call
+    :meth:`step` after each action. ``stalled`` once ``STALL_STEPS`` such steps have passed."""
+
+    def __init__(self, scene: Scene, name: str) -> None:
+        self.scene, self.name, self.count = scene, name, 0
+        self._last = self._where()
+
+    def _where(self) -> np.ndarray:
+        return np.concatenate([self.scene.pos(self.name)[:2], self.scene.eef[:2]])
+
+    def step(self) -> None:
+        now = self._where()
+        self.count = self.count + 1 if np.abs(now - self._last).max() < STILL_MOVE else 0
+        self._last = now
+
+    @property
+    def stalled(self) -> bool:
+        return self.count >= STALL_STEPS
 
 
 def push(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 4) -> Skill:
@@ -40,7 +62,7 @@ def push(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 4) -> Skill
     inside the rim on the region's side. Anything else is pushed from 1 cm behind its far side, 2 cm
     above its bottom. Each step the fingers aim 8 cm further along the line from the object's centre
     to the region's centre (re-aimed as it moves), with the hand's long side across the push. An
-    attempt ends when the predicate holds (and 3 steps more), or after ``PUSH_STALL_STEPS`` steps in which
+    attempt ends when the predicate holds (and 3 steps more), or after ``STALL_STEPS`` steps in which
     neither the object nor the hand moved (the fingers slipped over a plate's rim and wait at their aim
     point): the hand rises and the next attempt starts from the object's new place.
     """
@@ -58,15 +80,13 @@ def push(ctl: Controller, conjunct: tuple[str, ...], attempts: int = 4) -> Skill
         yield from move_to(ctl, start + np.array([0.0, 0.0, 0.10]), CLOSE, yaw, tol=0.015, max_steps=80)
         yield from move_to(ctl, start, CLOSE, yaw, tol=0.008, max_steps=30)
         done = 0
-        still = 0
+        stall = StallCounter(scene, name)
         for _ in range(120):
             done += scene.dom._eval_predicate(list(conjunct))
-            if done > 3 or still >= PUSH_STALL_STEPS:
+            if done > 3 or stall.stalled:
                 break
-            before = np.concatenate([scene.pos(name)[:2], scene.eef[:2]])
             yield ctl.action(push_point(scene, name, region, offset + 0.08, z), CLOSE, yaw)
-            after = np.concatenate([scene.pos(name)[:2], scene.eef[:2]])
-            still = still + 1 if np.abs(after - before).max() < 0.0005 else 0
+            stall.step()
         yield from move_to(ctl, scene.eef + np.array([0.0, 0.0, 0.10]), CLOSE, yaw, tol=0.02, max_steps=20)
         if scene.dom._eval_predicate(list(conjunct)):
             return True
@@ -78,7 +98,7 @@ def drag(ctl: Controller, name: str, shift: np.ndarray) -> Skill:
 
     The fingers come down inside it against the wall on the ``shift`` side (:func:`drag_pose`: the
     hand stays above the rim, over the object itself, where nothing else is), push that wall until
-    the object's centre has moved ``|shift|`` (or neither it nor the hand moves), and rise 6 cm
+    the object's centre has moved ``|shift|`` (or it stalls, :class:`StallCounter`), and rise 6 cm
     straight out. Returns the distance it moved along ``shift``.
     """
     scene = ctl.scene
@@ -93,14 +113,12 @@ def drag(ctl: Controller, name: str, shift: np.ndarray) -> Skill:
     yield from transit(ctl, point + np.array([0.0, 0.0, 0.05]), CLOSE, yaw, exclude={name}, tol=0.015)
     yield from move_to(ctl, point, CLOSE, yaw, tol=0.008, max_steps=30)
     goal = point + np.array([*((distance + 0.02) * p), 0.0])
-    still = 0
+    stall = StallCounter(scene, name)
     for _ in range(int(np.ceil(distance / 0.005)) + 20):
-        if float((scene.pos(name)[:2] - start_xy) @ p) >= distance or still >= 4:
+        if float((scene.pos(name)[:2] - start_xy) @ p) >= distance or stall.stalled:
             break
-        before = np.concatenate([scene.pos(name)[:2], scene.eef[:2]])
         yield ctl.action(goal, CLOSE, yaw, gain=0.6)
-        after = np.concatenate([scene.pos(name)[:2], scene.eef[:2]])
-        still = still + 1 if np.abs(after - before).max() < 0.0005 else 0
+        stall.step()
     yield from move_to(ctl, scene.eef + np.array([0.0, 0.0, 0.06]), CLOSE, yaw, tol=0.015, max_steps=15)
     return float((scene.pos(name)[:2] - start_xy) @ p)
 
@@ -167,9 +185,9 @@ def freeing_shift(
     for dist in np.arange(0.0, max_shift + 1e-9, 0.01):
         for ang in np.radians(np.arange(0.0, 360.0, 45.0)) if dist > 0 else [0.0]:
             shift = dist * np.array([np.cos(ang), np.sin(ang)])
-            if dist > 0 and (hits(shift) or drag_pose(scene, name, shift) is None):
-                continue
             if under_keep_out(shift):
+                continue
+            if dist > 0 and (hits(shift) or drag_pose(scene, name, shift) is None):
                 continue
             if any(free(point, yaw) for point, yaw in rim_poses(scene, name, shift)):
                 return shift
