@@ -133,25 +133,36 @@ class Scene:
 
     def _ray_down_hit(self, xy, z_from: float = 2.0, exclude=frozenset()) -> tuple[float, int]:
         """:meth:`ray_down`'s ``(height, body id)`` of the hit; ``(-inf, -1)`` if none."""
+        dist, body = self._ray_hit(np.array([xy[0], xy[1], z_from]), np.array([0.0, 0.0, -1.0]), exclude)
+        return (float(z_from) - dist, body) if body >= 0 else (-np.inf, -1)
+
+    def ray(self, origin, direction, exclude=frozenset()) -> float:
+        """Distance (m) from ``origin`` ``(3,)`` along the unit ``direction`` ``(3,)`` to the first collision
+        geom (as :meth:`ray_down`: the robot and ``exclude`` skipped); ``inf`` if none."""
+        origin, direction = np.asarray(origin, dtype=float), np.asarray(direction, dtype=float)
+        dist, body = self._ray_hit(origin, direction, exclude)
+        return dist if body >= 0 else np.inf
+
+    def _ray_hit(self, origin: np.ndarray, direction: np.ndarray, exclude=frozenset()) -> tuple[float, int]:
+        """``(distance (m), body id)`` of the first hit of the ray, skipping the robot and ``exclude``;
+        ``(inf, -1)`` if none. Uses ``mujoco.mj_ray`` on geom group 0 (robosuite's collision geoms)."""
         import mujoco
 
         skip = self._robot_bodies | self._bodies_of(exclude)
         m, d = self.model._model, self.data._data
         group = np.array([1, 0, 0, 0, 0, 0], dtype=np.uint8)
         gid = np.zeros(1, dtype=np.int32)
-        z = float(z_from)
-        for _ in range(16):  # restart just below every hit on a skipped body
-            dist = mujoco.mj_ray(
-                m, d, np.array([xy[0], xy[1], z]), np.array([0.0, 0.0, -1.0]), group, 1, -1, gid
-            )
+        travelled = 0.0
+        for _ in range(16):  # restart just past every hit on a skipped body
+            dist = mujoco.mj_ray(m, d, origin + travelled * direction, direction, group, 1, -1, gid)
             if dist < 0:
-                return -np.inf, -1
-            z -= dist
+                return np.inf, -1
+            travelled += dist
             body = int(m.geom_bodyid[gid[0]])
             if body not in skip:
-                return z, body
-            z -= 1e-4
-        return -np.inf, -1
+                return travelled, body
+            travelled += 1e-4
+        return np.inf, -1
 
     def rests_on_slide(self, name: str) -> bool:
         """Whether the body under the centre of ``name``'s bottom moves on a slide joint (a drawer):

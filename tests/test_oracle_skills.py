@@ -1,5 +1,6 @@
 """The oracle's skills one at a time on the real simulator (one init state each, no rendering)."""
 
+import numpy as np
 import pytest
 
 from eval.libero_env import LiberoEnv
@@ -59,8 +60,6 @@ def test_the_bowl_is_dragged_out_from_under_the_drawer_so_that_its_lift_is_free(
     """libero_goal 3, init state 5: a drag that only frees a rim pinch leaves the bowl half under the
     drawer, which the lift then knocks it against and out of the pinch (the second grasp came too late
     for the 300-step cap). The drag takes the bowl's footprint out from under the open drawer."""
-    import numpy as np
-
     from eval.episode import run_episode
     from eval.oracle import OraclePolicy
     from eval.oracle.articulation import drawer_sweep
@@ -85,8 +84,6 @@ def test_a_bowl_in_a_drawer_is_grasped_where_the_outer_finger_has_room_and_never
     """libero_spatial 4 (the bowl in the open top drawer), init state 1: every rim pose reads as blocked
     (the drawer's walls, the cabinet over its back), so the plan must not drag the bowl, and the pinch
     goes where the outer finger is free (measured outward from the bowl's centre on every side)."""
-    import numpy as np
-
     from eval.oracle.grasp import grasp_plan
     from eval.oracle.pick_place import free_grasp
 
@@ -114,8 +111,6 @@ def test_oracle_puts_the_bowl_level_into_a_barely_wide_enough_drawer_and_shuts_i
     for a 10.7 cm bowl. The rim pinch holds on the first grasp (the fingers close to under 2 mm on
     the thin rim), the bowl goes in the middle of the gap, level on the drawer's floor (not tilted on
     its front wall), and the drawer then shuts."""
-    import numpy as np
-
     from eval.episode import run_episode
     from eval.oracle import OraclePolicy
     from eval.progress import ProgressTracker
@@ -200,8 +195,6 @@ def test_a_carried_object_clears_the_thin_rim_of_a_basket():
     wide at 13.6 cm. Wherever the carried can's footprint crosses that band, the height the gripper needs
     must clear it: sampled every 3 cm, half of the can's positions over the wall read the basket's floor,
     and the carried can pushed the basket away on half of the first attempts."""
-    import numpy as np
-
     from eval.oracle.clearance import CLEARANCE, required_height
 
     env = LiberoEnv("libero_object", 5, cameras=())
@@ -266,3 +259,40 @@ def test_a_push_whose_fingers_slip_over_the_plate_rim_starts_again():
     finally:
         env.close()
     assert result.success and result.error is None and result.steps < 200
+
+
+def test_the_mug_goes_into_the_low_microwave_by_its_handle_and_the_door_shuts_in_front_of_it():
+    """libero_10 9 ("put the yellow and white mug in the microwave and close it"), init state 11: the
+    microwave is 14.4 cm high inside and the mug 10.3 cm tall, so a top-down rim pinch cannot carry it in
+    (the hand meets the ceiling). The mug goes in by its handle (set down in the mouth with the hand
+    outside, then slid to the back by the gripper pointing in), and the door, open least of the 50
+    init states (76 degrees), puts its free end in the hand's straight way in: the way goes round it.
+    The episode succeeds within the 520-step cap. A bowl going into a drawer is not slid in."""
+    from eval.episode import run_episode
+    from eval.oracle import OraclePolicy
+    from eval.oracle.slide_in import handle_of, needs_slide_in, slide_plan
+    from eval.progress import ProgressTracker
+    from wam.execution import Sync
+
+    mug, region = "white_yellow_mug_1", "microwave_1_heating_region"
+    env = LiberoEnv("libero_10", 9, cameras=())
+    try:
+        env.reset(11)
+        scene = Scene(env)
+        assert needs_slide_in(scene, mug, region)
+        handle = handle_of(scene, mug)
+        assert handle.direction[1] < -0.99  # the handle points out of the opening (-y)
+        plan = slide_plan(scene, mug, region)
+        assert plan is not None and (plan.detour != 0.0 or plan.advance > 0.0)  # round the door's end
+        lo, hi = scene.region_box(region)
+        assert np.all(plan.deep >= lo[:2]) and np.all(plan.deep <= hi[:2])
+        result = run_episode(env, OraclePolicy(), Sync(), 11, tracker=ProgressTracker(env))
+    finally:
+        env.close()
+    assert result.success and result.error is None and result.steps <= 400
+    env = LiberoEnv("libero_10", 3, cameras=())
+    try:
+        env.reset(0)
+        assert not needs_slide_in(Scene(env), "akita_black_bowl_1", "white_cabinet_1_bottom_region")
+    finally:
+        env.close()

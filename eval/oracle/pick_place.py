@@ -24,6 +24,7 @@ from eval.oracle.controller import (
 )
 from eval.oracle.grasp import RIM_OBJECTS, Placement, blocked, grasp_plan, held
 from eval.oracle.push import drag, freeing_shift
+from eval.oracle.slide_in import needs_slide_in, slide_in, slide_plan
 from eval.progress import PICK_AND_PLACE
 from eval.scene import Scene
 
@@ -149,13 +150,24 @@ def pick_place(
     After each attempt the exact predicate is checked (privileged), and the attempt repeated if it
     does not hold, up to ``attempts`` times. ``slot`` offsets the target point (m, world xy); into a
     drawer the target is the spot of the region nearest its centre that is open from above
-    (:func:`open_sky_slot`). Returns whether the predicate holds.
+    (:func:`open_sky_slot`); into a region under a ceiling too low for the hand above the object (a mug
+    into the microwave) the object goes in by its handle (:mod:`eval.oracle.slide_in`). Returns whether
+    the predicate holds.
     """
     _, src, tgt = conjunct
     scene = ctl.scene
     dom = scene.dom
     inside = conjunct[0] == "in"
+    slide = inside and needs_slide_in(scene, src, tgt)  # under a low ceiling: by the handle (slide_in)
     for _ in range(attempts):
+        if slide:
+            plan = slide_plan(scene, src, tgt)
+            if plan is not None and (yield from slide_in(ctl, src, tgt, plan)):
+                yield from settle(ctl)
+                if dom._eval_predicate(list(conjunct)):
+                    return True
+            if plan is not None:
+                continue
         if inside and articulated_region(scene, tgt):
             slot = open_sky_slot(scene, src, tgt)
         at = scene.pos(tgt)[:2] + (slot if slot is not None else 0.0)
