@@ -16,6 +16,8 @@ The skill API, one module per concept (everything named here is public):
   ``open_fully``, ``settle``, ``OPEN`` / ``CLOSE``, ``Skill``;
 * :mod:`~eval.oracle.grasp` — ``grasp_plan`` (top grasp or rim pinch), ``held``;
 * :mod:`~eval.oracle.pick_place` — ``pick``, ``place``, ``pick_place``, ``region_slots``;
+* :mod:`~eval.oracle.slide_in` — ``slide_in``: a mug into a fixture whose ceiling leaves no room for the
+  hand above it (the microwave), by its handle;
 * :mod:`~eval.oracle.articulation` — ``turn_knob``, ``slide_drawer`` (open / close a drawer),
   ``swing_door_shut`` (close a hinged door), ``is_door``;
 * :mod:`~eval.oracle.push` — ``push``;
