@@ -4,17 +4,18 @@
 # patches, 8 tokens per latent frame after the backbone's 2 x 2 patch), the byte-level text stand-in
 # (96 bytes: every libero_spatial instruction whole), two 64 x 64 views side by side. The clip geometry
 # is the paper's: 1 context frame + 4 blocks of 8 frames, 24-step action chunks, every block reading the
-# 4 most recent context frames; tau ~ U[0, 1]. Trained on oracle demonstrations, e.g.
-#   wam-data collect --policy oracle --suites libero_spatial --tasks 0 --episodes 30 --first-trial 20 \
-#       --image-size 128 128 --only-success --out DIR
+# 4 most recent context frames; tau ~ U[0, 1]. 8000 steps take ~20 min at ~6.7 steps/s on an idle 2-core
+# machine. Trained on oracle demonstrations (rendered at 64 x 64, ~8 s per episode on two workers), e.g.
+#   wam-data collect --policy oracle --suites libero_spatial --tasks 0 --episodes 100 --first-trial 1000 \
+#       --init sampled --image-size 64 64 --only-success --workers 2 --out DIR
 #   wam-train recipes/small/joint.yaml data.path=DIR
 task: wam
-max_steps: 4000
+max_steps: 8000
 batch_size: 8
 grad_accum: 1
 mixed_precision: fp32  # bf16 is slower than fp32 on CPU at this size
 seed: 42
-save_every: 1000
+save_every: 2000
 keep_last: 1
 keep_old_weights: true  # every checkpoint's weights stay, for wam-eval curve
 log_every: 50
