@@ -4,7 +4,7 @@ The Panda hand pointing down is modelled as two boxes in the grip-site frame (me
 collision geoms of robosuite's ``PandaGripper``):
 
 * the hand: ``HAND_HALF_LENGTH`` along the fingers' closing axis, ``HAND_HALF_WIDTH`` across it,
-  its lowest face ``HAND_BOTTOM`` above the grip site;
+  its lowest face ``HAND_BOTTOM`` above the grip site, ``HAND_HEIGHT`` tall;
 * the fingers: ``FINGER_HALF_SPAN`` along the closing axis (open), ``FINGER_HALF_WIDTH`` across, their
   tips ``FINGER_DEPTH`` below the grip site.
 
@@ -25,6 +25,7 @@ from eval.scene import Scene
 HAND_HALF_LENGTH = 0.105  # m, along the closing axis
 HAND_HALF_WIDTH = 0.033  # m, across the closing axis
 HAND_BOTTOM = 0.026  # m, the hand's lowest face above the grip site
+HAND_HEIGHT = 0.10  # m, the hand's extent above its lowest face (its collision geom's box)
 FINGER_HALF_SPAN = 0.068  # m, outer faces of the open fingers along the closing axis
 FINGER_HALF_WIDTH = 0.011  # m
 FINGER_DEPTH = 0.012  # m, fingertips below the grip site

@@ -28,6 +28,7 @@ from eval.oracle.clearance import (
     HAND_BOTTOM,
     HAND_HALF_LENGTH,
     HAND_HALF_WIDTH,
+    HAND_HEIGHT,
     SAMPLE_STEP,
     closing_axis,
     rectangle,
@@ -49,7 +50,6 @@ from eval.oracle.grasp import blocked
 from eval.scene import Scene
 from wam.rotation import rotation_about
 
-HAND_HEIGHT = 0.065  # m, the Panda hand's extent above its lowest face (pointing down)
 HANDLE_MIN_RATIO = 1.5  # a geom counts as a handle bar this many times farther out than the median geom
 HANDLE_DEPTH = 0.015  # m below the handle's top that the first (top-down) pinch closes
 FLOOR_GAP = 0.015  # m between the fixture's floor and the carried object's bottom on the way in
