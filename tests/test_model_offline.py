@@ -64,3 +64,15 @@ def test_a_wam_checkpoint_replays_every_episode(ds, tmp_path):
     assert [step for step, _, _ in chunks] == [0, 24] and chunks[0][1].shape == (24, 7)
     s = summarize(chunk_errors(policy, ds, max_chunks=1))
     assert s["first_chunk"]["chunks"] == 2 and np.isfinite(s["first_chunk"]["mse"])
+
+
+def test_the_before_query_hook_runs_before_every_query_after_the_reset(ds):
+    policy = Replay(ds, 0)
+    calls = []
+
+    def hook(episode, step):
+        calls.append((episode, step, len(policy.seen)))
+
+    chunk_errors(policy, ds, episodes=[0, 1], before_query=hook)
+    # episode 0 queries at 0, 24, 48; episode 1 at 0, 24; each hook sees the queries made since the reset
+    assert calls == [(0, 0, 0), (0, 24, 1), (0, 48, 2), (1, 0, 0), (1, 24, 1)]

@@ -15,7 +15,7 @@ the recorded actions (1.0 is what predicting zeros scores).
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -39,10 +39,20 @@ class ChunkError:
     energy: float  # mean square of the recorded actions over the same steps
 
 
+BeforeQuery = Callable[[int, int], None]  # (episode, step) -> None, called before each query
+
+
 def replay_chunks(
-    policy, ds: LeRobotDataset, episode: int, max_chunks: int | None = None
+    policy,
+    ds: LeRobotDataset,
+    episode: int,
+    max_chunks: int | None = None,
+    before_query: BeforeQuery | None = None,
 ) -> list[tuple[int, np.ndarray, np.ndarray]]:
-    """``(step, predicted (H, 7), recorded (n, 7))`` for the queries 0, H, .. of ``episode``."""
+    """``(step, predicted (H, 7), recorded (n, 7))`` for the queries 0, H, .. of ``episode``.
+
+    ``before_query(episode, step)`` runs before each query, after the policy's reset (e.g. to set a
+    self-feedback session's fed-back block to the recorded one)."""
     names = ds.names
     n = ds.length(episode)
     states = ds.column(names.state, episode).astype(np.float32)
@@ -57,6 +67,8 @@ def replay_chunks(
             cam: ds.frames(episode, key, [step], size)[0]
             for cam, key in zip(CAMERA_OF_VIEW, names.views, strict=True)
         }
+        if before_query is not None:
+            before_query(episode, step)
         chunk = np.asarray(policy.infer(Observation(images=images, state=states[step], task=task, step=step)))
         recorded = actions[step : step + len(chunk)]
         out.append((step, chunk, recorded))
@@ -65,12 +77,17 @@ def replay_chunks(
 
 
 def chunk_errors(
-    policy, ds: LeRobotDataset, episodes: Iterable[int] | None = None, max_chunks: int | None = None
+    policy,
+    ds: LeRobotDataset,
+    episodes: Iterable[int] | None = None,
+    max_chunks: int | None = None,
+    before_query: BeforeQuery | None = None,
 ) -> list[ChunkError]:
-    """One :class:`ChunkError` per query of every episode (default: all of ``ds``)."""
+    """One :class:`ChunkError` per query of every episode (default: all of ``ds``); ``before_query`` as
+    in :func:`replay_chunks`."""
     errors = []
     for e in ds.episode_ids if episodes is None else episodes:
-        for step, chunk, rec in replay_chunks(policy, ds, int(e), max_chunks):
+        for step, chunk, rec in replay_chunks(policy, ds, int(e), max_chunks, before_query):
             pred = chunk[: len(rec)]
             d = pred - rec
             errors.append(
