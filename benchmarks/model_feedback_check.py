@@ -17,13 +17,13 @@ import numpy as np
 import torch
 
 from data.reader import LeRobotDataset
-from wam.models.offline import chunk_errors, summarize
+from wam.models.offline import CAMERA_OF_VIEW, chunk_errors, summarize
 from wam.models.policy import WAMPolicy
 
 
 def feed_recorded_block(policy: WAMPolicy, ds: LeRobotDataset):
     """A ``before_query`` hook that sets the session's fed-back block to the recorded frames of the H
-    steps after the query (clamped at the episode's end), both views side by side as the policy sees them."""
+    steps after the query (clamped at the episode's end), laid out by the policy's own ``side_by_side``."""
     cfg = policy.model.config
     stride = cfg.action_horizon // cfg.frames_per_block
     size = tuple(policy.image_size)
@@ -31,7 +31,12 @@ def feed_recorded_block(policy: WAMPolicy, ds: LeRobotDataset):
     def hook(episode: int, step: int) -> None:
         n = ds.length(episode)
         steps = [min(step + k * stride, n - 1) for k in range(cfg.frames_per_block + 1)]
-        video = np.concatenate([ds.frames(episode, key, steps, size) for key in ds.names.views], axis=2)
+        views = {
+            cam: ds.frames(episode, key, steps, size)
+            for cam, key in zip(CAMERA_OF_VIEW, ds.names.views, strict=True)
+        }
+        frames = [policy.side_by_side({c: v[i] for c, v in views.items()}) for i in range(len(steps))]
+        video = np.stack(frames)  # (T, h, 2w, 3) uint8
         pixels = torch.from_numpy(video).permute(3, 0, 1, 2).float()[None] / 127.5 - 1.0  # (1, 3, T, h, 2w)
         with torch.no_grad():
             block = policy.model.encode_video(pixels)[:, :, 1:].to(policy.model.compute_dtype)
