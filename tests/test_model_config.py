@@ -52,6 +52,9 @@ def test_round_trip_through_a_dict():
         ({"frames_per_block": 6}, "multiple of 4"),
         ({"image_size": (60, 128)}, "image_size"),
         ({"pixel_patch": 8}, "latent channels"),
+        ({"feedback_dropout": 0.5}, "feedback_dropout=0.5 is set but self_feedback=False"),
+        ({"feedback_noise": 0.3}, "feedback_noise=0.3 is set but self_feedback=False"),
+        ({"self_feedback": True, "feedback_dropout": 1.5}, "feedback_dropout=1.5: expected a number in"),
     ],
 )
 def test_invalid_configs_are_rejected_when_built(changes, message):

@@ -361,3 +361,69 @@ def test_unpadded_batches_keep_the_shared_mask_and_the_same_losses(monkeypatch):
     with torch.no_grad():
         model.compute_loss(padded, generator=gen(1))
     assert len(built) == 2
+
+
+def feedback_model(**augment):
+    model = tiny_model("self_feedback")
+    return WorldActionModel(model.config.replace(**augment)) if augment else model
+
+
+def test_feedback_dropout_feeds_the_first_querys_still_block():
+    """With feedback_dropout = 1 every HIST block is its context frame repeated and encoded, exactly what
+    the closed-loop session feeds on an episode's first query; for the pixel codec, a still block is the
+    context latent repeated over the block's latent frames."""
+    from wam.models.sampling import ClosedLoopSession
+
+    model = feedback_model(feedback_dropout=1.0)
+    cfg, L = model.config, model.config.latent_frames_per_block
+    batch = make_example_batch(cfg, 2)
+    valid = torch.ones(2, cfg.latent_frames, dtype=torch.bool)
+    hist, _, _ = split_clip(model.encode_video(batch["video"]), valid, cfg)
+    out = model._augment_feedback(hist, batch, gen(1))
+    ctx = model.encode_context(batch["video"])  # (B, C, n, h, w)
+    torch.testing.assert_close(out, ctx.repeat_interleave(L, dim=2))
+    session = ClosedLoopSession(model.eval(), seed=0)
+    session.reset("put the bowl on the plate")
+    first = batch["video"][:1, :, 0]  # the clip's first context frame as an observation
+    session.sampler(first, torch.zeros(1, cfg.state_dim))
+    torch.testing.assert_close(session.feedback, out[:1, :, :L])
+
+
+def test_feedback_augmentation_acts_in_training_only():
+    plain = tiny_model("self_feedback")
+    batch = make_example_batch(plain.config, 2)
+    for augment in ({"feedback_dropout": 0.5}, {"feedback_noise": 0.5}):
+        model = feedback_model(**augment)
+        model.load_state_dict(plain.state_dict())
+        with torch.no_grad():
+            reference = plain.compute_loss(batch, generator=gen(1))["loss_action"]
+            trained = model.train().compute_loss(batch, generator=gen(1))["loss_action"]
+            evaluated = model.eval().compute_loss(batch, generator=gen(1))["loss_action"]
+        assert not torch.equal(trained, reference), augment
+        assert torch.equal(evaluated, plain.eval().compute_loss(batch, generator=gen(1))["loss_action"])
+
+
+def test_feedback_noise_keeps_the_block_between_truth_and_noise():
+    """feedback_noise = 1: each HIST block is (1 - s) x + s eps with one s per block, so its correlation
+    with the truth varies across blocks and none is exactly the truth."""
+    model = feedback_model(feedback_noise=1.0)
+    cfg, L = model.config, model.config.latent_frames_per_block
+    batch = make_example_batch(cfg, 4)
+    lat = model.encode_video(batch["video"])
+    hist, _, _ = split_clip(lat, torch.ones(4, cfg.latent_frames, dtype=bool), cfg)
+    out = model._augment_feedback(hist, batch, gen(2))
+    assert out.shape == hist.shape
+    blocks_in, blocks_out = hist.unflatten(2, (cfg.n_blocks, L)), out.unflatten(2, (cfg.n_blocks, L))
+    corr = [
+        torch.corrcoef(torch.stack([blocks_in[b, :, i].flatten(), blocks_out[b, :, i].flatten()]))[0, 1]
+        for b in range(4)
+        for i in range(cfg.n_blocks)
+    ]
+    assert all(c < 1 - 1e-4 for c in corr) and max(corr) - min(corr) > 0.1
+
+
+def test_feedback_dropout_refuses_a_pre_encoded_batch():
+    model = feedback_model(feedback_dropout=1.0)
+    batch = make_example_batch(model.config, 2, with_latents=True)
+    with pytest.raises(ValueError, match="feedback_dropout=1.0 needs the batch's 'video'"):
+        model.compute_loss(batch, generator=gen(1))

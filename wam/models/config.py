@@ -138,6 +138,13 @@ class WAMConfig:
     align: float = 1.0
     condition: bool = True
     self_feedback: bool = False
+    # self-feedback training only (both 0 = the paper's teacher forcing, the default). Per sample and block:
+    # with probability feedback_dropout the ground-truth HIST block is replaced by the still block (the
+    # block's context frame repeated over its frames and encoded: what inference feeds on an episode's
+    # first query, "nothing moves"); the other HIST blocks get noise, (1 - s) x + s eps with
+    # s ~ U[0, feedback_noise].
+    feedback_dropout: float = 0.0
+    feedback_noise: float = 0.0
     # causal window: context frames (real observations one action chunk apart, one latent frame each)
     # every token of a block reads: the present and the window - 1 before it; 1 <= window <= n_blocks.
     # The same window in training (teacher forcing) and inference (the cross-step context cache).
@@ -181,6 +188,12 @@ class WAMConfig:
             fail(f"align={self.align}: expected a finite weight >= 0")
         if self.self_feedback and not self.condition:
             fail("self_feedback=True needs condition=True (self-feedback is joint denoising plus the shift)")
+        for name in ("feedback_dropout", "feedback_noise"):
+            value = getattr(self, name)
+            if not 0 <= value <= 1:
+                fail(f"{name}={value}: expected a number in [0, 1]")
+            if value and not self.self_feedback:
+                fail(f"{name}={value} is set but self_feedback=False: only self-feedback feeds a block back")
         if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
             fail(f"window={self.window!r}: expected an integer >= 1 (context frames a block reads)")
         if self.window > self.n_blocks:

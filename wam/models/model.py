@@ -224,6 +224,8 @@ class WorldActionModel(nn.Module):
         hist = target = target_mask = None
         if cfg.has_video:
             hist, target, target_mask = split_clip(latents.to(dt), latent_mask, cfg)
+        if hist is not None and self.training and (cfg.feedback_dropout or cfg.feedback_noise):
+            hist = self._augment_feedback(hist, batch, generator)
         n = cfg.n_blocks
         tau_v = tau_a = None
         if cfg.has_video:
@@ -270,6 +272,47 @@ class WorldActionModel(nn.Module):
         else:
             loss, loss_video = loss_action, loss_video.detach()
         return {"loss": loss, "loss_action": loss_action, "loss_video": loss_video}
+
+    def still_block(self, frames: torch.Tensor) -> torch.Tensor:
+        """Observations ``(B, 3, H, W)`` in [-1, 1] -> ``(B, C, L, h, w)``: each repeated over one block's
+        frames and encoded, the fed-back block's stand-in when no forecast exists ("nothing moves")."""
+        still = frames[:, :, None].expand(-1, -1, 1 + self.config.frames_per_block, -1, -1)
+        return self.encode_video(still)[:, :, 1:]
+
+    def _augment_feedback(
+        self, hist: torch.Tensor, batch: dict[str, Any], generator: torch.Generator | None
+    ) -> torch.Tensor:
+        """Self-feedback training: HIST ``(B, C, n L, h, w)`` with ``feedback_dropout`` of its blocks
+        replaced by their still block and the rest noised by ``s ~ U[0, feedback_noise]``
+        (:class:`~wam.models.config.WAMConfig`). Drawn on ``generator``'s device, as the flow times."""
+        cfg = self.config
+        b, n, L = hist.shape[0], cfg.n_blocks, cfg.latent_frames_per_block
+        gen_device = generator.device if generator is not None else "cpu"
+        drop = torch.zeros(b, n, dtype=torch.bool)
+        if cfg.feedback_dropout:
+            drop = torch.rand((b, n), generator=generator, device=gen_device) < cfg.feedback_dropout
+        drop = drop.to(hist.device)
+        if cfg.feedback_noise:
+            s = torch.rand((b, n), generator=generator, device=gen_device) * cfg.feedback_noise
+            eps = fm.sample_noise(tuple(hist.shape), generator, hist.device, hist.dtype)
+            noised = _per_frame_interpolate(eps, hist, 1.0 - s.to(hist.device), L)
+            keep = drop.repeat_interleave(L, dim=1)[:, None, :, None, None]
+            hist = torch.where(keep, hist, noised)
+        if bool(drop.any()):
+            if batch.get("video") is None:
+                raise ValueError(
+                    f"feedback_dropout={cfg.feedback_dropout} needs the batch's 'video': the still block "
+                    "is the codec's encoding of a context frame repeated, and a pre-encoded batch "
+                    "(context_latents + latents) holds no pixels"
+                )
+            video = batch["video"].float().to(hist.device)
+            frames = context_frames(video, cfg)[:, :, :, 0]  # (B, n, 3, H, W)
+            idx_b, idx_n = drop.nonzero(as_tuple=True)
+            still = self.still_block(frames[idx_b, idx_n]).to(hist.dtype)  # (k, C, L, h, w)
+            blocks = hist.unflatten(2, (n, L)).clone()  # (B, C, n, L, h, w)
+            blocks[idx_b, :, idx_n] = still
+            hist = blocks.flatten(2, 3)
+        return hist
 
     def _batch_latents(
         self, batch: dict[str, Any]

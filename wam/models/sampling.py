@@ -288,8 +288,7 @@ class ClosedLoopSession:
         hist = None
         if cfg.self_feedback:
             if self.feedback is None:
-                still = frame[:, :, None].expand(-1, -1, 1 + cfg.frames_per_block, -1, -1)
-                self.feedback = model.encode_video(still)[:, :, 1:].to(dt)
+                self.feedback = model.still_block(frame).to(dt)
             hist = self.feedback
         layout = model.token_layout("infer", self.with_video, n_ctx=len(window))
         offset = position - layout[0].frames_per_block * (len(window) - 1)
