@@ -2,9 +2,11 @@
 
 The replay of ``benchmarks/model_offline_check.py`` (:func:`wam.models.offline.chunk_errors`: whole-chunk
 queries at steps 0, H, 2H, .. of held-out demonstrations), once with the policy's own fed-back block (its
-forecast; a still frame on the first query) and once with the block it is trained on: the recorded frames
-of the next H steps, encoded like a training clip's history block. A small error with the ground truth
-and a large one with its own forecast says the action reads its motion from the fed-back block.
+forecast; a still frame on the first query), once with the still block at every query (no forecast
+ever: what the action gets from the observations alone), and once with the block it is trained on: the
+recorded frames of the next H steps, encoded like a training clip's history block. A small error with the
+ground truth and a large one with its own forecast says the action reads its motion from the fed-back
+block; own forecast against the still block says whether the forecast helps or hurts.
 
     python benchmarks/model_feedback_check.py --data DIR runs/small/self_feedback/checkpoint-8000
 """
@@ -53,12 +55,15 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     ds = LeRobotDataset(args.data)
-    for teacher in (False, True):
+    for label in ("own forecast", "still block", "ground-truth block"):
         policy = WAMPolicy.from_checkpoint(args.checkpoint, device="cpu", seed=args.seed)
-        hook = feed_recorded_block(policy, ds) if teacher else None
-        s = summarize(chunk_errors(policy, ds, before_query=hook))
+        hooks = {
+            "own forecast": None,
+            "still block": lambda episode, step, p=policy: p.session.set_feedback(None),
+            "ground-truth block": feed_recorded_block(policy, ds),
+        }
+        s = summarize(chunk_errors(policy, ds, before_query=hooks[label]))
         f, a = s["first_chunk"], s["all_chunks"]
-        label = "ground-truth block" if teacher else "own forecast"
         print(f"{label:<20} first chunk rel {f['rel_mse']:.3f}, all chunks rel {a['rel_mse']:.3f}")
 
 

@@ -141,6 +141,19 @@ def test_self_feedback_policy_detects_partial_execution(checkpoint):
         policy.infer(obs)
 
 
+def test_still_feedback_policy_spec_builds_the_ablation_and_refuses_other_variants(tmp_path):
+    """``--policy wam.models.policy:still_feedback_policy:CKPT`` (the eval runner's factory spec)."""
+    from eval.policy_specs import load_policy
+
+    sf = write_checkpoint(tmp_path / "sf")
+    policy = load_policy(f"wam.models.policy:still_feedback_policy:{sf}")
+    assert isinstance(policy, WAMPolicy) and policy.session.feedback_mode == "still"
+    assert policy.new_session().session.feedback_mode == "still"
+    joint = write_checkpoint(tmp_path / "joint", "joint")
+    with pytest.raises(ValueError, match="self_feedback is false"):
+        load_policy(f"wam.models.policy:still_feedback_policy:{joint}")
+
+
 def test_a_checkpoint_whose_window_differs_from_its_recipe_is_refused(tmp_path):
     import json
 

@@ -156,6 +156,25 @@ def test_the_fed_back_block_reaches_the_action():
     assert not torch.allclose(outs[0], outs[1])
 
 
+def test_still_feedback_never_reads_the_forecast():
+    """feedback="still": every query feeds the present observation's still block, never the block generated
+    at the previous query, so the second query's actions differ from the forecast mode's."""
+    model = tiny_model("self_feedback").eval()
+    still = ClosedLoopSession(model, steps=2, seed=3, feedback="still")
+    still.reset(TASK)
+    still.step(frame(0), torch.zeros(1, 8))
+    sampler = still.sampler(frame(1), torch.zeros(1, 8))
+    torch.testing.assert_close(still.feedback, model.still_block(frame(1)))
+    a_still = integrate(sampler).actions
+    forecast = ClosedLoopSession(model, steps=2, seed=3)
+    forecast.reset(TASK)
+    forecast.step(frame(0), torch.zeros(1, 8))
+    a_forecast = forecast.step(frame(1), torch.zeros(1, 8)).actions
+    assert not torch.allclose(a_still, a_forecast)
+    with pytest.raises(ValueError, match="feedback='none'"):
+        ClosedLoopSession(model, feedback="none")
+
+
 @pytest.mark.parametrize("variant", ["joint", "self_feedback"])
 def test_an_externally_integrated_sampler_equals_step(variant):
     """integrate(sampler(...)) is step(); the video block it leaves is fed back at the next query."""

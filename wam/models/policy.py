@@ -56,6 +56,7 @@ class WAMPolicy:
         use_cache: bool = True,
         action_bounds: tuple[float, float] | None = (-1.0, 1.0),
         context_cache: bool = True,
+        feedback: str = "forecast",
     ):
         for key in (STATE_KEY, ACTION_KEY):
             if key not in stats:
@@ -64,7 +65,12 @@ class WAMPolicy:
         cfg = model.config
         self.state_stats, self.action_stats = stats[STATE_KEY], stats[ACTION_KEY]
         self.session = ClosedLoopSession(
-            model, steps=steps, seed=seed, use_cache=use_cache, context_cache=context_cache and use_cache
+            model,
+            steps=steps,
+            seed=seed,
+            use_cache=use_cache,
+            context_cache=context_cache and use_cache,
+            feedback=feedback,
         )
         h, w = cfg.image_size
         self.image_size: tuple[int, int] = (h, w // 2)  # per camera; the runner renders at this size
@@ -84,6 +90,7 @@ class WAMPolicy:
         components_path: str | None = None,
         action_bounds: tuple[float, float] | None = (-1.0, 1.0),
         window: int | None = None,
+        feedback: str = "forecast",
     ) -> WAMPolicy:
         """Load ``model.safetensors`` + ``model_config.json`` + ``norm_stats.json`` from ``path``.
 
@@ -98,7 +105,7 @@ class WAMPolicy:
             path, device=device, dtype=dtype, components_path=components_path
         )
         stats = load_stats(path / NORM_STATS)
-        return cls(model, stats, steps=steps, seed=seed, action_bounds=action_bounds)
+        return cls(model, stats, steps=steps, seed=seed, action_bounds=action_bounds, feedback=feedback)
 
     def reset(self, task: str) -> None:
         self.session.reset(task)
@@ -120,6 +127,7 @@ class WAMPolicy:
             use_cache=s.use_cache,
             with_video=s.with_video,
             context_cache=s.context_cache,
+            feedback=s.feedback_mode,
         )
         twin.session.condition = s.condition
         twin.last_sample = None
@@ -230,3 +238,14 @@ def _resize(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     x = torch.from_numpy(img).permute(2, 0, 1)[None].float()
     y = F.interpolate(x, size=size, mode="bilinear", antialias=True, align_corners=False)
     return y[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
+
+
+def still_feedback_policy(path: str) -> WAMPolicy:
+    """A self-feedback checkpoint run with the still block fed back at every query (its forecast never
+    read): ``wam-eval run --policy wam.models.policy:still_feedback_policy:CHECKPOINT``."""
+    where = Path(path) / MODEL_CONFIG
+    cfg = WAMConfig.from_dict(checkpoint.read_model_config(Path(path), MODEL_TYPE), where=str(where))
+    if not cfg.self_feedback:
+        raise ValueError(f"{where}: self_feedback is false; only a self-feedback model feeds a block back")
+    return WAMPolicy.from_checkpoint(path, feedback="still")
+

@@ -41,6 +41,8 @@ from wam.models import backbone as bb
 from wam.models.model import Context, WorldActionModel
 from wam.policy import euler_integrate
 
+FEEDBACK_MODES = ("forecast", "still")  # what a self-feedback session feeds back (ClosedLoopSession)
+
 
 class PartialExecutionError(RuntimeError):
     """A self-feedback model was queried other than once per whole executed chunk."""
@@ -192,6 +194,9 @@ class ClosedLoopSession:
     benchmarks). ``seed`` makes the noise of an episode reproducible (reset re-seeds). ``condition``:
     an optional ``(1, D)`` embedding added to the state token at every step, the inference side of the
     model's ``extra_conditioner`` hook (e.g. the embedding of "advantage = positive").
+    ``feedback`` (self-feedback only): ``"forecast"`` feeds the block generated at the previous query
+    back (the paper's inference); ``"still"`` feeds the still block of the present observation at every
+    query, so the fed-back forecast is never read (the ablation that says what the forecast adds).
     """
 
     def __init__(
@@ -203,7 +208,10 @@ class ClosedLoopSession:
         use_cache: bool = True,
         with_video: bool | None = None,
         context_cache: bool = True,
+        feedback: str = "forecast",
     ):
+        if feedback not in FEEDBACK_MODES:
+            raise ValueError(f"feedback={feedback!r}: expected one of {FEEDBACK_MODES}")
         if context_cache and not use_cache:
             raise ValueError("context_cache=True needs use_cache=True (cached keys/values feed the prefix)")
         self.model = model
@@ -211,6 +219,7 @@ class ClosedLoopSession:
         self.shift = shift if shift is not None else model.config.inference_shift
         self.seed, self.use_cache, self.with_video = seed, use_cache, with_video
         self.context_cache = context_cache
+        self.feedback_mode = feedback
         self.task: str | None = None
         self.condition: torch.Tensor | None = None
         self._text: list | None = None  # per-layer text keys/values of the episode's instruction
@@ -287,7 +296,7 @@ class ClosedLoopSession:
             window.insert(0, window[0] - H)
         hist = None
         if cfg.self_feedback:
-            if self.feedback is None:
+            if self.feedback is None or self.feedback_mode == "still":
                 self.feedback = model.still_block(frame).to(dt)
             hist = self.feedback
         layout = model.token_layout("infer", self.with_video, n_ctx=len(window))
