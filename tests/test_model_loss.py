@@ -422,8 +422,10 @@ def test_feedback_noise_keeps_the_block_between_truth_and_noise():
     assert all(c < 1 - 1e-4 for c in corr) and max(corr) - min(corr) > 0.1
 
 
-def test_feedback_dropout_refuses_a_pre_encoded_batch():
-    model = feedback_model(feedback_dropout=1.0)
+@pytest.mark.parametrize("p", [1.0, 0.01])
+def test_feedback_dropout_refuses_a_pre_encoded_batch(p):
+    """Whether or not a block is drawn for dropout: the error does not depend on the draw."""
+    model = feedback_model(feedback_dropout=p)
     batch = make_example_batch(model.config, 2, with_latents=True)
-    with pytest.raises(ValueError, match="feedback_dropout=1.0 needs the batch's 'video'"):
+    with pytest.raises(ValueError, match=f"feedback_dropout={p} needs the batch's 'video'"):
         model.compute_loss(batch, generator=gen(1))

@@ -286,6 +286,12 @@ class WorldActionModel(nn.Module):
         replaced by their still block and the rest noised by ``s ~ U[0, feedback_noise]``
         (:class:`~wam.models.config.WAMConfig`). Drawn on ``generator``'s device, as the flow times."""
         cfg = self.config
+        if cfg.feedback_dropout and batch.get("video") is None:
+            raise ValueError(
+                f"feedback_dropout={cfg.feedback_dropout} needs the batch's 'video': the still block "
+                "is the codec's encoding of a context frame repeated, and a pre-encoded batch "
+                "(context_latents + latents) holds no pixels"
+            )
         b, n, L = hist.shape[0], cfg.n_blocks, cfg.latent_frames_per_block
         gen_device = generator.device if generator is not None else "cpu"
         drop = torch.zeros(b, n, dtype=torch.bool)
@@ -299,12 +305,6 @@ class WorldActionModel(nn.Module):
             keep = drop.repeat_interleave(L, dim=1)[:, None, :, None, None]
             hist = torch.where(keep, hist, noised)
         if bool(drop.any()):
-            if batch.get("video") is None:
-                raise ValueError(
-                    f"feedback_dropout={cfg.feedback_dropout} needs the batch's 'video': the still block "
-                    "is the codec's encoding of a context frame repeated, and a pre-encoded batch "
-                    "(context_latents + latents) holds no pixels"
-                )
             video = batch["video"].float().to(hist.device)
             frames = context_frames(video, cfg)[:, :, :, 0]  # (B, n, 3, H, W)
             idx_b, idx_n = drop.nonzero(as_tuple=True)

@@ -243,9 +243,10 @@ def _resize(img: np.ndarray, size: tuple[int, int]) -> np.ndarray:
 def still_feedback_policy(path: str) -> WAMPolicy:
     """A self-feedback checkpoint run with the still block fed back at every query (its forecast never
     read): ``wam-eval run --policy wam.models.policy:still_feedback_policy:CHECKPOINT``."""
-    where = Path(path) / MODEL_CONFIG
-    cfg = WAMConfig.from_dict(checkpoint.read_model_config(Path(path), MODEL_TYPE), where=str(where))
-    if not cfg.self_feedback:
-        raise ValueError(f"{where}: self_feedback is false; only a self-feedback model feeds a block back")
-    return WAMPolicy.from_checkpoint(path, feedback="still")
-
+    policy = WAMPolicy.from_checkpoint(path, feedback="still")
+    if not policy.model.config.self_feedback:
+        raise ValueError(
+            f"{Path(path) / MODEL_CONFIG}: self_feedback is false; "
+            "only a self-feedback model feeds a block back"
+        )
+    return policy
