@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 from _model_helpers import tiny_model
 
+from data.clips import WAMClipDataset
 from data.normalize import save_stats
 from data.reader import LeRobotDataset
-from wam.models.offline import chunk_errors, replay_chunks, summarize
+from wam.models.offline import chunk_errors, heldout_losses, replay_chunks, summarize
 from wam.models.policy import WAMPolicy
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -76,3 +77,26 @@ def test_the_before_query_hook_runs_before_every_query_after_the_reset(ds):
     chunk_errors(policy, ds, episodes=[0, 1], before_query=hook)
     # episode 0 queries at 0, 24, 48; episode 1 at 0, 24; each hook sees the queries made since the reset
     assert calls == [(0, 0, 0), (0, 24, 1), (0, 48, 2), (1, 0, 0), (1, 24, 1)]
+
+
+def test_heldout_losses_are_paired_across_checkpoints_and_scored_under_the_asked_times(ds):
+    """Same seed, same times and noise: a model scores the same twice; a different model scores otherwise;
+    the time distribution asked for (not the trained one) sets the score; action-only has no video loss."""
+    stats = {k: ds.stats[k] for k in ("observation.state", "action")}
+    a, b = tiny_model("joint", seed=0, action_horizon=24), tiny_model("joint", seed=1, action_horizon=24)
+    first = heldout_losses(a, ds, stats, start_stride=8, batch_size=4)
+    assert first == heldout_losses(a, ds, stats, start_stride=8, batch_size=4)
+    assert first["clips"] == len(WAMClipDataset(ds, a.config.clip_config(start_stride=8), stats)) > 0
+    assert np.isfinite(first["loss_action"]) and first["loss_video"] > 0
+    other = heldout_losses(b, ds, stats, start_stride=8, batch_size=4)
+    assert other["loss_video"] != first["loss_video"] and other["clips"] == first["clips"]
+    shifted = heldout_losses(a, ds, stats, start_stride=8, batch_size=4, time_sampling="shifted")
+    assert shifted["loss_action"] != first["loss_action"]
+    a.config = a.config.replace(time_sampling="shifted")  # the trained distribution does not matter
+    assert heldout_losses(a, ds, stats, start_stride=8, batch_size=4) == first
+    assert a.training  # the mode is restored
+    solo_model = tiny_model("action_only", action_horizon=24)
+    solo = heldout_losses(solo_model, ds, stats, start_stride=8, batch_size=4)
+    assert solo["loss_video"] == 0.0 and solo["loss_action"] > 0
+    with pytest.raises(ValueError, match="time_sampling='beta'"):
+        heldout_losses(a, ds, stats, time_sampling="beta")

@@ -30,7 +30,10 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
+
+if TYPE_CHECKING:
+    from data.clips import ClipConfig
 
 MODEL_TYPE = "world_action_model"
 VAE_TEMPORAL_FACTOR = 4  # Wan2.2 VAE (and the pixel codec): 1 + 4k frames -> 1 + k latent frames
@@ -280,6 +283,27 @@ class WAMConfig:
         frames apart, as the context frames of consecutive blocks in a training clip.
         """
         return (int(step) * self.latent_frames_per_block) // self.action_horizon
+
+    def clip_config(self, frame_stride: int | None = None, start_stride: int = 1,
+                    advantage_key: str | None = None) -> ClipConfig:
+        """The training clip geometry of this model (:class:`data.clips.ClipConfig`): blocks, video blocks,
+        frames per block, horizon and image size from the config. ``frame_stride`` (action steps between
+        video frames) defaults to the only one a block's video can span its chunk with,
+        ``action_horizon / frames_per_block``; any other is a ``ValueError``."""
+        from data.clips import ClipConfig
+
+        fs = self.action_horizon // self.frames_per_block if frame_stride is None else frame_stride
+        if fs * self.frames_per_block != self.action_horizon:
+            raise ValueError(
+                f"frame_stride={fs} x frames_per_block={self.frames_per_block} != action_horizon="
+                f"{self.action_horizon}: a block's video must span its action chunk"
+            )
+        return ClipConfig(
+            n_blocks=self.n_blocks, n_video_blocks=self.n_video_blocks,
+            frames_per_block=self.frames_per_block,
+            action_horizon=self.action_horizon, frame_stride=fs, height=self.image_size[0],
+            width=self.image_size[1], start_stride=start_stride, advantage_key=advantage_key,
+        )
 
     @property
     def spatial_factor(self) -> int:

@@ -215,10 +215,19 @@ class WorldActionModel(nn.Module):
 
     # ------------------------------------------------------------------ training
     def compute_loss(
-        self, batch: dict[str, Any], generator: torch.Generator | None = None
+        self,
+        batch: dict[str, Any],
+        generator: torch.Generator | None = None,
+        time_sampling: str | None = None,
     ) -> dict[str, torch.Tensor]:
-        """Flow-matching losses of one batch (format: :mod:`wam.models.batch`)."""
+        """Flow-matching losses of one batch (format: :mod:`wam.models.batch`).
+
+        ``time_sampling`` overrides the config's distribution of the flow times (``"uniform"`` /
+        ``"shifted"``), so that checkpoints trained under different ones are scored under one."""
         cfg, dev, dt = self.config, self.device, self.compute_dtype
+        sampling = cfg.time_sampling if time_sampling is None else time_sampling
+        if sampling not in ("uniform", "shifted"):
+            raise ValueError(f"time_sampling={sampling!r}: expected 'uniform' or 'shifted'")
         b = check_batch(batch, cfg, dev)
         ctx, ctx_mask, latents, latent_mask = self._batch_latents(batch)
         hist = target = target_mask = None
@@ -229,11 +238,11 @@ class WorldActionModel(nn.Module):
         n = cfg.n_blocks
         tau_v = tau_a = None
         if cfg.has_video:
-            tau_v = fm.sample_time((b, n), cfg.time_sampling, cfg.time_shift, generator, dev)
+            tau_v = fm.sample_time((b, n), sampling, cfg.time_shift, generator, dev)
         if cfg.shared_time and tau_v is not None:
             tau_a = tau_v
         else:
-            tau_a = fm.sample_time((b, n), cfg.time_sampling, cfg.time_shift, generator, dev)
+            tau_a = fm.sample_time((b, n), sampling, cfg.time_shift, generator, dev)
         actions = batch["actions"].to(dt)
         noise_v = fm.sample_noise(tuple(target.shape), generator, dev, dt) if cfg.has_video else None
         noise_a = fm.sample_noise(tuple(actions.shape), generator, dev, dt)

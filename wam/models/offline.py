@@ -11,6 +11,10 @@ Errors are in the executed action space (LIBERO's OSC delta and gripper command,
 ``mse`` over the 7 dimensions, ``pos_mse`` over the 3 translation deltas, ``grip_agree`` the fraction
 of steps whose gripper command has the recorded sign, and ``rel_mse`` = ``mse`` / the mean square of
 the recorded actions (1.0 is what predicting zeros scores).
+
+:func:`heldout_losses` scores a world-action model's flow-matching losses (action and video) on the
+training clips of held-out demonstrations, with the flow times and noise drawn from one seed and under
+one time distribution, so that checkpoints trained under different ones compare pairwise.
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass
 
 import numpy as np
+import torch
 
 from data.reader import LeRobotDataset
 from wam.policy import Observation
@@ -121,3 +126,50 @@ def summarize(errors: list[ChunkError]) -> dict:
         raise ValueError("no chunks to summarise")
     first = [r for r in errors if r.step == 0]
     return {"first_chunk": mean(first), "all_chunks": mean(errors), "chunks": [asdict(r) for r in errors]}
+
+
+@torch.no_grad()
+def heldout_losses(
+    model,
+    ds: LeRobotDataset,
+    stats: dict,
+    start_stride: int = 8,
+    batch_size: int = 8,
+    max_batches: int | None = None,
+    seed: int = 0,
+    time_sampling: str = "uniform",
+) -> dict[str, float]:
+    """Mean ``loss_action`` / ``loss_video`` of ``model`` (a :class:`~wam.models.model.WorldActionModel`)
+    over the clips of ``ds`` (its training geometry, :meth:`~wam.models.config.WAMConfig.clip_config`;
+    a clip every ``start_stride`` steps), normalised with ``stats`` (the checkpoint's ``norm_stats.json``).
+
+    Flow times are drawn from ``time_sampling`` and, with the noise, from ``seed``, so two checkpoints of
+    the same variant see the same times and noise (across variants the draws differ: compare means over
+    several seeds). In eval mode: no self-feedback augmentation. Batch
+    means are weighted by batch size; ``clips`` is the number scored. ``loss_video`` is 0 for action-only.
+    """
+    from torch.utils.data import DataLoader
+
+    from data.clips import WAMClipDataset, collate_clips
+
+    clips = WAMClipDataset(ds, model.config.clip_config(start_stride=start_stride), stats)
+    if len(clips) == 0:
+        raise ValueError(f"{ds.root}: no clip of the model's geometry fits its episodes")
+    loader = DataLoader(clips, batch_size=batch_size, shuffle=False, collate_fn=collate_clips)
+    gen = torch.Generator(device=model.device).manual_seed(seed)
+    was_training = model.training
+    model.eval()
+    sums = {"loss_action": 0.0, "loss_video": 0.0}
+    n = 0
+    try:
+        for i, batch in enumerate(loader):
+            if max_batches is not None and i >= max_batches:
+                break
+            out = model.compute_loss(batch, generator=gen, time_sampling=time_sampling)
+            k = len(batch["task"])
+            for key in sums:
+                sums[key] += float(out[key]) * k
+            n += k
+    finally:
+        model.train(was_training)
+    return {**{k: v / n for k, v in sums.items()}, "clips": n}

@@ -117,7 +117,7 @@ class WAMTask(Task):
                 )
 
     def build_datasets(self) -> Datasets:
-        from data.clips import CachedWAMClipDataset, ClipConfig, WAMClipDataset, collate_clips
+        from data.clips import CachedWAMClipDataset, WAMClipDataset, collate_clips
         from data.reader import LeRobotDataset
 
         d: WAMDataConfig = self.recipe.data
@@ -129,11 +129,7 @@ class WAMTask(Task):
                 "that each block's context frame is the observation at its first action step"
             )
         split = self.open_dataset((STATE, ACTION))
-        clip = ClipConfig(
-            n_blocks=cfg.n_blocks, n_video_blocks=cfg.n_video_blocks, frames_per_block=cfg.frames_per_block,
-            action_horizon=cfg.action_horizon, frame_stride=d.frame_stride, height=cfg.image_size[0],
-            width=cfg.image_size[1], start_stride=d.start_stride, advantage_key=d.advantage_key,
-        )
+        clip = cfg.clip_config(d.frame_stride, d.start_stride, d.advantage_key)
 
         clip_class = CachedWAMClipDataset if d.cache_frames else WAMClipDataset
 
