@@ -98,5 +98,5 @@ def test_heldout_losses_are_paired_across_checkpoints_and_scored_under_the_asked
     solo_model = tiny_model("action_only", action_horizon=24)
     solo = heldout_losses(solo_model, ds, stats, start_stride=8, batch_size=4)
     assert solo["loss_video"] == 0.0 and solo["loss_action"] > 0
-    with pytest.raises(ValueError, match="time_sampling='beta'"):
+    with pytest.raises(ValueError, match="time sampling 'beta'"):
         heldout_losses(a, ds, stats, time_sampling="beta")

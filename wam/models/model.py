@@ -225,9 +225,7 @@ class WorldActionModel(nn.Module):
         ``time_sampling`` overrides the config's distribution of the flow times (``"uniform"`` /
         ``"shifted"``), so that checkpoints trained under different ones are scored under one."""
         cfg, dev, dt = self.config, self.device, self.compute_dtype
-        sampling = cfg.time_sampling if time_sampling is None else time_sampling
-        if sampling not in ("uniform", "shifted"):
-            raise ValueError(f"time_sampling={sampling!r}: expected 'uniform' or 'shifted'")
+        sampling = cfg.time_sampling if time_sampling is None else time_sampling  # checked by fm.sample_time
         b = check_batch(batch, cfg, dev)
         ctx, ctx_mask, latents, latent_mask = self._batch_latents(batch)
         hist = target = target_mask = None

@@ -122,14 +122,15 @@ class WAMTask(Task):
 
         d: WAMDataConfig = self.recipe.data
         cfg = self.recipe.model.model_config()
-        if d.frame_stride * cfg.frames_per_block != cfg.action_horizon:
+        try:  # the rule lives in clip_config; the recipe's keys are named here, before any data is read
+            clip = cfg.clip_config(d.frame_stride, d.start_stride, d.advantage_key)
+        except ValueError as e:
             raise ValueError(
                 f"data.frame_stride={d.frame_stride} x model.frames_per_block={cfg.frames_per_block} != "
                 f"model.action_horizon={cfg.action_horizon}: a block's video must span its action chunk, so "
                 "that each block's context frame is the observation at its first action step"
-            )
+            ) from e
         split = self.open_dataset((STATE, ACTION))
-        clip = cfg.clip_config(d.frame_stride, d.start_stride, d.advantage_key)
 
         clip_class = CachedWAMClipDataset if d.cache_frames else WAMClipDataset
 
