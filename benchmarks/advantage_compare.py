@@ -19,7 +19,8 @@ Measured on held-out episodes (never trained on), identical for every variant:
   those inside recovery segments (positives), and how many whole failure segments get A < 0.
 
 Medians and ranges over ``--seeds``. Data: ``toy`` (the procedural world of
-:mod:`wam.advantage.synthetic`, written here) or a folder with ``train/`` and ``eval/`` datasets
+:mod:`wam.policies.stage_advantage_estimator.synthetic`, written here) or a folder with ``train/`` and
+``eval/`` datasets
 (``benchmarks/advantage_libero_data.py``). Usage::
 
     nice -n 10 .venv/bin/python benchmarks/advantage_compare.py --data toy --steps 600 --delta 8
@@ -38,8 +39,8 @@ from pathlib import Path
 
 import torch
 
-from wam.advantage.evaluate import measure_estimator
-from wam.fileio import write_json_atomic
+from wam.core.fileio import write_json_atomic
+from wam.policies.stage_advantage_estimator.evaluate import measure_estimator
 
 VARIANTS = {
     "direct": ["model.objective=direct", "model.use_stage=true"],
@@ -75,7 +76,7 @@ def train(variant: str, data: Path, out: Path, steps: int, seed: int, extra: lis
 
 
 def toy_data(out: Path) -> Path:
-    from wam.advantage.synthetic import write_toy_dataset
+    from wam.policies.stage_advantage_estimator.synthetic import write_toy_dataset
 
     root = out / "toy_data"
     if not (root / "eval" / "meta" / "info.json").is_file():
@@ -97,7 +98,7 @@ def main() -> None:
     p.add_argument("--delta-max", type=int, default=12, help="training pairs: largest |Δ| (0 = any)")
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="more recipe overrides")
     a = p.parse_args()
-    torch.set_num_threads(1)  # 2 shared cores: one thread per process is fastest (see RESULTS.md)
+    torch.set_num_threads(1)  # 2 shared cores: one thread per process is fastest
     out = a.out if a.data == "toy" else a.out / Path(a.data).name
     out.mkdir(parents=True, exist_ok=True)
     root = toy_data(out) if a.data == "toy" else Path(a.data)

@@ -22,7 +22,7 @@ from data.timescale import compose_actions, plan_groups
 from eval.episode import run_episode
 from eval.libero_env import LiberoEnv
 from eval.oracle import OraclePolicy
-from wam.execution import Sync
+from wam.core.execution import Sync
 
 
 def demo(env: LiberoEnv, trial: int, speed: float) -> tuple[np.ndarray, np.ndarray, bool]:

@@ -29,8 +29,8 @@ from eval.episode import run_episode
 from eval.libero_env import SETTLE_ACTION, SETTLE_STEPS, LiberoEnv, episode_seed
 from eval.progress import ProgressTracker
 from eval.suites import init_states, task_spec
-from wam.execution import Sync
-from wam.fileio import write_json_atomic
+from wam.core.execution import Sync
+from wam.core.fileio import write_json_atomic
 
 #: Per-step costs are CPU time of this process (``time.process_time``): on a shared machine wall time
 #: mostly measures the other jobs. Rendering (EGL on llvmpipe) runs in this process's threads, so it counts.

@@ -12,8 +12,9 @@ RTC's guided sampling against plain sampling (LIBERO-LQ issue, section 5).
    policy's whole-step ratio ``(env step + loop) / (env step + loop with sync)``.
 2. **Guided against plain sampling.** A flow-matching velocity MLP of the privileged-state size
    (input: the ``(H, 7)`` sample, a sinusoidal tau embedding and a 64-d condition; ``--hidden`` wide,
-   ``--layers`` deep; ``--euler`` steps) wrapped as a :class:`wam.policy.FlowSampler`:
-   :func:`wam.policy.sample_flow` against :meth:`wam.execution.RTC.guided_sample` (one vector-Jacobian
+   ``--layers`` deep; ``--euler`` steps) wrapped as a :class:`wam.core.policy_interface.FlowSampler`:
+   :func:`wam.core.policy_interface.sample_flow` against :meth:`wam.core.execution.RTC.guided_sample` (one
+   vector-Jacobian
    product per denoising step), same noise, interleaved, median ratio.
 
 CPU time of this process (``--clock process``, the default) is robust on a shared machine.
@@ -30,8 +31,8 @@ import torch
 from timing import add_timing_args, timing_setup
 
 from eval.latency import Latency, LatencyLoop
-from wam.execution import check_execution, make_execution
-from wam.policy import Observation, sample_flow
+from wam.core.execution import check_execution, make_execution
+from wam.core.policy_interface import Observation, sample_flow
 
 POLICIES = (
     "sync:execute={s}",
@@ -181,7 +182,7 @@ def main() -> None:
         samp.append({"hidden": hid, "params": n, "plain_ms": 1e3 * p, "guided_ms": 1e3 * g, "ratio": g / p})
         print(f"| {hid} | {n:,} | {1e3 * p:.2f} | {1e3 * g:.2f} | {g / p:.2f} |")
     if args.out:
-        from wam.fileio import write_json_atomic
+        from wam.core.fileio import write_json_atomic
 
         doc = {"args": vars(args), "env_step_ms": 1e3 * env_s, "loop": rows, "sampling": samp}
         write_json_atomic(args.out, doc)

@@ -12,7 +12,8 @@ encoded once per episode, off the control path). Sections, each timed after warm
    checkpointing: the recomputed forward is not model work) and MFU = FLOPs / time / ``--peak-tflops``.
    AdamW keeps its moments in the parameters' dtype (bf16): fp32 master weights and moments of 5 B
    parameters (60 GB) do not fit one 80 GB GPU next to the model; the paper's ZeRO-2 shards them.
-2. ``inference``: closed-loop queries (:class:`wam.models.sampling.ClosedLoopSession`, 10 Euler steps,
+2. ``inference``: closed-loop queries (:class:`wam.policies.world_action_model.sampling.ClosedLoopSession`, 10
+Euler steps,
    one 24-action chunk each) once the window is full: with the cross-step context cache (the new
    observation encoded and run once) and without it (the window's frames re-encoded and recomputed at
    every query). The paper's goal: <= 150 ms per chunk on one H100.
@@ -41,14 +42,14 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
-from wam.fileio import write_json_atomic
-from wam.models import WorldActionModel, get_config, make_example_batch
-from wam.models.codecs import WanVAECodec
-from wam.models.config import WanBackboneConfig
-from wam.models.layout import training_layout
-from wam.models.masks import MaskRules, attention_mask, flex_block_mask
-from wam.models.sampling import ClosedLoopSession
-from wam.models.text import ByteTextEncoder
+from wam.core.fileio import write_json_atomic
+from wam.policies.world_action_model import WorldActionModel, get_config, make_example_batch
+from wam.policies.world_action_model.codecs import WanVAECodec
+from wam.policies.world_action_model.config import WanBackboneConfig
+from wam.policies.world_action_model.masks import MaskRules, attention_mask, flex_block_mask
+from wam.policies.world_action_model.sampling import ClosedLoopSession
+from wam.policies.world_action_model.text import ByteTextEncoder
+from wam.policies.world_action_model.token_layout import training_layout
 
 WAN22_VAE = dict(  # Wan2.2-TI2V-5B's AutoencoderKLWan (REFERENCE: 704,688,668 parameters)
     base_dim=160,

@@ -17,10 +17,10 @@ import torch
 import torch.nn.functional as F
 from timing import add_timing_args, timing_setup
 
-from wam.models import get_config
-from wam.models.config import VARIANTS
-from wam.models.layout import training_layout
-from wam.models.masks import MaskRules, attention_mask
+from wam.policies.world_action_model import get_config
+from wam.policies.world_action_model.config import VARIANTS
+from wam.policies.world_action_model.masks import MaskRules, attention_mask
+from wam.policies.world_action_model.token_layout import training_layout
 
 
 def fwd_bwd_time(

@@ -19,7 +19,7 @@ from eval.episode import run_episode
 from eval.libero_env import LiberoEnv
 from eval.policy_specs import load_policy
 from eval.progress import ProgressTracker
-from wam.execution import make_execution
+from wam.core.execution import make_execution
 
 
 def main() -> None:
@@ -59,7 +59,7 @@ def main() -> None:
     }
     print(f"mean success {summary['success']:.2f}, progress {summary['progress']:.2f} over {n} episodes")
     if args.out:
-        from wam.fileio import write_json_atomic
+        from wam.core.fileio import write_json_atomic
 
         write_json_atomic(args.out, summary)
 

@@ -1,6 +1,7 @@
 """Offline check of a self-feedback checkpoint with the ground-truth block fed back (teacher forcing).
 
-The replay of ``benchmarks/model_offline_check.py`` (:func:`wam.models.offline.chunk_errors`: whole-chunk
+The replay of ``benchmarks/model_offline_check.py``
+(:func:`wam.policies.world_action_model.offline.chunk_errors`: whole-chunk
 queries at steps 0, H, 2H, .. of held-out demonstrations), once with the policy's own fed-back block (its
 forecast; a still frame on the first query), once with the still block at every query (no forecast
 ever: what the action gets from the observations alone), and once with the block it is trained on: the
@@ -19,8 +20,8 @@ import numpy as np
 import torch
 
 from data.reader import LeRobotDataset
-from wam.models.offline import CAMERA_OF_VIEW, chunk_errors, summarize
-from wam.models.policy import WAMPolicy
+from wam.policies.world_action_model.offline import CAMERA_OF_VIEW, chunk_errors, summarize
+from wam.policies.world_action_model.policy import WAMPolicy
 
 
 def feed_recorded_block(policy: WAMPolicy, ds: LeRobotDataset):

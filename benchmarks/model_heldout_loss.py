@@ -1,7 +1,8 @@
 """Held-out flow-matching losses of world-action-model checkpoints, under one time distribution.
 
 For every checkpoint given, scores ``loss_action`` and ``loss_video`` on the training clips of the
-held-out demonstrations in ``--data`` (:func:`wam.models.offline.heldout_losses`): flow times drawn
+held-out demonstrations in ``--data`` (:func:`wam.policies.world_action_model.offline.heldout_losses`): flow
+times drawn
 from ``--time-sampling`` (default: uniform, the paper's Eq. 1) and, with the noise, from ``--seed``, so
 checkpoints trained under different time distributions (``model.time_sampling``) compare pairwise.
 
@@ -18,10 +19,10 @@ import torch
 
 from data.normalize import load_stats
 from data.reader import LeRobotDataset
-from wam.checkpoint import NORM_STATS
-from wam.fileio import write_json_atomic
-from wam.models.model import WorldActionModel
-from wam.models.offline import heldout_losses
+from wam.core.checkpoint_folder import NORM_STATS
+from wam.core.fileio import write_json_atomic
+from wam.policies.world_action_model.model import WorldActionModel
+from wam.policies.world_action_model.offline import heldout_losses
 
 
 def main() -> None:

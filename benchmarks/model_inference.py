@@ -25,9 +25,9 @@ import torch
 from model_train_step import PRESETS
 from timing import add_timing_args, timing_setup
 
-from wam.models import WorldActionModel, get_config
-from wam.models.layout import inference_layout
-from wam.models.sampling import ClosedLoopSession
+from wam.policies.world_action_model import WorldActionModel, get_config
+from wam.policies.world_action_model.sampling import ClosedLoopSession
+from wam.policies.world_action_model.token_layout import inference_layout
 
 MODES = {
     "cached": {},

@@ -2,7 +2,8 @@
 
 For every checkpoint given, replays each episode of ``--data`` with whole-chunk queries (steps 0, H, 2H,
 ..; the recorded observations and states) and compares the predicted chunks with the recorded actions
-(:mod:`wam.models.offline`): the first chunk (t = 0) and all chunks. Prints one row per checkpoint;
+(:mod:`wam.policies.world_action_model.offline`): the first chunk (t = 0) and all chunks. Prints one row per
+checkpoint;
 ``--out`` writes the full per-chunk errors as JSON.
 
     nice -n 10 .venv/bin/python benchmarks/model_offline_check.py --data runs/small/data/spatial0_heldout \
@@ -17,9 +18,9 @@ from pathlib import Path
 import torch
 
 from data.reader import LeRobotDataset
-from wam.fileio import write_json_atomic
-from wam.models.offline import chunk_errors, summarize
-from wam.models.policy import WAMPolicy
+from wam.core.fileio import write_json_atomic
+from wam.policies.world_action_model.offline import chunk_errors, summarize
+from wam.policies.world_action_model.policy import WAMPolicy
 
 
 def main() -> None:

@@ -20,9 +20,9 @@ import statistics
 import torch
 from timing import add_timing_args, timing_setup
 
-from wam.models import WorldActionModel, get_config, make_example_batch
-from wam.models.config import VARIANTS, WanBackboneConfig
-from wam.models.layout import training_layout
+from wam.policies.world_action_model import WorldActionModel, get_config, make_example_batch
+from wam.policies.world_action_model.config import VARIANTS, WanBackboneConfig
+from wam.policies.world_action_model.token_layout import training_layout
 
 PRESETS = {
     "tiny": {},

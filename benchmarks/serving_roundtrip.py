@@ -37,9 +37,9 @@ from model_train_step import PRESETS
 from data.normalize import FeatureStats, save_stats
 from eval.policy_specs import load_policy
 from eval.serving.client import RemotePolicy
-from wam.checkpoint import NORM_STATS
-from wam.models import WorldActionModel, get_config
-from wam.policy import ENV_STATE_FIELDS, Observation
+from wam.core.checkpoint_folder import NORM_STATS
+from wam.core.policy_interface import ENV_STATE_FIELDS, Observation
+from wam.policies.world_action_model import WorldActionModel, get_config
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -100,12 +100,12 @@ def _stats(dim: int) -> FeatureStats:
 
 
 def make_state_checkpoint(folder: Path) -> str:
-    from wam.state_policy.config import StatePolicyConfig
-    from wam.state_policy.features import SCENE_JOINTS, SCENE_POSITION
-    from wam.state_policy.model import StateFlowModel
+    from wam.policies.state_flow_policy.config import StateFlowConfig
+    from wam.policies.state_flow_policy.features import SCENE_JOINTS, SCENE_POSITION
+    from wam.policies.state_flow_policy.model import StateFlowModel
 
     torch.manual_seed(0)
-    cfg = StatePolicyConfig().with_vocabulary(STATE_OBJECTS, [TASK], [("libero_spatial", 0, TASK)])
+    cfg = StateFlowConfig().with_vocabulary(STATE_OBJECTS, [TASK], [("libero_spatial", 0, TASK)])
     StateFlowModel(cfg).save_pretrained(folder)
     stats = {
         "observation.state": _stats(8),

@@ -50,7 +50,7 @@ def collect(suite: str, out: Path, episodes: int, workers: int) -> dict:
 
 
 def train(suite: str, data: Path, run: Path, overrides: list[str]) -> dict:
-    from wam.checkpoint import latest_checkpoint
+    from wam.core.checkpoint_folder import latest_checkpoint
     from wam.training.cli import main as wam_train
 
     recipe = ROOT / "recipes" / "state" / f"{suite}.yaml"
@@ -115,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         "per_task": {k: t["success_rate"] for k, t in suite_doc["tasks"].items()},
         "execution": args.execution,
     }
-    from wam.fileio import write_json_atomic
+    from wam.core.fileio import write_json_atomic
 
     write_json_atomic(summary_path, summary)
     ev, tr = summary["evaluate"], summary["train"]

@@ -27,7 +27,7 @@ def main() -> None:
     ap.add_argument("--suites", nargs="+", default=list(SUITES))
     ap.add_argument("--tasks", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     ap.add_argument("--trials", type=int, default=2)
-    ap.add_argument("--policy", default="eval.toy_flow:oracle_chunks:H=16")
+    ap.add_argument("--policy", default="eval.toy_flow:oracle_chunks?H=16")
     ap.add_argument("--execution", default="naive_async:execute=4")
     ap.add_argument("--delay", type=int, default=2)
     ap.add_argument("--out", default=None)
@@ -69,7 +69,7 @@ def main() -> None:
             flush=True,
         )
     if args.out:
-        from wam.fileio import write_json_atomic
+        from wam.core.fileio import write_json_atomic
 
         write_json_atomic(args.out, {"args": vars(args), "rows": rows})
 

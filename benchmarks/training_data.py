@@ -44,8 +44,8 @@ def loader_rate(data: Path, size: tuple[int, int], workers: int, batch: int, n_b
 
 def step_rate(data: Path, size: tuple[int, int], batch: int, n_steps: int) -> float:
     from data.clips import collate_clips
+    from wam.policies.world_action_model.task import WAMTask
     from wam.training.recipe import load_recipe
-    from wam.training.wam_task import WAMTask
 
     recipe = load_recipe(ROOT / "recipes/tiny/joint.yaml", [f"data.path={data}", "output_dir=/tmp/unused",
                                                            f"model.image_size=[{size[0]},{size[1]}]"])

@@ -1,8 +1,8 @@
 """What the trust-boundary checks cost: the resume manifest's hashing, the start-up decode check, and the
 merge's NaN / inf check of candidate tensors.
 
-* **manifest**: :func:`wam.training.checkpointing.file_sha256` over a ``--hash-mb`` file (MB/s), and
-  :func:`~wam.training.checkpointing.write_manifest` over a folder of ``--files`` such files (threads).
+* **manifest**: :func:`wam.training.trainer_state.file_sha256` over a ``--hash-mb`` file (MB/s), and
+  :func:`~wam.training.trainer_state.write_manifest` over a folder of ``--files`` such files (threads).
 * **decode check**: :func:`data.decode_check.find_undecodable` (no cache) over a synthetic dataset with two
   ``--size`` views (frames/s, both views counted), against :meth:`LeRobotDataset` opening it (the probe);
   with ``--dataset DIR`` also over that dataset (e.g. oracle demonstrations from ``wam-data collect``).
@@ -30,7 +30,7 @@ from data.decode_check import find_undecodable
 from data.reader import LeRobotDataset
 from data.synthetic import write_synthetic_dataset
 from wam.merge.candidates import Candidates
-from wam.training.checkpointing import file_sha256, write_manifest
+from wam.training.trainer_state import file_sha256, write_manifest
 
 
 def _median(clock, fn, repeats: int) -> float:

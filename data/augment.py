@@ -20,7 +20,7 @@ from data.mirror import LIBERO, MirrorSpec, mirror_episode
 from data.reader import LeRobotDataset
 from data.timescale import timescale_episode
 from data.writer import DatasetWriter
-from wam.fileio import write_json_atomic
+from wam.core.fileio import write_json_atomic
 
 log = logging.getLogger(__name__)
 

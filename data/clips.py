@@ -1,5 +1,5 @@
 """Clip sampling for the world-action model: the WAM training batch (keys and shapes:
-:mod:`wam.models.batch`).
+:mod:`wam.policies.world_action_model.batch`).
 
 A clip starting at action step ``t0`` of an episode of ``L`` steps (``L`` observations, ``L`` actions):
 

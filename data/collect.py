@@ -203,7 +203,7 @@ class Collector:
         """The recorded episode, or an error message when nothing could run (e.g. a failed reset)."""
         from eval.episode import run_episode
         from eval.progress import ProgressTracker
-        from wam.execution import Sync
+        from wam.core.execution import Sync
 
         env = self.env(item.suite, item.task_id)
         tracker = ProgressTracker(env)

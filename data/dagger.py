@@ -53,7 +53,7 @@ from eval.oracle import (
 )
 from eval.progress import PICK_AND_PLACE
 from eval.scene import Scene
-from wam.rotation import quat_multiply
+from wam.core.rotation import quat_multiply
 
 SETTLE = np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0])
 

@@ -24,9 +24,9 @@ from pathlib import Path
 
 import av
 
-from data.layout import DatasetError
+from data.lerobot_layout import DatasetError
 from data.reader import BadEpisode, LeRobotDataset
-from wam.fileio import write_json_atomic
+from wam.core.fileio import write_json_atomic
 
 CACHE_NAME = "decodable_videos.json"
 
@@ -131,7 +131,8 @@ def find_undecodable(
 
 
 def check_decodable(ds: LeRobotDataset, cache: Path | None = None) -> None:
-    """Raise :class:`~data.layout.DatasetError` naming the first episode and file that do not decode."""
+    """Raise :class:`~data.lerobot_layout.DatasetError` naming the first episode and file that do not
+    decode."""
     bad = find_undecodable(ds, cache)
     if bad:
         first = bad[0]

@@ -33,7 +33,7 @@ import numpy as np
 
 from data.features import ACTION, AGENTVIEW, STAGE_INDEX, STATE, WRIST, Schema, libero_features, stage_feature
 from data.writer import DatasetWriter, Episode
-from wam.fileio import write_json_atomic
+from wam.core.fileio import write_json_atomic
 
 HOLD_ACTION = np.array([0, 0, 0, 0, 0, 0, -1.0], np.float32)
 

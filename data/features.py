@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from wam.policy import ENV_STATE_FIELDS, MAX_ENV_OBJECTS
+from wam.core.policy_interface import ENV_STATE_FIELDS, MAX_ENV_OBJECTS
 
 AGENTVIEW = "observation.images.image"
 WRIST = "observation.images.wrist_image"
@@ -172,7 +172,8 @@ def dagger_features() -> dict[str, FeatureSpec]:
 def environment_state_feature(max_objects: int = MAX_ENV_OBJECTS) -> FeatureSpec:
     """The privileged scene state (LeRobot's ``observation.environment_state``): one flat float32 row a frame.
 
-    The row holds ``max_objects`` slots of :data:`~wam.policy.ENV_STATE_FIELDS` each (position m, w-first
+    The row holds ``max_objects`` slots of :data:`~wam.core.policy_interface.ENV_STATE_FIELDS` each (position
+    m, w-first
     quaternion, joint positions; :mod:`eval.environment_state`): slot j is the j-th name of the episode's
     ``environment_objects`` (``meta/episodes``), slots past the scene's objects are zero. Objects differ
     per task, so the names live with the episode, and a policy reads the slots as a set with a mask.

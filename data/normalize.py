@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wam.fileio import write_json_atomic
+from wam.core.fileio import write_json_atomic
 
 EPS = 1e-6
 STAT_KEYS = ("mean", "std", "min", "max", "q01", "q99")
@@ -171,7 +171,8 @@ def compute_stats(batches: Mapping[str, Iterable[np.ndarray]], bins: int = 10_00
 
 
 def save_stats(stats: Mapping[str, FeatureStats], path: str | Path) -> None:
-    """Write a statistics file atomically (:func:`wam.fileio.write_json_atomic`; folder created if needed)."""
+    """Write a statistics file atomically (:func:`wam.core.fileio.write_json_atomic`; folder created if
+    needed)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(path, {k: v.to_json() for k, v in stats.items()})

@@ -4,7 +4,7 @@
 (numpy, rows ordered by the global ``index``) and checks the dataset when opened: requested feature
 names exist, each episode's data file exists and holds ``length`` rows, float columns are finite,
 each video file exists and opens, and each episode's video segment has ``length`` frames and fits
-inside its file. A bad episode raises :class:`~data.layout.DatasetError` naming the episode and the
+inside its file. A bad episode raises :class:`~data.lerobot_layout.DatasetError` naming the episode and the
 file, or with ``skip_bad=True`` is left out and listed in :attr:`LeRobotDataset.bad`.
 
 Frames are decoded on demand: ``frames(episode, key, frame_indices, size)`` seeks once and decodes
@@ -24,13 +24,13 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from data import layout
+from data import lerobot_layout as layout
 from data.features import BOOKKEEPING, DEFAULT_NAMES, FeatureNames, Schema
-from data.layout import DatasetError
+from data.lerobot_layout import DatasetError
 from data.normalize import FeatureStats, RunningStats
-from data.video import ReaderCache, VideoError, probe_video
+from data.video_files import ReaderCache, VideoError, probe_video
 from data.writer import Episode, _column_numpy
-from wam.fileio import write_json_atomic
+from wam.core.fileio import write_json_atomic
 
 log = logging.getLogger(__name__)
 

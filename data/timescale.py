@@ -13,7 +13,7 @@ The composed command is divided back by the controller scale and clipped to the 
 ``[-1, 1]``; whatever clipping removes (position remainder, residual rotation) is carried into the
 next composed step, so the total motion is kept and no command leaves the bounds. Observations,
 state and per-frame labels are those of each group's first frame. Rotation vectors and matrices
-convert through :mod:`wam.rotation` (angles in ``[0, pi]``, its one near-pi rule); the controller
+convert through :mod:`wam.core.rotation` (angles in ``[0, pi]``, its one near-pi rule); the controller
 scales are :data:`eval.libero_env.OSC_POS_SCALE` / ``OSC_ROT_SCALE``.
 
 Two groupings: fixed groups of ``k`` (every k-th frame; fast segments get clipped and carry their
@@ -34,7 +34,7 @@ from data.features import ACTION, STATE
 from data.writer import Episode
 from eval.libero_env import OSC_POS_SCALE as POS_SCALE
 from eval.libero_env import OSC_ROT_SCALE as ROT_SCALE
-from wam.rotation import axis_angle_to_matrix, matrix_to_axis_angle
+from wam.core.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 
 
 @dataclass

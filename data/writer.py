@@ -29,13 +29,13 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
-from data import layout
+from data import lerobot_layout as layout
 from data.features import FeatureSpec, Schema
-from data.layout import DatasetError
+from data.lerobot_layout import DatasetError
 from data.normalize import RunningStats, save_stats
-from data.video import append_video, probe_video
-from wam.fileio import atomic_write, publish_dir
-from wam.video import DEFAULT_CODEC, encode_video
+from data.video_files import append_video, probe_video
+from wam.core.fileio import atomic_write, publish_dir
+from wam.core.mp4 import DEFAULT_CODEC, encode_video
 
 MB = 1024 * 1024
 

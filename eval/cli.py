@@ -17,7 +17,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from wam.resolve import resolve
+from wam.core.resolve import resolve
 
 #: subcommand -> "module:setup"; other areas add theirs here (e.g. ``watch``, ``curve``).
 COMMANDS: dict[str, str] = {
@@ -40,9 +40,13 @@ def setup_run(p: argparse.ArgumentParser) -> None:
     from eval.libero_env import DEFAULT_SEED
     from eval.progress import APPROACH_DIST, PLACE_DIST
     from eval.suites import MAIN_SUITES
+    from wam.core.execution import execution_help
 
     p.add_argument(
-        "--policy", required=True, help="checkpoint folder, module:factory, oracle, zero or ws://HOST:PORT"
+        "--policy",
+        required=True,
+        help="checkpoint folder, module:factory, oracle, zero or ws://HOST:PORT; a checkpoint or factory "
+        "takes options after '?' (CKPT?feedback=still&seed=3)",
     )
     p.add_argument("--suites", nargs="+", default=list(MAIN_SUITES), help="default: the four main suites")
     p.add_argument(
@@ -56,8 +60,8 @@ def setup_run(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--execution",
         default="sync",
-        help="execution policy NAME[:key=value,...]: sync, sync_discard, naive_async, rtc, "
-        "temporal_ensemble, chunk_smoothing, decoupled (keys: wam.execution; sync:N = sync:execute=N)",
+        help="execution policy NAME[:key=value,...] (default: sync; sync:N = sync:execute=N); the "
+        "registered ones and their keys are listed below",
     )
     lat = p.add_mutually_exclusive_group()
     lat.add_argument("--delay", type=int, default=None, help="inference delay d, control steps (50 ms)")
@@ -89,6 +93,8 @@ def setup_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-steps", type=int, default=None, help="override the suites' step caps (smoke tests)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_backend_args(p)
+    p.formatter_class = argparse.RawDescriptionHelpFormatter
+    p.epilog = f"execution policies (--execution NAME[:key=value,...]; auto: from H, d):\n{execution_help()}"
     p.set_defaults(func=run_command)
 
 

@@ -14,8 +14,8 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from wam import checkpoint
-from wam.fileio import atomic_write, write_json_atomic
+from wam.core import checkpoint_folder as checkpoint
+from wam.core.fileio import atomic_write, write_json_atomic
 
 EVAL_DIR = "eval"
 # Figure 2: action-only gray, alignment blue, joint red, self-feedback orange; conditioning solid.

@@ -1,7 +1,8 @@
 """The privileged scene state of a live LIBERO env: LeRobot's ``observation.environment_state``.
 
 One row per scene object, in the order of LIBERO's ``obj_body_id`` (the BDDL's movable objects, then its
-fixtures: cabinets, stoves, racks, the microwave), with the fields :data:`wam.policy.ENV_STATE_FIELDS`:
+fixtures: cabinets, stoves, racks, the microwave), with the fields
+:data:`wam.core.policy_interface.ENV_STATE_FIELDS`:
 
 * ``x, y, z``: the body's world position (m, ``body_xpos``);
 * ``qw, qx, qy, qz``: its world orientation (unit quaternion, MuJoCo's w-first order, ``body_xquat``);
@@ -10,7 +11,8 @@ fixtures: cabinets, stoves, racks, the microwave), with the fields :data:`wam.po
   fewer (a movable object's free joint is its pose, already above, so it is not repeated here).
 
 Objects differ from task to task, so a dataset stores the rows of each episode in a fixed number of slots
-(:data:`wam.policy.MAX_ENV_OBJECTS`) and the object names per episode; a policy encodes them as a set of
+(:data:`wam.core.policy_interface.MAX_ENV_OBJECTS`) and the object names per episode; a policy encodes them as
+a set of
 tokens with a mask (the row count), never as a fixed vector per suite.
 """
 
@@ -18,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from wam.policy import ENV_STATE_FIELDS, MAX_ENV_OBJECTS
+from wam.core.policy_interface import ENV_STATE_FIELDS, MAX_ENV_OBJECTS
 
 N_JOINTS = sum(f.startswith("joint_") for f in ENV_STATE_FIELDS)
 _FREE_JOINT = 0  # mjJNT_FREE

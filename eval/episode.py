@@ -2,7 +2,7 @@
 
 :func:`run_episode` resets a :class:`~eval.libero_env.LiberoEnv` to trial ``i`` (seed, init state
 ``i``, 10 settle steps, optional ``modify_state`` hook), then runs the policy through an
-:class:`~wam.execution.ExecutionPolicy` for at most the suite's step cap, updating a
+:class:`~wam.core.execution.ExecutionPolicy` for at most the suite's step cap, updating a
 :class:`~eval.progress.ProgressTracker` after every executed step (the final success step included).
 Latency in simulated time and observation staleness (what the policy sees, when its chunks land) are
 :class:`eval.latency.LatencyLoop`'s job: with a delay ``d`` the simulator keeps stepping while a query
@@ -28,7 +28,7 @@ Bad policy output never crashes the loop: a policy that raises, returns a chunk 
 ``(H >= 1, 7)``, holds NaN/inf, or leaves [-1, 1] ends the episode as a failure whose ``error``
 names the step and the fault; the environment raising is recorded the same way. An exception
 raised by ``on_step`` (the caller's recorder) propagates, and so does an
-:class:`~wam.execution.ExecutionConfigError` from the first chunk's validation (the run's
+:class:`~wam.core.execution.ExecutionConfigError` from the first chunk's validation (the run's
 configuration is wrong, not the episode).
 """
 
@@ -46,8 +46,8 @@ from eval.libero_env import DEFAULT_SEED, LiberoEnv
 from eval.progress import ProgressTracker
 from eval.quality import episode_quality
 from eval.trajectory import TrajectoryRecorder
-from wam.execution import ExecutionConfigError, ExecutionPolicy
-from wam.policy import Observation
+from wam.core.execution import ExecutionConfigError, ExecutionPolicy
+from wam.core.policy_interface import Observation
 
 __all__ = [
     "ACTION_TOL",
@@ -143,7 +143,7 @@ def run_episode(
     for demonstrations away from the evaluation's init states). ``latency`` (default: none) and
     ``staleness`` (control steps) as in :mod:`eval.latency`; ``clock`` times the queries (monotonic
     seconds). ``execution`` must already be configured for the delay
-    (:func:`wam.execution.check_execution`; a fresh one is configured for ``d = 0``); its first chunk is
+    (:func:`wam.core.execution.check_execution`; a fresh one is configured for ``d = 0``); its first chunk is
     validated again here. ``perturb(step, action) -> action`` changes what is executed, not what is
     recorded as chosen (noise injection for demonstrations); the trajectory records what was executed.
     """

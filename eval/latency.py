@@ -12,7 +12,7 @@ executes the action it returns. Per step ``t``:
 
 1. a chunk in flight whose delay has elapsed is handed to the execution policy (it may run at ``t``);
 2. if nothing is in flight and the execution policy wants a chunk, the policy is queried (through
-   :meth:`wam.execution.ExecutionPolicy.query`, timed) with the observation of step ``t``: the current
+   :meth:`wam.core.execution.ExecutionPolicy.query`, timed) with the observation of step ``t``: the current
    proprioceptive ``state`` but, under staleness ``S`` (``--staleness S``), the camera images **and**
    the privileged ``environment_state`` of step ``max(t - S, 0)`` (a privileged policy's perception is
    its environment state, so that is its stale part; before the episode start the first frame repeats);
@@ -25,8 +25,8 @@ actions) is ``d`` when fixed; when measured it is the previous call's measured d
 first call of an episode, which has nothing to continue anyway).
 
 The first chunk of every episode is validated again against the execution policy with its real length
-(:func:`wam.execution.check_execution`); a violation raises
-:class:`~wam.execution.ExecutionConfigError` out of the episode (it is the run's configuration that is
+(:func:`wam.core.execution.check_execution`); a violation raises
+:class:`~wam.core.execution.ExecutionConfigError` out of the episode (it is the run's configuration that is
 wrong, not this episode).
 """
 
@@ -41,8 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from wam.execution import ExecutionPolicy, check_execution
-from wam.policy import ACTION_DIM, Observation
+from wam.core.execution import ExecutionPolicy, check_execution
+from wam.core.policy_interface import ACTION_DIM, Observation
 
 CONTROL_DT_S = 0.05  # LIBERO's control period (20 Hz)
 LATENCY_MODES = ("fixed", "measured")

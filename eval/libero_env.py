@@ -22,7 +22,8 @@ episode. We hard-reset once when the env is built (as a fresh env does on its fi
 soft-reset every episode and zero the gripper command. Soft resets also cost 3-30 ms instead of
 0.2-0.7 s, and ``sim`` is never rebuilt, so objects bound to it stay valid.
 
-Observations are :class:`wam.policy.Observation`: ``images`` maps ``"agentview"`` / ``"wrist"`` to
+Observations are :class:`wam.core.policy_interface.Observation`: ``images`` maps ``"agentview"`` / ``"wrist"``
+to
 ``(H, W, 3) uint8`` arrays rotated 180 degrees to upright, rendered only for the cameras asked for (at
 ``image_size = (H, W)``); ``state`` is ``(8,) float32``: eef position (m, world frame), eef
 orientation as axis-angle (rad), the two gripper finger joint positions (m).
@@ -42,7 +43,7 @@ import numpy as np
 
 from eval.environment_state import EnvironmentStateReader
 from eval.suites import TaskSpec, init_states, task_spec
-from wam.policy import ACTION_DIM, CAMERAS, STATE_DIM, Observation
+from wam.core.policy_interface import ACTION_DIM, CAMERAS, STATE_DIM, Observation
 
 #: Our camera names -> robosuite camera names.
 ROBOSUITE_CAMERA = {"agentview": "agentview", "wrist": "robot0_eye_in_hand"}

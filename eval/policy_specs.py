@@ -3,31 +3,57 @@
 A spec is one of
 
 * ``oracle``: the scripted privileged-state policy (:class:`eval.oracle.OraclePolicy`);
-* ``zero``: holds still, gripper open (:class:`wam.policy.ZeroPolicy`);
-* a checkpoint folder (holds ``model_config.json``): :func:`wam.checkpoint.load_checkpoint_policy`;
-* ``module:factory``: ``factory()`` (``module:factory:ARG`` passes the string ``ARG``) returns any
-  object with ``reset(task)`` and ``infer(obs) -> (H, 7)``;
+* ``zero``: holds still, gripper open (:class:`wam.core.policy_interface.ZeroPolicy`);
+* a checkpoint folder (holds ``model_config.json``): its type's policy loader
+  (:func:`wam.core.policy_types.load_checkpoint_policy`);
+* ``module:factory``: ``factory()`` returns any object with ``reset(task)`` and ``infer(obs) -> (H, 7)``;
 * ``ws://HOST:PORT`` (or ``wss://``): a policy server speaking openpi's protocol (``wam-serve`` or
   openpi's own), through :class:`eval.serving.client.RemotePolicy`. Checking the spec connects and
   validates the server's metadata (bounded wait), so an unreachable or incompatible server is an
   error before any episode runs.
 
-Specs are plain strings so that each worker process can build its own policy.
+A checkpoint or a factory takes keyword options after a ``?``, as a URL's query: ``CKPT?feedback=still``,
+``mypkg.policies:make?speed=0.5&seed=3`` (parsed against the loader's or factory's annotations; an
+option it does not take is an error naming those it takes). A ``ws://`` spec's query holds transport
+options of the client (``?connect_timeout=60``). Specs are plain strings so that each worker process can
+build its own policy.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from urllib.parse import parse_qsl
 
-from wam.checkpoint import MODEL_CONFIG, is_model_folder, load_checkpoint_policy, read_model_config
-from wam.policy import Policy, ZeroPolicy
-from wam.resolve import resolve, split_spec
+from wam.core.checkpoint_folder import MODEL_CONFIG, is_model_folder, read_model_config
+from wam.core.policy_interface import Policy, ZeroPolicy
+from wam.core.policy_types import PolicyTypeError, bind_options, bind_policy_options, load_checkpoint_policy
+from wam.core.resolve import resolve
 
 BUILTINS = ("oracle", "zero")
 
 
 def _is_remote(spec: str) -> bool:
     return spec.startswith(("ws://", "wss://"))
+
+
+def split_options(spec: str) -> tuple[str, dict[str, str]]:
+    """``"TARGET?k=v&k2=v2"`` -> ``(TARGET, {k: v, k2: v2})``; a spec without ``?`` has no options.
+
+    A repeated or empty key is a ``ValueError`` naming the spec. ``ws://`` specs keep their query (the
+    client's transport options) and are returned whole.
+    """
+    if _is_remote(spec) or "?" not in spec:
+        return spec, {}
+    target, _, query = spec.partition("?")
+    pairs = parse_qsl(query, keep_blank_values=True, strict_parsing=False)
+    options: dict[str, str] = {}
+    for key, value in pairs:
+        if not key or key in options:
+            raise ValueError(f"policy {spec!r}: option {key!r} is empty or given twice")
+        options[key] = value
+    if query and not pairs:
+        raise ValueError(f"policy {spec!r}: {query!r} is not key=value[&key=value...]")
+    return target, options
 
 
 def policy_metadata(spec: str) -> dict:
@@ -39,14 +65,16 @@ def policy_metadata(spec: str) -> dict:
     return fetch_metadata(spec)
 
 
-def _is_checkpoint(spec: str) -> bool:
-    return is_model_folder(spec)
+def _checkpoint_of(spec: str) -> Path | None:
+    """The checkpoint folder a spec names (options stripped), or None."""
+    target, _ = split_options(spec)
+    return Path(target) if not _is_remote(spec) and is_model_folder(target) else None
 
 
 def check_policy_spec(spec: str) -> str:
     """Validate ``spec`` without building the policy; returns its canonical form.
 
-    Raises ``ValueError`` naming the spec and what is wrong with it.
+    Raises ``ValueError`` naming the spec and what is wrong with it (an unknown option included).
     """
     if spec in BUILTINS:
         return spec
@@ -58,21 +86,28 @@ def check_policy_spec(spec: str) -> str:
         except (RemotePolicyError, ServerMetadataError) as e:
             raise ValueError(f"policy {spec!r}: {e}") from None
         return spec
-    if _is_checkpoint(spec):
-        return str(Path(spec).resolve())
-    if Path(spec).exists():
-        raise ValueError(
-            f"policy {spec!r}: folder has no {MODEL_CONFIG}, so it is not a checkpoint folder"
-        )
-    if ":" not in spec:
+    target, options = split_options(spec)
+    query = "?" + "&".join(f"{k}={v}" for k, v in sorted(options.items())) if options else ""
+    if is_model_folder(target):
+        try:
+            bind_policy_options(target, options)
+        except PolicyTypeError as e:
+            raise ValueError(f"policy {spec!r}: {e}") from None
+        return str(Path(target).resolve()) + query
+    if Path(target).exists():
+        raise ValueError(f"policy {spec!r}: folder has no {MODEL_CONFIG}, so it is not a checkpoint folder")
+    if ":" not in target:
         raise ValueError(
             f"policy {spec!r}: not a built-in ({', '.join(BUILTINS)}), a checkpoint folder nor module:factory"
         )
-    module_name, attr, _ = split_spec(spec)
-    factory = resolve(f"{module_name}:{attr}", "policy")  # ResolveError (a ValueError) names the spec
+    factory = resolve(target, "policy")  # ResolveError (a ValueError) names the spec
     if not callable(factory):
-        raise ValueError(f"policy {spec!r}: module {module_name!r} has no callable {attr!r}")
-    return spec
+        raise ValueError(f"policy {spec!r}: {target} is not callable")
+    try:
+        bind_options(factory, options, f"policy factory {target}")
+    except PolicyTypeError as e:
+        raise ValueError(f"policy {spec!r}: {e}") from None
+    return target + query
 
 
 def trained_tasks(spec: str) -> list[tuple[str, int]] | None:
@@ -82,10 +117,11 @@ def trained_tasks(spec: str) -> list[tuple[str, int]] | None:
     privileged-state policy writes) declares them; so does a policy server whose metadata has ``tasks``
     (``wam-serve`` serving such a checkpoint). Other policies declare nothing.
     """
+    folder = _checkpoint_of(spec)
     if _is_remote(spec):
         trained = policy_metadata(spec).get("tasks")
-    elif _is_checkpoint(spec):
-        trained = read_model_config(spec).get("tasks")
+    elif folder is not None:
+        trained = read_model_config(folder).get("tasks")
     else:
         return None
     return [(str(s), int(t)) for s, t, *_ in trained] if trained else None
@@ -103,7 +139,7 @@ def check_policy_tasks(spec: str, tasks: list[tuple[str, int]]) -> None:
         suites = sorted({s for s, _ in known})
         bad_suites = sorted({s for s, _ in missing} - set(suites))
         what = f"suite(s) {bad_suites}" if bad_suites else f"tasks {missing[:6]}"
-        where = "its server" if _is_remote(spec) else Path(spec) / MODEL_CONFIG
+        where = "its server" if _is_remote(spec) else _checkpoint_of(spec) / MODEL_CONFIG
         raise ValueError(
             f"policy {spec}: {what} not trained on; {where} lists {len(known)} tasks of {suites}"
         )
@@ -122,11 +158,11 @@ def load_policy(spec: str) -> Policy:
         from eval.oracle import OraclePolicy
 
         return OraclePolicy()
-    if _is_checkpoint(spec):
-        return load_checkpoint_policy(spec)
-    module_name, attr, arg = split_spec(spec)
-    factory = resolve(f"{module_name}:{attr}", "policy")
-    policy = factory() if arg is None else factory(arg)
+    target, options = split_options(spec)
+    if is_model_folder(target):
+        return load_checkpoint_policy(target, **options)
+    factory = resolve(target, "policy")
+    policy = factory(**bind_options(factory, options, f"policy factory {target}"))
     for method in ("reset", "infer"):
         if not callable(getattr(policy, method, None)):
             raise ValueError(

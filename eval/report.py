@@ -23,7 +23,7 @@ import numpy as np
 
 from eval.progress import PICK_AND_PLACE, STAGES
 from eval.suites import MAIN_SUITES
-from wam.fileio import atomic_write
+from wam.core.fileio import atomic_write
 
 SUITE_LABEL = {
     "libero_spatial": "SPATIAL",
@@ -313,7 +313,7 @@ def _quality_plot(runs: list[tuple[str, dict]], path: Path) -> Path:
 
 
 def _save(fig, path: Path) -> Path:
-    """Write ``fig`` as a PNG at ``path`` atomically (:func:`wam.fileio.atomic_write`) and close it."""
+    """Write ``fig`` as a PNG at ``path`` atomically (:func:`wam.core.fileio.atomic_write`) and close it."""
     import matplotlib.pyplot as plt
 
     fig.tight_layout()

@@ -7,14 +7,14 @@ re-run), on ``workers`` processes (:mod:`eval.pool`, ``backend="local"``) or Ray
 every episode this process writes the aggregated metrics atomically (:mod:`eval.metrics`), so both
 backends give the same file and resume the same way (a run may be resumed on the other backend).
 
-Latency and execution (:mod:`eval.latency`, :mod:`wam.execution`): ``delay`` / ``latency_ms`` /
+Latency and execution (:mod:`eval.latency`, :mod:`wam.core.execution`): ``delay`` / ``latency_ms`` /
 ``latency`` set how many control steps a query takes, ``staleness`` how old the images (and privileged
 environment state) the policy gets are, ``execution`` what runs meanwhile. They are validated before any
 episode runs: the spec and its parameters against the delay (and a policy server's declared
 ``action_horizon``) in :meth:`EvalConfig.validated`, then against the policy itself (its declared
 ``horizon``, a velocity function for ``rtc``, ``requires_whole_chunks``) by loading it once in the main
 process (:func:`preflight`; with one local worker that policy is the one the episodes use). A violation
-is an :class:`~wam.execution.ExecutionConfigError` and the metrics of finished episodes are kept.
+is an :class:`~wam.core.execution.ExecutionConfigError` and the metrics of finished episodes are kept.
 ``save_trajectories`` writes each episode's arrays (:mod:`eval.trajectory`).
 """
 
@@ -36,9 +36,9 @@ from eval.progress import APPROACH_DIST, PLACE_DIST, ProgressTracker
 from eval.serving.timing import round_timing
 from eval.suites import MAIN_SUITES, check_suite, resolve_tasks, task_spec
 from eval.trajectory import save_trajectory, trajectory_path
-from wam.execution import ExecutionConfigError, canonical_spec, check_execution, make_execution
-from wam.fileio import write_json_atomic
-from wam.policy import CAMERAS
+from wam.core.execution import ExecutionConfigError, canonical_spec, check_execution, make_execution
+from wam.core.fileio import write_json_atomic
+from wam.core.policy_interface import CAMERAS
 
 #: Config fields a resumed run must share with the metrics.json it extends.
 RESUME_KEYS = (
@@ -68,7 +68,7 @@ class EvalConfig:
     policy: a policy spec (:mod:`eval.policy_specs`); suites / tasks: what to run (``tasks=None``: all
     tasks of each suite); trials: trials ``0..trials-1`` per task (trial i = init state i); seed: run
     seed; workers: processes; out: run folder (``metrics.json``, ``videos/``); video: write one MP4
-    per episode; execution: execution-policy spec (``NAME[:key=value,...]``, :mod:`wam.execution`;
+    per episode; execution: execution-policy spec (``NAME[:key=value,...]``, :mod:`wam.core.execution`;
     stored canonical); approach_dist / place_dist: d_app / d_tgt of the progress metric (m);
     image_size: per-camera ``(h, w)`` (default: the policy's ``image_size``, else 128 x 128);
     max_steps: override the suites' step caps (tests); latency: ``fixed`` or ``measured``; delay: the
@@ -282,7 +282,7 @@ class EpisodeWorker:
         if self.cfg.save_trajectories and result.trajectory is not None:
             save_trajectory(trajectory_path(self.cfg.out, suite, task_id, trial), result.trajectory)
         if frames:
-            from eval.video import write_mp4
+            from eval.episode_video import write_mp4
 
             name = f"task{task_id:02d}_trial{trial:02d}_{'success' if result.success else 'fail'}.mp4"
             write_mp4(Path(self.cfg.out) / "videos" / suite / name, frames)
@@ -327,7 +327,7 @@ def _check_resume(path: Path, old: dict, new: dict) -> None:
 def preflight(cfg: EvalConfig):
     """Load the policy once and validate the execution policy against it (module docstring).
 
-    Returns the policy. Raises :class:`~wam.execution.ExecutionConfigError` (a ``ValueError``) naming the
+    Returns the policy. Raises :class:`~wam.core.execution.ExecutionConfigError` (a ``ValueError``) naming the
     rule that fails, e.g. ``d >= H``, ``rtc`` on a policy without a velocity function, partial execution
     for a policy that requires whole chunks, staleness for a policy that reads the live simulator.
     """

@@ -10,12 +10,12 @@ Studies (``H`` = the policy's declared ``horizon``; a cell that violates the exe
 at this ``H`` or for this policy, e.g. ``rtc`` on a policy without a velocity function, is left out and
 listed in ``study.json``):
 
-* ``latency`` (LIBERO-LQ Fig. 2): suite x execution policy x ``d`` in {0, 1, 2, 4, 8}. Policies:
-  ``sync``, ``sync_discard``, ``naive_async``, ``rtc`` (retain: ``schedule=exp``), ``rtc_zero``
-  (release: ``schedule=zeros``), ``temporal_ensemble``, ``chunk_smoothing``; every chunked one runs
+* ``latency`` (LIBERO-LQ Fig. 2): suite x execution policy x ``d`` in {0, 1, 2, 4, 8}. Policies: the
+  rows every registered execution policy declares (``ExecutionPolicy.latency_study``; ``rtc`` gives two,
+  retain ``schedule=exp`` and release ``rtc_zero``, ``decoupled`` none — at ``d > 0`` it equals ``sync`` /
+  ``sync_discard`` and is the staleness studies' subject); every chunked one runs
   ``s = min(max(d, s0), H - d)`` actions per query (``s0 = --execute``, default ``H / 4``), the same
-  ``s`` for all at a given ``d`` (``decoupled`` at ``d > 0`` equals ``sync`` / ``sync_discard`` and is
-  the staleness studies' subject). Figure: success vs ``d`` per suite, jerk / EE-osc / energy vs
+  ``s`` for all at a given ``d``. Figure: success vs ``d`` per suite, jerk / EE-osc / energy vs
   ``d`` on the first suite below.
 * ``continuation`` (LIBERO-LQ Fig. 1 / 3): RTC with the editable overlap retained (``exp``) and
   released (``zeros``) at ``d = 4`` with an editable overlap of 6 (``s = H - d - 6``), naive async as
@@ -61,21 +61,14 @@ import re
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from wam.execution import ExecutionConfigError, check_execution, make_execution
+from wam.core.execution import ExecutionConfigError, check_execution, latency_study_rows, make_execution
 
 DELAYS = (0, 1, 2, 4, 8)
-LATENCY_POLICIES = {  # label -> spec template ({s} = actions per query)
-    "sync": "sync:execute={s}",
-    "sync_discard": "sync_discard:execute={s}",
-    "naive_async": "naive_async:execute={s}",
-    "rtc": "rtc:execute={s},schedule=exp",
-    "rtc_zero": "rtc:execute={s},schedule=zeros",
-    "temporal_ensemble": "temporal_ensemble",
-    "chunk_smoothing": "chunk_smoothing:execute={s}",
-}
+#: label -> spec template ({s} = actions per query), generated from the execution registry
+LATENCY_POLICIES = latency_study_rows()
 STALENESS_SUITES = ("libero_spatial", "libero_object")
 #: The staleness paper's Table 2 rows (e, S) and its numbers on LIBERO-Spatial (chunk-forced k = 8 - e,
-#: decoupled k = min(S, 4), % success), for the comparison in RESULTS.md.
+#: decoupled k = min(S, 4), % success), for the comparison in benchmarks/results/latency.md.
 TABLE2 = {
     (2, 1): (0.8, 97.2),
     (3, 0): (3.0, 97.2),
@@ -89,7 +82,7 @@ TABLE2 = {
 #: The staleness paper's chunk length K (OpenVLA-OFT's): its chunk-forced offset is ``k = K - e``.
 PAPER_CHUNK = 8
 #: CPU seconds per episode at the step cap (no rendering, runner included, one worker;
-#: benchmarks/study_cost.py, benchmarks/RESULTS.md "LIBERO-LQ").
+#: benchmarks/study_cost.py, benchmarks/results/latency.md).
 SECONDS_PER_EPISODE = {"libero_spatial": 6.2, "libero_object": 4.8, "libero_goal": 5.3, "libero_10": 9.7}
 DEFAULT_PLAN = {  # study -> (suites, tasks, trials)
     "latency": (("libero_spatial", "libero_object", "libero_goal", "libero_10"), (0, 1, 2), 2),
@@ -266,7 +259,7 @@ def run_study(
     ``max_steps``: override the suites' step caps (smoke tests).
     """
     from eval.runner import EvalConfig, evaluate
-    from wam.fileio import write_json_atomic
+    from wam.core.fileio import write_json_atomic
 
     plan_suites, plan_tasks, plan_trials = DEFAULT_PLAN[name]
     suites = tuple(suites or plan_suites)

@@ -26,7 +26,7 @@ import numpy as np
 
 from eval.report import SUITE_LABEL, _save
 from eval.studies import PAPER_CHUNK, TABLE2, load_study
-from wam.fileio import atomic_write
+from wam.core.fileio import atomic_write
 
 
 def cell_values(cell: dict, doc: dict | None) -> dict | None:

@@ -11,14 +11,15 @@ It is linear in ``x`` (so guidance has an exact, non-zero Jacobian when ``sigma 
 integration from noise lands near ``mean`` with spread ``~sigma``. Actions are their own normalised space
 (``normalize`` is the identity, ``unnormalize`` clips to the controller bounds [-1, 1]).
 
-:class:`ChunkFlowPolicy` wraps any ``mean_fn(obs) -> (H, 7)`` as a :class:`wam.policy.FlowPolicy`
+:class:`ChunkFlowPolicy` wraps any ``mean_fn(obs) -> (H, 7)`` as a
+:class:`wam.core.policy_interface.FlowPolicy`
 (``horizon`` declared, ``cameras = ()``, ``infer = sample_flow(flow_sampler(obs))``; the noise generator is
 seeded per episode from ``seed`` and the first observation's state, so episodes reproduce whatever ran
 before them). :func:`oracle_chunks` builds one whose mean chunk is the scripted oracle's current action
 repeated ``H`` times (a zero-order-hold forecast): a reactive chunked policy that needs no training,
 degrades under latency like a real one (its chunks go stale) and reads the live simulator
 (:meth:`attach`; staleness therefore does not apply to it). Spec:
-``--policy eval.toy_flow:oracle_chunks:H=8,sigma=0.05,steps=10,seed=0``.
+``--policy 'eval.toy_flow:oracle_chunks?H=8&sigma=0.05&steps=10&seed=0'``.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from wam.policy import ACTION_DIM, Observation, sample_flow
+from wam.core.policy_interface import ACTION_DIM, Observation, sample_flow
 
 
 class GaussianChunkSampler:
@@ -74,7 +75,7 @@ class GaussianChunkSampler:
 
 
 class ChunkFlowPolicy:
-    """A :class:`wam.policy.FlowPolicy` sampling around ``mean_fn(obs)`` (module docstring)."""
+    """A :class:`wam.core.policy_interface.FlowPolicy` sampling around ``mean_fn(obs)`` (module docstring)."""
 
     cameras: tuple[str, ...] = ()
 
@@ -134,24 +135,6 @@ class OracleChunkPolicy(ChunkFlowPolicy):
         return np.repeat(action[None], self.horizon, axis=0)
 
 
-def _parse(arg: str | None) -> dict[str, float]:
-    out: dict[str, float] = {}
-    for item in (arg or "").split(","):
-        if not item.strip():
-            continue
-        key, eq, value = item.partition("=")
-        if not eq or key.strip() not in ("H", "sigma", "steps", "seed"):
-            raise ValueError(f"oracle_chunks: bad argument {item!r}; keys: H, sigma, steps, seed")
-        out[key.strip()] = float(value)
-    return out
-
-
-def oracle_chunks(arg: str | None = None) -> OracleChunkPolicy:
-    """``--policy eval.toy_flow:oracle_chunks[:H=8,sigma=0,steps=10,seed=0]``."""
-    kw = _parse(arg)
-    return OracleChunkPolicy(
-        horizon=int(kw.get("H", 8)),
-        sigma=kw.get("sigma", 0.0),
-        steps=int(kw.get("steps", 10)),
-        seed=int(kw.get("seed", 0)),
-    )
+def oracle_chunks(H: int = 8, sigma: float = 0.0, steps: int = 10, seed: int = 0) -> OracleChunkPolicy:
+    """``--policy 'eval.toy_flow:oracle_chunks?H=8&sigma=0&steps=10&seed=0'``."""
+    return OracleChunkPolicy(horizon=H, sigma=sigma, steps=steps, seed=seed)

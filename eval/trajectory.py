@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wam.fileio import atomic_write
+from wam.core.fileio import atomic_write
 
 
 class TrajectoryRecorder:

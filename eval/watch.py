@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from wam import checkpoint
+from wam.core import checkpoint_folder as checkpoint
 
 EVAL_DIR = "eval"
 

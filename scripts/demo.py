@@ -16,7 +16,7 @@ Stages, one function each, every one resumable (a rerun skips what is done; outp
 
 The tiny world-action model (2 layers, 64x128 images, six demonstrations) shows the pipeline end to end and
 is not expected to solve the task; the state policy is: it succeeds on held-out init states. Run times and
-results: ``benchmarks/RESULTS.md`` ("Training").
+results: ``benchmarks/results/training.md``.
 """
 
 from __future__ import annotations
@@ -103,7 +103,7 @@ def evaluate_checkpoints(run: Path, trials: int = TRIALS, execution: str = "sync
     print(f"== evaluating the checkpoints of {run}", flush=True)
     cfg = EvalConfig(policy="zero", suites=SUITES, tasks=TASKS, trials=trials, workers=2, execution=execution)
     watch(run, cfg, once=True)
-    from wam.checkpoint import latest_checkpoint
+    from wam.core.checkpoint_folder import latest_checkpoint
 
     return run / "eval" / latest_checkpoint(run).name
 
@@ -140,8 +140,8 @@ def plot_training(run: Path, state_run: Path) -> None:
     import matplotlib.pyplot as plt
 
     from eval.curve import curve
-    from wam.fileio import atomic_write
-    from wam.training.metrics import read_metrics
+    from wam.core.fileio import atomic_write
+    from wam.training.run_log import read_metrics
 
     curve([run, state_run], out=OUT / "eval" / "curve.png", labels=["tiny joint", "state policy"])
     fig, ax = plt.subplots(figsize=(5, 3.5))

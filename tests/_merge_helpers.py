@@ -1,7 +1,7 @@
 """Shared helpers of the tests/test_merge_*.py modules: a tiny flow-matching MLP policy with the
 checkpoint-model contract, its synthetic tasks, and families of fine-tuned candidates.
 
-Contract (:mod:`wam.checkpoint`): ``save_pretrained(dir)`` writes ``model.safetensors`` +
+Contract (:mod:`wam.core.checkpoint_folder`): ``save_pretrained(dir)`` writes ``model.safetensors`` +
 ``model_config.json`` (with ``model_type``), ``from_pretrained(dir)`` reads them,
 ``compute_loss(batch, generator=None)`` returns ``{"loss", "loss_action", "loss_video"}``. Batch:
 ``state (B, 8)``, ``actions (B, H, 7)`` normalised, ``task`` list of B strings. Also holds a frozen

@@ -138,7 +138,7 @@ def hang_after():
 
 def tiny_checkpoint(folder: Path, variant: str = "joint") -> Path:
     """A tiny world-action-model checkpoint folder (random weights, unit normalisation statistics)."""
-    from _model_helpers import tiny_model
+    from _wam_helpers import tiny_model
 
     from data.normalize import FeatureStats, save_stats
 
@@ -302,15 +302,15 @@ def state_policy_checkpoint(folder: Path, objects, instruction: str, suite: str,
     import torch
 
     from data.normalize import FeatureStats, save_stats
-    from wam.state_policy.config import StatePolicyConfig
-    from wam.state_policy.features import SCENE_JOINTS, SCENE_POSITION
-    from wam.state_policy.model import StateFlowModel
+    from wam.policies.state_flow_policy.config import StateFlowConfig
+    from wam.policies.state_flow_policy.features import SCENE_JOINTS, SCENE_POSITION
+    from wam.policies.state_flow_policy.model import StateFlowModel
 
     def stats(dim, lo=-1.0, hi=1.0):
         z = np.zeros(dim)
         return FeatureStats(z, z + 1, z + lo, z + hi, z + lo, z + hi, 10)
 
-    cfg = StatePolicyConfig(
+    cfg = StateFlowConfig(
         horizon=8, action_patch=2, dim=32, heads=2, encoder_layers=1, expert_layers=1, inference_steps=4
     ).with_vocabulary(list(objects), [instruction], [(suite, task_id, instruction)])
     torch.manual_seed(0)

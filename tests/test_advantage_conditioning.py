@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import pytest
 import torch
-from _model_helpers import gen, tiny_model
+from _wam_helpers import gen, tiny_model
 
-from wam.advantage.conditioning import POSITIVE, UNKNOWN, AdvantageConditioner, advantage_prompt
-from wam.models.batch import make_example_batch
-from wam.models.model import WorldActionModel
-from wam.models.sampling import ClosedLoopSession
+from wam.policies.advantage_conditioning import POSITIVE, UNKNOWN, AdvantageConditioner, advantage_prompt
+from wam.policies.world_action_model.batch import make_example_batch
+from wam.policies.world_action_model.model import WorldActionModel
+from wam.policies.world_action_model.sampling import ClosedLoopSession
 
 
 def _batch(model, adv, mask=(True, True)):
@@ -84,7 +84,7 @@ def test_checkpoint_round_trip_keeps_the_conditioner(tmp_path):
 
 
 def test_config_validation_and_prompt_suffix():
-    from wam.models.config import get_config
+    from wam.policies.world_action_model.config import get_config
 
     with pytest.raises(ValueError, match="advantage_dropout"):
         get_config("tiny", advantage_dropout=1.5)

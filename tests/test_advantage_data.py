@@ -7,10 +7,10 @@ import pytest
 import torch
 from _advantage_helpers import annotated_episode, stage_rows, write_dataset
 
-from data.layout import DatasetError
+from data.lerobot_layout import DatasetError
 from data.reader import LeRobotDataset
-from wam.advantage.data import FixedPairs, PairDataset, PairSource, partner_range
-from wam.advantage.stage_targets import load_episode_stages
+from wam.policies.stage_advantage_estimator.data import FixedPairs, PairDataset, PairSource, partner_range
+from wam.policies.stage_advantage_estimator.stage_targets import load_episode_stages
 
 
 @pytest.fixture(scope="module")

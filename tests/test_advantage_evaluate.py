@@ -1,9 +1,9 @@
-"""wam.advantage.evaluate: the measures on inputs whose answer is known by hand."""
+"""wam.policies.stage_advantage_estimator.evaluate: the measures on inputs whose answer is known by hand."""
 
 import numpy as np
 import pytest
 
-from wam.advantage.evaluate import auroc, jitter, pearson, segment_pairs
+from wam.policies.stage_advantage_estimator.evaluate import auroc, jitter, pearson, segment_pairs
 
 
 def test_auroc_known_values():

@@ -10,14 +10,14 @@ import pytest
 import torch
 from _advantage_helpers import annotated_episode, stage_rows, write_dataset
 
-from data.layout import DatasetError
+from data.lerobot_layout import DatasetError
 from data.normalize import save_stats
 from data.reader import LeRobotDataset
-from wam.advantage.cli import main as wam_advantage
-from wam.advantage.label import INDICATOR, VALUE, label_dataset
-from wam.advantage.model import AdvantageEstimator, EstimatorConfig
-from wam.advantage.stage_targets import load_episode_stages
-from wam.advantage.synthetic import write_toy_dataset
+from wam.policies.stage_advantage_estimator.cli import main as wam_advantage
+from wam.policies.stage_advantage_estimator.label import INDICATOR, VALUE, label_dataset
+from wam.policies.stage_advantage_estimator.model import AdvantageEstimator, EstimatorConfig
+from wam.policies.stage_advantage_estimator.stage_targets import load_episode_stages
+from wam.policies.stage_advantage_estimator.synthetic import write_toy_dataset
 
 
 @pytest.fixture(scope="module")
@@ -137,7 +137,7 @@ def test_labels_reach_the_world_action_model(toy, tmp_path):
     """A labelled dataset trains an advantage-conditioned WAM through the trainer; the clip batch carries
     the label at the clip start, and the checkpoint deploys "positive"."""
     from data.clips import ClipConfig, WAMClipDataset, collate_clips
-    from wam.models.model import WorldActionModel
+    from wam.policies.world_action_model.model import WorldActionModel
     from wam.training.recipe import load_recipe
     from wam.training.trainer import Trainer
 
@@ -188,7 +188,7 @@ def test_labels_reach_the_world_action_model(toy, tmp_path):
 
 
 def test_stage_reading_follows_the_checkpoint_recipe(tmp_path):
-    from wam.advantage.label import _stage_reading
+    from wam.policies.stage_advantage_estimator.label import _stage_reading
 
     assert _stage_reading(tmp_path, None, None) == ("stage_index", 1)  # no config.json: the defaults
     (tmp_path / "config.json").write_text(

@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from wam.advantage.model import MODEL_TYPE, AdvantageEstimator, EstimatorConfig
+from wam.policies.stage_advantage_estimator.model import MODEL_TYPE, AdvantageEstimator, EstimatorConfig
 
 
 def _batch(cfg: EstimatorConfig, b: int = 6, seed: int = 0) -> dict[str, torch.Tensor]:
@@ -88,7 +88,7 @@ def test_recipes_resolve_to_the_task():
 
     direct = load_recipe("recipes/tiny/advantage.yaml", ["data.path=x"], check_paths=False)
     value = load_recipe("recipes/tiny/value_difference.yaml", ["data.path=x"], check_paths=False)
-    assert direct.task == value.task == "advantage"
+    assert direct.task == value.task == "stage_advantage_estimator"
     assert (direct.model.objective, value.model.objective, value.model.use_stage) == (
         "direct",
         "value",

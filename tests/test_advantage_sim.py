@@ -44,7 +44,7 @@ def libero(tmp_path_factory) -> Path:
 
 
 def test_estimator_on_libero_ranks_failure_below_recovery(libero, tmp_path):
-    from wam.advantage.evaluate import measure_estimator
+    from wam.policies.stage_advantage_estimator.evaluate import measure_estimator
     from wam.training.recipe import load_recipe
     from wam.training.trainer import Trainer
 
@@ -60,7 +60,7 @@ def test_estimator_on_libero_ranks_failure_below_recovery(libero, tmp_path):
     finally:
         torch.set_num_threads(threads)
     print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in m.items()})
-    # measured on the 8 + 4 episode build (benchmarks/RESULTS.md): r 0.87, AUROC 1.00, 4/4 segments negative
+    # figures of the 8 + 4 episode build: benchmarks/results/advantage.md
     assert m["pair_pearson"] > 0.75
     assert m["auroc"] > 0.9
     neg, total = (int(v) for v in m["failure_segments_negative"].split("/"))

@@ -6,9 +6,14 @@ import numpy as np
 import pytest
 from _advantage_helpers import annotated_episode, stage_rows, write_dataset
 
-from data.layout import DatasetError
+from data.lerobot_layout import DatasetError
 from data.reader import LeRobotDataset
-from wam.advantage.stage_targets import load_episode_stages, merge_short_runs, scalar_stage, stage_progress
+from wam.policies.stage_advantage_estimator.stage_targets import (
+    load_episode_stages,
+    merge_short_runs,
+    scalar_stage,
+    stage_progress,
+)
 
 
 def test_progress_formula_runs_and_terminal_stage():

@@ -1,6 +1,7 @@
 """The estimator trained by the common trainer tracks held-out progress and ranks failure below recovery.
 
-Data: the toy stage world (:mod:`wam.advantage.synthetic`). Training: 16 nominal demonstrations and
+Data: the toy stage world (:mod:`wam.policies.stage_advantage_estimator.synthetic`). Training: 16 nominal
+demonstrations and
 8 DAgger-style recovery episodes (they start in a dropped-object state and hold only the corrective
 demonstration). Evaluation: other episodes (another seed): 3 nominal, and 6 with an injected partial
 drop followed by the recovery. The failure segments are never seen in training.
@@ -14,11 +15,11 @@ import torch
 
 from data.normalize import load_stats
 from data.reader import LeRobotDataset
-from wam.advantage import evaluate as ev
-from wam.advantage.data import FixedPairs, PairSource
-from wam.advantage.model import AdvantageEstimator
-from wam.advantage.stage_targets import load_episode_stages
-from wam.advantage.synthetic import write_toy_dataset
+from wam.policies.stage_advantage_estimator import evaluate as ev
+from wam.policies.stage_advantage_estimator.data import FixedPairs, PairSource
+from wam.policies.stage_advantage_estimator.model import AdvantageEstimator
+from wam.policies.stage_advantage_estimator.stage_targets import load_episode_stages
+from wam.policies.stage_advantage_estimator.synthetic import write_toy_dataset
 
 GAP = 8  # frames: the shortest span of the segment pairs compared
 

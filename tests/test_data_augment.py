@@ -10,7 +10,7 @@ from data.mirror import LIBERO, ArmLayout, mirror_episode, mirror_text, mirror_v
 from data.reader import LeRobotDataset
 from data.synthetic import decode_code, synthetic_episode, write_synthetic_dataset
 from data.timescale import POS_SCALE, ROT_SCALE, compose_actions, plan_groups
-from wam.rotation import axis_angle_to_matrix, matrix_to_axis_angle
+from wam.core.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 
 M = np.diag([1.0, -1.0, 1.0])
 

@@ -8,9 +8,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from data import layout
+from data import lerobot_layout as layout
 from data.features import AGENTVIEW, STATE, WRIST, FeatureNames, Schema, libero_features
-from data.layout import DatasetError
+from data.lerobot_layout import DatasetError
 from data.reader import LeRobotDataset
 from data.synthetic import decode_code, synthetic_episode, write_synthetic_dataset
 from data.writer import DatasetWriter

@@ -9,7 +9,7 @@ import pytest
 import data.decode_check as dc
 from data.cli import main as wam_data
 from data.features import AGENTVIEW
-from data.layout import DatasetError
+from data.lerobot_layout import DatasetError
 from data.reader import LeRobotDataset
 from data.synthetic import write_synthetic_dataset
 

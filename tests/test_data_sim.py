@@ -57,7 +57,7 @@ def test_collected_episode_round_trips(tmp_path):
 def _oracle_demo(env, trial, speed=1.0):
     from eval.episode import run_episode
     from eval.oracle import OraclePolicy
-    from wam.execution import Sync
+    from wam.core.execution import Sync
 
     actions, states = [], []
     res = run_episode(

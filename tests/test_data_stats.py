@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from data import layout
+from data import lerobot_layout as layout
 from data.features import STATE
 from data.normalize import load_stats, normalize, unnormalize
 from data.reader import LeRobotDataset

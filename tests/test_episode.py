@@ -8,7 +8,7 @@ from eval.latency import Latency
 from eval.libero_env import LiberoEnv
 from eval.oracle import OraclePolicy
 from eval.toy_flow import ChunkFlowPolicy
-from wam.execution import ExecutionConfigError, Sync, check_execution, make_execution
+from wam.core.execution import ExecutionConfigError, Sync, check_execution, make_execution
 
 pytestmark = pytest.mark.sim
 

@@ -1,4 +1,4 @@
-"""wam.execution: every execution policy on a scripted chunk stream, through the runner's LatencyLoop.
+"""wam.core.execution: every execution policy on a scripted chunk stream, through the runner's LatencyLoop.
 
 Chunk q (queries numbered in order) holds the value ``(100 q + i) / 1e4`` at position i in action
 dimension 0, so every executed action names the chunk and position it came from. ``H`` below is a
@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from eval.latency import Latency, LatencyLoop
-from wam.execution import (
+from wam.core.execution import (
     EXECUTION_POLICIES,
     ChunkSmoothing,
     Decoupled,
@@ -22,7 +22,7 @@ from wam.execution import (
     check_execution,
     make_execution,
 )
-from wam.policy import Observation
+from wam.core.policy_interface import Observation
 
 H = None  # a hold in the expected sequences
 
@@ -294,3 +294,57 @@ def test_the_first_chunk_is_validated_again_with_its_real_length():
     check_execution(ex, liar, 0)
     with pytest.raises(ExecutionConfigError, match="declares horizon 6 but returned a chunk of 4"):
         LatencyLoop(ex, liar).step(0, obs_at(0))
+
+
+# ---------------------------------------------------------------- the contract of every registered scheme
+class FlowScripted(Scripted):
+    """:class:`Scripted` with a velocity function: the exact flow toward the scripted chunk (sigma 0)."""
+
+    def flow_sampler(self, obs):
+        import torch
+
+        from eval.toy_flow import GaussianChunkSampler
+
+        noise = torch.Generator().manual_seed(self.n)  # seeded per query: runs repeat exactly
+        return GaussianChunkSampler(Scripted.infer(self, obs), sigma=0.0, steps=4, generator=noise)
+
+    def infer(self, obs):
+        from wam.core.policy_interface import sample_flow
+
+        return sample_flow(self.flow_sampler(obs))
+
+
+@pytest.mark.parametrize("name", sorted(EXECUTION_POLICIES))
+@pytest.mark.parametrize("d", [0, 2])
+def test_every_registered_scheme_keeps_the_contract(name, d):
+    """Every entry of the registry, at its defaults: its spec round-trips, its help line and latency-study
+    rows build, and over 40 steps every action is a finite (7,) command that names its source (a hold, or a
+    position of a chunk that has arrived), and a second run repeats the first exactly."""
+    from wam.core.execution import execution_help, latency_study_rows
+
+    cls = EXECUTION_POLICIES[name]
+    assert make_execution(canonical_spec(name)).spec() == canonical_spec(name) and cls.summary()
+    assert name in execution_help()
+    for label, template in cls.latency_rows().items():
+        assert latency_study_rows()[label] == template
+        check_execution(make_execution(template.format(s=4)), FlowScripted(8), 2)
+    runs = []
+    for _ in range(2):
+        ex, policy = make_execution(name), FlowScripted(8)
+        check_execution(ex, policy, d)
+        loop = LatencyLoop(ex, policy, Latency(delay=d))
+        steps = []
+        for t in range(40):
+            action = loop.step(t, obs_at(t))
+            assert action.shape == (7,) and np.isfinite(action).all() and np.abs(action).max() <= 1.0
+            q, i = loop.source
+            if (q, i) == (-1, -1):
+                assert not action[:6].any()  # a hold is zero motion
+            else:
+                assert 0 <= i < 8 and q < len(loop.query_steps) and loop.query_steps[q] + d <= t
+            steps.append((loop.source, action.copy()))
+        assert loop.query_steps[0] == 0 and len(loop.query_steps) >= 40 // (8 + d)  # it keeps querying
+        runs.append(steps)
+        ex.reset()
+    assert [s for s, _ in runs[0]] == [s for s, _ in runs[1]]
+    np.testing.assert_array_equal(np.array([a for _, a in runs[0]]), np.array([a for _, a in runs[1]]))

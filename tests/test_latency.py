@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from eval.latency import Latency, LatencyLoop, PolicyOutputError, check_chunk, steps_for_ms
-from wam.execution import NaiveAsync, check_execution, make_execution
-from wam.policy import Observation
+from wam.core.execution import NaiveAsync, check_execution, make_execution
+from wam.core.policy_interface import Observation
 
 
 def test_milliseconds_to_control_steps():

@@ -59,7 +59,7 @@ def test_subset_models_merge_into_a_better_held_out_model(runs, tmp_path):
         out = tmp_path / method
         assert _merge(ckpts, held, out, "--method", method) == 0
         report = json.loads((out / "merge_report.json").read_text())
-        assert report["validation"]["task"] == "toy" and report["validation"]["samples"] == 256
+        assert report["validation"]["task"] == "toy_mlp" and report["validation"]["samples"] == 256
         assert report["merged_loss"] < min(report["candidate_losses"]), method
         assert not (out / "trainer_state").exists()
         assert sorted(p.name for p in out.iterdir()) == [

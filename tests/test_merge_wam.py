@@ -80,13 +80,14 @@ def test_fine_tuned_subset_models_merge_into_a_better_held_out_model(experiment,
                        "--iterations", "8"])
     assert rc == 0
     report = json.loads((out / "merge_report.json").read_text())
-    assert report["validation"]["task"] == "wam" and report["validation"]["samples"] == 32
+    assert report["validation"]["task"] == "world_action_model" and report["validation"]["samples"] == 32
     assert "identical in every candidate" in report["validation"]["stats"]
     assert report["merged_loss"] < min(report["candidate_losses"]), report
     assert sorted(p.name for p in out.iterdir()) == [
         "config.json", "merge_report.json", "model.safetensors", "model_config.json", "norm_stats.json"]
 
-    from wam.policy import Observation, load_checkpoint_policy
+    from wam.core.policy_interface import Observation
+    from wam.core.policy_types import load_checkpoint_policy
 
     policy = load_checkpoint_policy(out, device="cpu")
     h, w = policy.image_size
@@ -95,7 +96,7 @@ def test_fine_tuned_subset_models_merge_into_a_better_held_out_model(experiment,
     chunk = policy.infer(Observation(images=images, state=np.zeros(8, np.float32), task="task 0"))
     assert chunk.shape == (24, 7) and np.isfinite(chunk).all()
     # the policy holds exactly the weighted sum of the candidates' weights
-    from wam.checkpoint import load_weights
+    from wam.core.checkpoint_folder import load_weights
 
     src = [load_weights(c) for c in candidates]
     merged = load_weights(out)

@@ -8,7 +8,7 @@ from eval.libero_env import LiberoEnv
 from eval.oracle import OPEN, Controller, OraclePolicy
 from eval.progress import ProgressTracker
 from eval.scene import Scene
-from wam.execution import Sync
+from wam.core.execution import Sync
 
 pytestmark = pytest.mark.sim
 

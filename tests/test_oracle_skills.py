@@ -42,7 +42,7 @@ def test_oracle_opens_the_implicit_drawer_and_puts_the_bowl_inside():
     from eval.oracle import OraclePolicy
     from eval.oracle.planner import MAKE_ROOM, plan_steps
     from eval.progress import ProgressTracker
-    from wam.execution import Sync
+    from wam.core.execution import Sync
 
     env = LiberoEnv("libero_goal", 3, cameras=())
     try:
@@ -64,7 +64,7 @@ def test_the_bowl_is_dragged_out_from_under_the_drawer_so_that_its_lift_is_free(
     from eval.oracle import OraclePolicy
     from eval.oracle.articulation import drawer_sweep
     from eval.progress import ProgressTracker
-    from wam.execution import Sync
+    from wam.core.execution import Sync
 
     bowl, region = "akita_black_bowl_1", "wooden_cabinet_1_top_region"
     env = LiberoEnv("libero_goal", 3, cameras=())
@@ -114,7 +114,7 @@ def test_oracle_puts_the_bowl_level_into_a_barely_wide_enough_drawer_and_shuts_i
     from eval.episode import run_episode
     from eval.oracle import OraclePolicy
     from eval.progress import ProgressTracker
-    from wam.execution import Sync
+    from wam.core.execution import Sync
 
     bowl, region = "akita_black_bowl_1", "white_cabinet_1_bottom_region"
     env = LiberoEnv("libero_10", 3, cameras=())
@@ -173,7 +173,7 @@ def test_a_box_beside_a_tall_carton_is_grasped_where_the_fingers_have_room():
     from eval.oracle import OraclePolicy, grasp_plan
     from eval.oracle.grasp import crowded, top_grasp
     from eval.progress import ProgressTracker
-    from wam.execution import Sync
+    from wam.core.execution import Sync
 
     box = "cream_cheese_1"
     env = LiberoEnv("libero_10", 1, cameras=())
@@ -251,7 +251,7 @@ def test_a_push_whose_fingers_slip_over_the_plate_rim_starts_again():
     from eval.episode import run_episode
     from eval.oracle import OraclePolicy
     from eval.progress import ProgressTracker
-    from wam.execution import Sync
+    from wam.core.execution import Sync
 
     env = LiberoEnv("libero_goal", 5, cameras=())
     try:
@@ -272,7 +272,7 @@ def test_the_mug_goes_into_the_low_microwave_by_its_handle_and_the_door_shuts_in
     from eval.oracle import OraclePolicy
     from eval.oracle.slide_in import handle_of, needs_slide_in, slide_plan
     from eval.progress import ProgressTracker
-    from wam.execution import Sync
+    from wam.core.execution import Sync
 
     mug, region = "white_yellow_mug_1", "microwave_1_heating_region"
     env = LiberoEnv("libero_10", 9, cameras=())

@@ -8,7 +8,7 @@ from _plot_helpers import assert_plot, read_png
 
 from eval.metrics import aggregate, load_episodes
 from eval.report import format_tables, load_runs, reach_distribution, stage_reach, write_plots
-from wam.fileio import write_json_atomic
+from wam.core.fileio import write_json_atomic
 
 
 def ep(trial, stages, progress, success=False, error=None):

@@ -1,10 +1,11 @@
-"""wam.rotation: round trips, agreement with MuJoCo's and robosuite's own conversions, the near-pi rule."""
+"""wam.core.rotation: round trips, agreement with MuJoCo's and robosuite's own conversions, the near-pi
+rule."""
 
 import mujoco
 import numpy as np
 import pytest
 
-from wam.rotation import (
+from wam.core.rotation import (
     NEAR_PI_W,
     axis_angle_to_matrix,
     axis_angle_to_quat,

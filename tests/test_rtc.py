@@ -1,4 +1,4 @@
-"""wam.execution.rtc: prefix weights, guidance weight, the guided step and RTC sampling."""
+"""wam.core.execution.rtc: prefix weights, guidance weight, the guided step and RTC sampling."""
 
 import math
 
@@ -8,8 +8,14 @@ import torch
 
 from eval.latency import Latency, LatencyLoop
 from eval.toy_flow import ChunkFlowPolicy, GaussianChunkSampler
-from wam.execution import check_execution, guidance_weight, guided_velocity, make_execution, prefix_weights
-from wam.policy import Observation, sample_flow
+from wam.core.execution import (
+    check_execution,
+    guidance_weight,
+    guided_velocity,
+    make_execution,
+    prefix_weights,
+)
+from wam.core.policy_interface import Observation, sample_flow
 
 E = math.e
 
@@ -144,10 +150,10 @@ def test_rtc_keeps_consecutive_chunks_consistent_where_naive_async_does_not():
 
 def test_rtc_guides_the_privileged_state_flow_policy():
     """Guidance through a real FlowPolicy's velocity network (a small untrained StateFlowModel)."""
-    from _state_policy_helpers import TASK, observation, small_config, stats
+    from _state_flow_helpers import TASK, observation, small_config, stats
 
-    from wam.state_policy.model import StateFlowModel
-    from wam.state_policy.policy import StateFlowPolicy
+    from wam.policies.state_flow_policy.model import StateFlowModel
+    from wam.policies.state_flow_policy.policy import StateFlowPolicy
 
     torch.manual_seed(0)
     policy = StateFlowPolicy(StateFlowModel(small_config(inference_steps=8)), stats(), seed=3)

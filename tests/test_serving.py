@@ -27,8 +27,8 @@ from eval.serving.client import (
     parse_url,
 )
 from eval.serving.server import PolicyServer, PortInUseError, ServeError, ServerThread
-from wam.checkpoint import load_checkpoint_policy
-from wam.policy import Observation
+from wam.core.policy_interface import Observation
+from wam.core.policy_types import load_checkpoint_policy
 
 
 def serve(spec="_serving_helpers:echo", **kw) -> ServerThread:
@@ -191,7 +191,7 @@ def test_slots_bound_concurrent_connections():
         RemotePolicy(srv.url, connect_timeout=5).close()  # a freed slot is taken again
 
 
-def test_model_slots_share_the_weights_and_keep_their_own_episodes(tmp_path):
+def test_wam_slots_share_the_weights_and_keep_their_own_episodes(tmp_path):
     ckpt = str(tiny_checkpoint(tmp_path / "ckpt"))
     with serve(ckpt, slots=2) as srv:
         first, second = srv.server.policies

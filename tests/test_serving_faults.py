@@ -166,7 +166,7 @@ def test_privileged_state_policy_served_end_to_end(tmp_path):
 
     from eval.libero_env import LiberoEnv
     from eval.serving.client import RemotePolicy
-    from wam.checkpoint import load_checkpoint_policy
+    from wam.core.policy_types import load_checkpoint_policy
 
     spec = task_spec("libero_spatial", 0)
     with LiberoEnv("libero_spatial", 0, cameras=(), environment_state=True) as env:

@@ -20,8 +20,8 @@ import pytest
 from _serving_helpers import Echo, free_port, start_wam_serve, tiny_checkpoint
 
 from eval.serving.server import PolicyServer, ServerThread
-from wam.checkpoint import load_checkpoint_policy
-from wam.policy import Observation
+from wam.core.policy_interface import Observation
+from wam.core.policy_types import load_checkpoint_policy
 
 PY = os.environ.get("WAM_OPENPI_PYTHON")
 pytestmark = pytest.mark.skipif(not PY, reason="set WAM_OPENPI_PYTHON to a python with openpi-client")

@@ -6,7 +6,7 @@ import pytest
 from PIL import Image
 
 from eval.serving import wire
-from wam.policy import Observation
+from wam.core.policy_interface import Observation
 
 
 def test_arrays_and_scalars_round_trip_in_openpis_layout():

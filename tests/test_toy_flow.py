@@ -1,10 +1,11 @@
 """eval.toy_flow: the Gaussian chunk flow is exact, and the toy policies implement FlowPolicy."""
 
 import numpy as np
+import pytest
 import torch
 
 from eval.toy_flow import ChunkFlowPolicy, GaussianChunkSampler, oracle_chunks
-from wam.policy import FlowPolicy, Observation, sample_flow
+from wam.core.policy_interface import FlowPolicy, Observation, sample_flow
 
 
 def test_the_velocity_field_transports_noise_to_the_gaussian():
@@ -52,5 +53,11 @@ def test_chunk_flow_policy_is_a_flow_policy_and_reproducible():
 
 
 def test_oracle_chunks_spec():
-    pol = oracle_chunks("H=12,sigma=0.05")
+    from eval.policy_specs import check_policy_spec, load_policy
+
+    pol = load_policy("eval.toy_flow:oracle_chunks?H=12&sigma=0.05")
     assert pol.horizon == 12 and pol.sigma == 0.05 and callable(pol.attach)
+    assert oracle_chunks(H=4).horizon == 4
+    takes = r"no option\(s\) \['h'\]; it takes \['H', 'seed', 'sigma', 'steps'\]"
+    with pytest.raises(ValueError, match=takes):
+        check_policy_spec("eval.toy_flow:oracle_chunks?h=12")

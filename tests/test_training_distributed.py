@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from wam import checkpoint
-from wam.training.metrics import read_metrics
+from wam.core import checkpoint_folder as checkpoint
+from wam.training.run_log import read_metrics
 
 pytest.importorskip("deepspeed")
 

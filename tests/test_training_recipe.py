@@ -6,12 +6,14 @@ from pathlib import Path
 
 import pytest
 
+from wam.core.schema import ConfigError
 from wam.training.cli import main as cli_main
 from wam.training.recipe import build_recipe, load_recipe, parse_overrides
-from wam.training.schema import RecipeError
 
 ROOT = Path(__file__).resolve().parents[1]
 TOY = ROOT / "recipes" / "tiny" / "toy.yaml"
+
+TOY_TASK = "wam.training.toy:ToyTask"
 
 
 def write(path: Path, text: str) -> Path:
@@ -30,7 +32,7 @@ def test_toy_recipe_loads_typed():
 
 
 def test_yaml_1e_minus_5_reads_as_a_number(tmp_path):
-    f = write(tmp_path / "r.yaml", "task: toy\noutput_dir: o\nmax_steps: 1\noptim:\n  lr: 1e-5\n")
+    f = write(tmp_path / "r.yaml", f"task: {TOY_TASK}\noutput_dir: o\nmax_steps: 1\noptim:\n  lr: 1e-5\n")
     assert load_recipe(f).optim.lr == 1e-5
 
 
@@ -55,51 +57,53 @@ def test_yaml_1e_minus_5_reads_as_a_number(tmp_path):
     ],
 )
 def test_bad_values_name_the_key(override, pattern):
-    with pytest.raises(RecipeError, match=pattern) as e:
+    with pytest.raises(ConfigError, match=pattern) as e:
         load_recipe(TOY, [override])
     assert "command line" in str(e.value)
 
 
 def test_unknown_key_in_a_file_names_the_file(tmp_path):
-    f = write(tmp_path / "r.yaml", "task: toy\noutput_dir: o\nmax_steps: 1\nlog_evry: 3\n")
-    with pytest.raises(RecipeError, match=rf"{f}: unknown key 'log_evry' \(did you mean 'log_every'\?\)"):
+    f = write(tmp_path / "r.yaml", f"task: {TOY_TASK}\noutput_dir: o\nmax_steps: 1\nlog_evry: 3\n")
+    with pytest.raises(ConfigError, match=rf"{f}: unknown key 'log_evry' \(did you mean 'log_every'\?\)"):
         load_recipe(f)
 
 
 def test_missing_required_key_and_unknown_task(tmp_path):
-    with pytest.raises(RecipeError, match="missing required key 'max_steps'"):
-        load_recipe(write(tmp_path / "a.yaml", "task: toy\noutput_dir: o\n"))
-    with pytest.raises(RecipeError, match="missing required key 'task'"):
+    with pytest.raises(ConfigError, match="missing required key 'max_steps'"):
+        load_recipe(write(tmp_path / "a.yaml", f"task: {TOY_TASK}\noutput_dir: o\n"))
+    with pytest.raises(ConfigError, match="missing required key 'task'"):
         load_recipe(write(tmp_path / "b.yaml", "output_dir: o\nmax_steps: 1\n"))
-    with pytest.raises(RecipeError, match=r"task: unknown task 'nope'; registered: \[.*'toy', 'wam'"):
+    unknown = r"task: unknown policy type 'nope'; registered: \[.*'world_action_model'"
+    with pytest.raises(ConfigError, match=unknown):
         load_recipe(write(tmp_path / "c.yaml", "task: nope\noutput_dir: o\nmax_steps: 1\n"))
 
 
 def test_missing_input_paths_are_named(tmp_path):
-    with pytest.raises(RecipeError, match=r"data.path = '/no/such/dataset' \(dir not found\)"):
+    with pytest.raises(ConfigError, match=r"data.path = '/no/such/dataset' \(dir not found\)"):
         load_recipe(TOY, ["data.path=/no/such/dataset"])
-    with pytest.raises(RecipeError, match=r"resume_from = '/no/ckpt' \(not a checkpoint folder"):
+    with pytest.raises(ConfigError, match=r"resume_from = '/no/ckpt' \(not a checkpoint folder"):
         load_recipe(TOY, ["resume_from=/no/ckpt"])
     assert load_recipe(TOY, ["data.path=/no/such/dataset"], check_paths=False).data.path == "/no/such/dataset"
     assert load_recipe(TOY, ["resume_from=latest"]).resume_from == "latest"
 
 
 def test_bad_yaml_and_missing_file(tmp_path):
-    with pytest.raises(RecipeError, match="recipe file not found"):
+    with pytest.raises(ConfigError, match="recipe file not found"):
         load_recipe(tmp_path / "none.yaml")
-    with pytest.raises(RecipeError, match="not valid YAML"):
+    with pytest.raises(ConfigError, match="not valid YAML"):
         load_recipe(write(tmp_path / "bad.yaml", "task: [toy\n"))
-    with pytest.raises(RecipeError, match="must be a mapping of keys"):
+    with pytest.raises(ConfigError, match="must be a mapping of keys"):
         load_recipe(write(tmp_path / "list.yaml", "- 1\n- 2\n"))
 
 
 def test_base_chain_merges_and_detects_loops(tmp_path):
-    write(tmp_path / "base.yaml", "task: toy\noutput_dir: o\nmax_steps: 5\noptim: {lr: 0.1, eps: 1.0e-6}\n")
+    base = f"task: {TOY_TASK}\noutput_dir: o\nmax_steps: 5\n" + "optim: {lr: 0.1, eps: 1.0e-6}\n"
+    write(tmp_path / "base.yaml", base)
     r = load_recipe(write(tmp_path / "child.yaml", "base: base.yaml\noptim:\n  lr: 0.2\n"))
     assert r.optim.lr == 0.2 and r.optim.eps == 1e-6 and r.max_steps == 5
     write(tmp_path / "x.yaml", "base: y.yaml\n")
     write(tmp_path / "y.yaml", "base: x.yaml\n")
-    with pytest.raises(RecipeError, match="loops back"):
+    with pytest.raises(ConfigError, match="loops back"):
         load_recipe(tmp_path / "x.yaml")
 
 
@@ -116,6 +120,6 @@ def test_recipe_round_trips_through_its_dict():
 def test_cli_dry_run_and_exit_status(tmp_path, capsys):
     assert cli_main([str(TOY), "output_dir=o", "max_steps=3", "--dry-run"]) == 0
     out = capsys.readouterr().out
-    assert "max_steps: 3" in out and "task: toy" in out
+    assert "max_steps: 3" in out and f"task: {TOY_TASK}" in out
     assert cli_main([str(TOY), "optim.lrr=1"]) == 2
     assert "unknown key 'optim.lrr'" in capsys.readouterr().err

@@ -11,10 +11,10 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from wam import checkpoint
-from wam.training.metrics import read_metrics
+from wam.core import checkpoint_folder as checkpoint
+from wam.core.schema import ConfigError
 from wam.training.recipe import load_recipe
-from wam.training.schema import RecipeError
+from wam.training.run_log import read_metrics
 from wam.training.toy import ToyTask
 from wam.training.trainer import Trainer
 
@@ -135,14 +135,14 @@ def test_crash_during_save_leaves_no_partial_checkpoint(tmp_path):
 def test_fresh_run_refuses_an_output_dir_with_checkpoints(tmp_path):
     out = tmp_path / "run"
     train(out, "max_steps=4")
-    with pytest.raises(RecipeError, match="resume_from=latest"):
+    with pytest.raises(ConfigError, match="resume_from=latest"):
         train(out, "max_steps=4")
 
 
 def test_resume_from_an_older_checkpoint_refuses_to_mix_histories(tmp_path):
     out = tmp_path / "run"
     train(out, "max_steps=8")
-    with pytest.raises(RecipeError, match="later checkpoints"):
+    with pytest.raises(ConfigError, match="later checkpoints"):
         train(out, "max_steps=8", f"resume_from={out / 'checkpoint-4'}")
     other = tmp_path / "branch"
     _, result = train(other, "max_steps=8", f"resume_from={out / 'checkpoint-4'}")
@@ -204,7 +204,7 @@ class NoLossTask(ToyTask):
 
 
 def test_task_without_loss_key_is_a_clear_error(tmp_path):
-    with pytest.raises(TypeError, match=r"task 'toy'.*'loss'.*\['mse'\]"):
+    with pytest.raises(TypeError, match=r"task 'toy_mlp'.*'loss'.*\['mse'\]"):
         train(tmp_path / "run", task=NoLossTask)
 
 
@@ -232,7 +232,7 @@ def test_metrics_file_drops_a_torn_last_line_on_resume(tmp_path):
 def test_bf16_autocast_and_gradient_checkpointing_errors(tmp_path):
     _, result = train(tmp_path / "bf16", "mixed_precision=bf16", "max_steps=4")
     assert result.step == 4 and all(np.isfinite(r[1]) for r in losses(tmp_path / "bf16"))
-    with pytest.raises(ValueError, match="gradient_checkpointing: task 'toy': model ToyMLP offers neither"):
+    with pytest.raises(ValueError, match="gradient_checkpointing: task 'toy_mlp': model ToyMLP offers"):
         train(tmp_path / "gc", "gradient_checkpointing=true")
 
 
@@ -242,7 +242,7 @@ def test_resume_auto_starts_fresh_or_continues(tmp_path):
     assert first.step == 5
     _, second = train(out, "resume_from=auto")  # continues from checkpoint-4
     assert second.step == 12 and [r[0] for r in losses(out)] == list(range(1, 13))
-    with pytest.raises(RecipeError, match="resume_from=latest: no checkpoint"):
+    with pytest.raises(ConfigError, match="resume_from=latest: no checkpoint"):
         train(tmp_path / "empty", "resume_from=latest")
 
 
@@ -306,17 +306,17 @@ def test_resume_refuses_a_folder_the_trainer_did_not_write_or_that_changed(tmp_p
     shutil.copytree(ckpt, changed)
     with open(changed / checkpoint.TRAINER_STATE / "optimizer.pt", "ab") as f:
         f.write(b"\0")
-    with pytest.raises(RecipeError, match=r"optimizer\.pt changed since the checkpoint was saved"):
+    with pytest.raises(ConfigError, match=r"optimizer\.pt changed since the checkpoint was saved"):
         resume_from(changed, "r1")
     extra = tmp_path / "extra"
     shutil.copytree(ckpt, extra)
     (extra / checkpoint.TRAINER_STATE / "payload.pt").write_bytes(b"not written by the trainer")
-    with pytest.raises(RecipeError, match=r"did not write: \['trainer_state/payload.pt'\]"):
+    with pytest.raises(ConfigError, match=r"did not write: \['trainer_state/payload.pt'\]"):
         resume_from(extra, "r2")
     foreign = tmp_path / "foreign"
     shutil.copytree(ckpt, foreign)
     (foreign / checkpoint.TRAINER_STATE / checkpoint.MANIFEST).unlink()
-    with pytest.raises(RecipeError, match="not a checkpoint this trainer wrote"):
+    with pytest.raises(ConfigError, match="not a checkpoint this trainer wrote"):
         resume_from(foreign, "r3")
     _, result = resume_from(ckpt, "r4")  # the untouched folder resumes, moved: the paths are relative
     assert result.step == 8

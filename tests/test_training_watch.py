@@ -17,8 +17,8 @@ from eval.curve import collect, curve, variant_of
 from eval.metrics import aggregate
 from eval.runner import EvalConfig
 from eval.watch import eval_dir, watch
-from wam import checkpoint
-from wam.fileio import write_json_atomic
+from wam.core import checkpoint_folder as checkpoint
+from wam.core.fileio import write_json_atomic
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = EvalConfig(policy="zero", suites=("libero_spatial",), tasks=(0,), trials=2, max_steps=5)

@@ -1,11 +1,11 @@
-"""The one MP4 encoder (wam.video) and the evaluation-video wrapper on top of it (eval.video)."""
+"""The one MP4 encoder (wam.core.mp4) and the evaluation-video wrapper on top of it (eval.episode_video)."""
 
 import numpy as np
 import pytest
 
-from data.video import VideoReader, probe_video
-from eval.video import write_mp4
-from wam.video import encode_video
+from data.video_files import VideoReader, probe_video
+from eval.episode_video import write_mp4
+from wam.core.mp4 import encode_video
 
 
 def _frames(n: int, h: int, w: int) -> np.ndarray:

@@ -1,3 +1,4 @@
-"""wam: world-action models and VLA policies (models, flow matching, training, merging, advantage)."""
+"""wam: world-action models and VLA policies — the foundation (:mod:`wam.core`), the trainer
+(:mod:`wam.training`), the policy types (:mod:`wam.policies`) and merging (:mod:`wam.merge`)."""
 
 __version__ = "0.1.0"

@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from data.augment import augment_dataset
-from data.layout import DatasetError
+from data.lerobot_layout import DatasetError
 
 
 def register(sub: argparse._SubParsersAction) -> None:

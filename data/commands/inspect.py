@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from data.layout import DatasetError
+from data.lerobot_layout import DatasetError
 from data.reader import LeRobotDataset
 
 

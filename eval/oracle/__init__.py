@@ -8,7 +8,7 @@ predicate is checked (privileged) and the attempt retried.
 Each skill is a generator of ``(7,)`` actions computed from the current state every step (OSC delta:
 position ``clip(offset / 0.05 m)``, rotation to a target orientation, gripper -1 open / +1 close), so
 the oracle is reactive and deterministic. ``infer`` returns a ``(1, 7)`` chunk. Per-task success over
-all 50 init states is in ``benchmarks/RESULTS.md`` ("Scripted oracle").
+all 50 init states is in ``benchmarks/results/evaluation.md``.
 
 The skill API, one module per concept (everything named here is public):
 

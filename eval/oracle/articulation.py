@@ -28,7 +28,7 @@ from eval.oracle.controller import (
     wrap_half_turn,
 )
 from eval.scene import Scene
-from wam.rotation import rotation_about
+from wam.core.rotation import rotation_about
 
 TURN_STANDOFF = 0.20  # m in front of a drawer's handle where the gripper turns to face it (slide_drawer)
 PUSH_TILT = 0.6  # rad the fingers lean toward the push when they shut a drawer (push_drawer_in)

@@ -26,8 +26,8 @@ import numpy as np
 
 from eval.libero_env import OSC_POS_SCALE, OSC_ROT_SCALE
 from eval.scene import Scene
-from wam.policy import ACTION_DIM
-from wam.rotation import matrix_to_axis_angle, rot_z
+from wam.core.policy_interface import ACTION_DIM
+from wam.core.rotation import matrix_to_axis_angle, rot_z
 
 OPEN, CLOSE = -1.0, 1.0
 ROT_GAIN = 1.5  # rotation command per unit of (error / OSC_ROT_SCALE): converges in ~3 steps, no overshoot

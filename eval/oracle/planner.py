@@ -11,7 +11,7 @@ from eval.oracle.pick_place import articulated_region, pick_place, region_slots
 from eval.oracle.push import drag, freeing_shift, push
 from eval.progress import ARTICULATION, PICK_AND_PLACE, PUSH, subgoal_family
 from eval.scene import Scene
-from wam.policy import Observation
+from wam.core.policy_interface import Observation
 
 MAKE_ROOM = "make_room"  # an implicit step: drag an object out from under a drawer about to open
 Step = tuple[str, tuple[str, ...]]  # (sub-goal family, goal conjunct); MAKE_ROOM: ("make_room", obj, region)

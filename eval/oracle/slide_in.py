@@ -48,7 +48,7 @@ from eval.oracle.controller import (
 )
 from eval.oracle.grasp import blocked
 from eval.scene import Scene
-from wam.rotation import rotation_about
+from wam.core.rotation import rotation_about
 
 HANDLE_MIN_RATIO = 1.5  # a geom counts as a handle bar this many times farther out than the median geom
 HANDLE_DEPTH = 0.015  # m below the handle's top that the first (top-down) pinch closes

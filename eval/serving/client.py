@@ -44,7 +44,7 @@ from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
 from websockets.sync.client import ClientConnection, connect
 
 from eval.serving import wire
-from wam.policy import ACTION_DIM, CAMERAS, STATE_DIM, Observation
+from wam.core.policy_interface import ACTION_DIM, CAMERAS, STATE_DIM, Observation
 
 DEFAULT_CONNECT_TIMEOUT_S = 30.0
 DEFAULT_REQUEST_TIMEOUT_S = 300.0
@@ -159,7 +159,8 @@ def check_metadata(meta, url: str) -> dict:
 
 
 class RemotePolicy:
-    """A :class:`wam.policy.Policy` whose ``infer`` is a request to a policy server (module docstring)."""
+    """A :class:`wam.core.policy_interface.Policy` whose ``infer`` is a request to a policy server (module
+    docstring)."""
 
     def __init__(
         self,

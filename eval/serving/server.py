@@ -48,7 +48,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.frames import CloseCode
 
 from eval.serving import wire
-from wam.policy import ACTION_DIM, CAMERAS, STATE_DIM
+from wam.core.policy_interface import ACTION_DIM, CAMERAS, STATE_DIM
 
 log = logging.getLogger("wam.serve")
 

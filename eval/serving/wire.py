@@ -28,7 +28,7 @@ import msgpack
 import numpy as np
 from PIL import Image
 
-from wam.policy import STATE_DIM, Observation
+from wam.core.policy_interface import STATE_DIM, Observation
 
 #: Our camera names -> openpi's LIBERO observation keys.
 IMAGE_KEYS: dict[str, str] = {"agentview": "observation/image", "wrist": "observation/wrist_image"}

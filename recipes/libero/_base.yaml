@@ -6,7 +6,7 @@
 #   accelerate launch --config_file recipes/accelerate/zero2.yaml scripts/train.py \
 #       recipes/libero/joint.yaml model.pretrained=PATH/Wan2.2-TI2V-5B-Diffusers data.path=PATH/libero
 # and on the eighth GPU: CUDA_VISIBLE_DEVICES=7 wam-eval watch runs/libero/joint --every 10000
-task: wam
+task: world_action_model
 max_steps: 40000
 batch_size: 1  # per device; 7 ranks -> a global batch of 7
 grad_accum: 1

@@ -9,7 +9,7 @@
 #   wam-data collect --policy oracle --suites libero_spatial --tasks 0 --episodes 100 --first-trial 1000 \
 #       --init sampled --image-size 64 64 --only-success --workers 2 --out DIR
 #   wam-train recipes/small/joint.yaml data.path=DIR
-task: wam
+task: world_action_model
 max_steps: 8000
 batch_size: 8
 grad_accum: 1

@@ -1,4 +1,4 @@
-# The privileged-state flow policy (wam/state_policy): robot state + scene object poses + instruction ->
+# The privileged-state flow policy (wam/policies/state_flow_policy): robot state + scene object poses + instruction ->
 # a 16-step action chunk by flow matching; one model for one task or a whole suite. Data: any dataset
 # `wam-data collect` wrote (it always records observation.environment_state), fastest without cameras:
 #   wam-data collect --suites libero_spatial --episodes 40 --init sampled --first-trial 1000 \
@@ -6,7 +6,7 @@
 #   wam-train recipes/state/libero_spatial.yaml data.path=datasets/state/libero_spatial
 #   wam-eval --policy runs/state/libero_spatial/checkpoint-N --suites libero_spatial --trials 50 \
 #       --execution sync:8 --workers 2 --out runs/eval/state_spatial
-task: state_policy
+task: state_flow_policy
 max_steps: 6000
 batch_size: 128
 mixed_precision: fp32  # bf16 is slower than fp32 on CPU for a model this small

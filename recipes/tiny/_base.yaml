@@ -5,7 +5,7 @@
 # 24-step action chunks. Train on any LeRobot dataset, e.g. one made by
 #   wam-data collect --policy oracle --suites libero_spatial --tasks 0 --episodes 2 --out DIR
 # then: wam-train recipes/tiny/joint.yaml data.path=DIR
-task: wam
+task: world_action_model
 max_steps: 20
 batch_size: 2
 grad_accum: 1

@@ -2,10 +2,10 @@
 # episode (views side by side, 32x32 each, + 8-D state) and the stage label g of the first.
 # Trains in about a minute on 2 CPU cores. Any LeRobot dataset with a stage_index column works, e.g.
 #   wam-data collect --policy oracle --suites libero_spatial --tasks 0 --episodes 8 --out DIR
-# or the toy world of wam.advantage.synthetic; then
+# or the toy world of wam.policies.stage_advantage_estimator.synthetic; then
 #   wam-train recipes/tiny/advantage.yaml data.path=DIR
 #   wam-data advantage label --checkpoint runs/tiny/advantage/checkpoint-600 --data DIR
-task: advantage
+task: stage_advantage_estimator
 output_dir: runs/tiny/advantage
 max_steps: 600
 batch_size: 32

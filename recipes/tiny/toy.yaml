@@ -1,5 +1,5 @@
 # The trainer's own test task (wam/training/toy.py): a small MLP regression, seconds on CPU.
-task: toy
+task: wam.training.toy:ToyTask
 output_dir: runs/toy
 max_steps: 40
 batch_size: 8

@@ -1,6 +1,6 @@
 """Candidate checkpoints for merging: validation, lazy tensor access, and the streaming weighted sum.
 
-A candidate is a checkpoint folder (:mod:`wam.checkpoint`): ``model.safetensors`` (or shards
+A candidate is a checkpoint folder (:mod:`wam.core.checkpoint_folder`): ``model.safetensors`` (or shards
 ``model-0000k-of-0000m.safetensors`` listed in ``model.safetensors.index.json``), ``model_config.json``,
 ``norm_stats.json`` and ``config.json``. Tensors are never all held at once: :meth:`Candidates.iter_mixed`
 walks the tensors in groups of at most ``group_bytes`` (source bytes of one candidate), and for each
@@ -31,8 +31,8 @@ import torch
 from safetensors import safe_open
 
 from data.normalize import FeatureStats, load_stats
-from wam import checkpoint
-from wam.checkpoint import MODEL_CONFIG, NORM_STATS, WEIGHTS, WEIGHTS_INDEX
+from wam.core import checkpoint_folder as checkpoint
+from wam.core.checkpoint_folder import MODEL_CONFIG, NORM_STATS, WEIGHTS, WEIGHTS_INDEX
 
 # safetensors dtype tag -> bytes per element (the tags safe_open's slices report)
 DTYPE_BYTES = {

@@ -26,13 +26,13 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from wam.fileio import write_json_atomic
+from wam.core.fileio import write_json_atomic
+from wam.core.resolve import ResolveError, resolve
 from wam.merge import validation
 from wam.merge.candidates import GROUP_BYTES, MergeInputError
 from wam.merge.pipeline import NEEDS_VALIDATION, REPORT, run_merge
 from wam.merge.search import METHODS
 from wam.merge.writer import check_output_folder
-from wam.resolve import ResolveError, resolve
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -73,7 +73,8 @@ class _LossCall(nn.Module):
 class ValidationObjective:
     """Deterministic held-out loss over a fixed list of batches.
 
-    batches: the held-out batches (model-specific dicts, e.g. the WAM batch of :mod:`wam.models.batch`);
+    batches: the held-out batches (model-specific dicts, e.g. the WAM batch of
+    :mod:`wam.policies.world_action_model.batch`);
         moved to ``device`` once, here.
     seed: batch ``b`` is scored with ``torch.Generator(device).manual_seed(seed + b)``.
     loss_fn: ``(model, batch, generator) -> scalar loss``; default :func:`compute_loss`.

@@ -22,8 +22,8 @@ from safetensors import safe_open
 from torch import nn
 
 from data.normalize import save_stats
-from wam.checkpoint import MODEL_CONFIG, NORM_STATS, RECIPE, WEIGHTS_INDEX
-from wam.fileio import write_json_atomic
+from wam.core.checkpoint_folder import MODEL_CONFIG, NORM_STATS, RECIPE, WEIGHTS_INDEX
+from wam.core.fileio import write_json_atomic
 from wam.merge import search
 from wam.merge.candidates import GROUP_BYTES, Candidates, MergeInputError, check_weights
 from wam.merge.objective import LossFn, ValidationObjective, compute_loss

@@ -4,7 +4,7 @@ Every trainer checkpoint carries its resolved recipe (``config.json``), which na
 (:mod:`wam.training.task`). From it this module rebuilds, for any task the trainer trains:
 
 - the model: ``Class.from_pretrained(checkpoint)`` when its ``model_type`` is registered in
-  :data:`wam.checkpoint.MODEL_TYPES`, else ``task.build_model()`` + the checkpoint's weights;
+  :mod:`wam.core.policy_types`, else ``task.build_model()`` + the checkpoint's weights;
 - the held-out batches: ``task.build_datasets()`` on the recipe with ``overrides`` applied (e.g. the
   data path pointed at the validation set, normalised with the candidates' statistics:
   :func:`val_stats_override`). With ``use_all`` (a dedicated held-out dataset) the
@@ -32,8 +32,10 @@ from torch import nn
 from torch.utils.data import ConcatDataset, default_collate
 
 from data.normalize import FeatureStats, load_stats, save_stats
-from wam import checkpoint
-from wam.checkpoint import NORM_STATS, RECIPE
+from wam.core import checkpoint_folder as checkpoint
+from wam.core.checkpoint_folder import NORM_STATS, RECIPE
+from wam.core.policy_types import load_model as load_registered_model
+from wam.core.policy_types import policy_types
 from wam.merge.candidates import MergeInputError
 from wam.merge.objective import LossFn, compute_loss
 
@@ -42,7 +44,7 @@ from wam.merge.objective import LossFn, compute_loss
 # training data, not with its own statistics). Other tasks name their keys here:
 # task name -> the recipe key of its dataset location (what --val-data sets)
 VAL_DATA_KEYS: dict[str, str] = {
-    "toy": "data.path",
+    "toy_mlp": "data.path",
 }
 # task name -> the recipe key of the statistics its dataset is normalised with
 VAL_STATS_KEYS: dict[str, str] = {}
@@ -118,8 +120,8 @@ def val_stats_override(task: Any, checkpoints: Sequence[str | Path], folder: Pat
 def load_model(task: Any, folder: str | Path) -> nn.Module:
     """The model in checkpoint ``folder``: its registered class's ``from_pretrained``, else the task's
     ``build_model`` + the folder's weights."""
-    if checkpoint.model_type_of(folder) in checkpoint.MODEL_TYPES:
-        return checkpoint.load_model(folder)
+    if checkpoint.model_type_of(folder) in policy_types():
+        return load_registered_model(folder)
     model = task.build_model()
     res = model.load_state_dict(checkpoint.load_weights(folder), strict=False)
     if res.missing_keys or res.unexpected_keys:

@@ -24,7 +24,7 @@ from typing import BinaryIO
 
 import torch
 
-from wam.fileio import publish_dir
+from wam.core.fileio import publish_dir
 from wam.merge.candidates import TensorInfo, dtype_tag
 
 

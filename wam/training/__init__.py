@@ -4,12 +4,12 @@
     Trainer(load_recipe("recipes/tiny/joint.yaml", ["data.path=DIR"])).fit()
 """
 
+from wam.core.schema import ConfigError
 from wam.training.recipe import EMAConfig, LoggingConfig, OptimConfig, Recipe, load_recipe
-from wam.training.schema import RecipeError
 from wam.training.task import Datasets, Task
 
 __all__ = [
-    "Datasets", "EMAConfig", "LoggingConfig", "OptimConfig", "Recipe", "RecipeError", "Task", "Trainer",
+    "Datasets", "EMAConfig", "LoggingConfig", "OptimConfig", "Recipe", "ConfigError", "Task", "Trainer",
     "load_recipe",
 ]
 

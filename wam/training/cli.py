@@ -15,8 +15,8 @@ from collections.abc import Sequence
 
 import yaml
 
+from wam.core.schema import ConfigError
 from wam.training.recipe import load_recipe
-from wam.training.schema import RecipeError
 
 EXIT_INTERRUPTED = 143  # 128 + SIGTERM, as a terminated process reports
 
@@ -38,18 +38,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_intermixed_args(argv)
     try:
         recipe = load_recipe(args.recipe, args.overrides)
-    except RecipeError as e:
+    except ConfigError as e:
         print(f"wam-train: invalid recipe: {e}", file=sys.stderr)
         return 2
     if args.dry_run:
         print(yaml.safe_dump(recipe.to_dict(), sort_keys=False), end="")
         return 0
-    from data.layout import DatasetError
+    from data.lerobot_layout import DatasetError
     from wam.training.trainer import Trainer
 
     try:
         result = Trainer(recipe).fit()
-    except RecipeError as e:
+    except ConfigError as e:
         print(f"wam-train: invalid recipe: {e}", file=sys.stderr)
         return 2
     except DatasetError as e:

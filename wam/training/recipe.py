@@ -6,7 +6,7 @@ lines. ``key=value`` overrides (dotted keys, YAML values: ``optim.lr=3e-4``, ``r
 ``optim.betas=[0.9,0.95]``, ``resume_from=null``) apply after the files. The ``task`` key picks the
 :class:`~wam.training.task.Task` whose own dataclasses type the ``model`` and ``data`` sections.
 
-:func:`load_recipe` returns a frozen :class:`Recipe` or raises :class:`RecipeError` naming the key and
+:func:`load_recipe` returns a frozen :class:`Recipe` or raises :class:`ConfigError` naming the key and
 its source (file or ``command line``) for an unknown key, a wrong type, a value out of range or a
 missing input path — before any model is built or any data is read.
 """
@@ -22,7 +22,7 @@ from typing import Any, Literal
 
 import yaml
 
-from wam.training.schema import RecipeError, convert, from_dict, missing_paths, to_dict
+from wam.core.schema import ConfigError, convert, from_dict, missing_paths, to_dict
 from wam.training.task import resolve_task
 
 RESUME_KEYWORDS = ("latest", "auto")
@@ -75,7 +75,7 @@ class LoggingConfig:
 class Recipe:
     """A complete, resolved training run. Steps count optimizer updates."""
 
-    task: str  # registered task name ("wam", "toy", ...) or "package.module:TaskClass"
+    task: str  # a policy type ("world_action_model", ...) or "package.module:TaskClass"
     output_dir: str
     max_steps: int
     model: Any = None  # the task's ModelConfig dataclass
@@ -124,23 +124,23 @@ def read_yaml(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict:
     """Read a recipe file, resolving its ``base:`` chain (deep merge, the file wins)."""
     path = Path(path)
     if not path.is_file():
-        raise RecipeError(f"recipe file not found: {path}")
+        raise ConfigError(f"recipe file not found: {path}")
     try:
         raw = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as e:
-        raise RecipeError(f"{path}: not valid YAML ({e})") from e
+        raise ConfigError(f"{path}: not valid YAML ({e})") from e
     if not isinstance(raw, dict):
-        raise RecipeError(f"{path}: a recipe must be a mapping of keys, got {type(raw).__name__}")
+        raise ConfigError(f"{path}: a recipe must be a mapping of keys, got {type(raw).__name__}")
     base = raw.pop("base", None)
     if base is None:
         return raw
     if not isinstance(base, str):
-        raise RecipeError(f"{path}: base must be a path string, got {base!r}")
+        raise ConfigError(f"{path}: base must be a path string, got {base!r}")
     base_path = (path.parent / base).resolve()
     if base_path in _seen:
-        raise RecipeError(f"{path}: base chain loops back to {base_path}")
+        raise ConfigError(f"{path}: base chain loops back to {base_path}")
     if not base_path.is_file():
-        raise RecipeError(f"{path}: base recipe not found: {base_path}")
+        raise ConfigError(f"{path}: base recipe not found: {base_path}")
     return deep_merge(read_yaml(base_path, (*_seen, path.resolve())), raw)
 
 
@@ -158,11 +158,11 @@ def parse_overrides(items: Sequence[str]) -> list[tuple[str, Any]]:
         key, sep, text = item.partition("=")
         key = key.strip()
         if not sep or not key:
-            raise RecipeError(f"command line: override {item!r} is not of the form key=value")
+            raise ConfigError(f"command line: override {item!r} is not of the form key=value")
         try:
             value = yaml.safe_load(text) if text.strip() else ""
         except yaml.YAMLError as e:
-            raise RecipeError(f"command line: {key}: value {text!r} is not valid YAML ({e})") from e
+            raise ConfigError(f"command line: {key}: value {text!r} is not valid YAML ({e})") from e
         out.append((key, value))
     return out
 
@@ -178,7 +178,7 @@ def apply_overrides(raw: dict, overrides: Sequence[tuple[str, Any]]) -> dict:
             if child is None:
                 child = node[part] = {}
             elif not isinstance(child, dict):
-                raise RecipeError(f"command line: {key}: {'.'.join(parts[: i + 1])!r} is not a section")
+                raise ConfigError(f"command line: {key}: {'.'.join(parts[: i + 1])!r} is not a section")
             node = child
         node[parts[-1]] = value
     return out
@@ -188,13 +188,13 @@ def build_recipe(raw: Mapping, source: str = "recipe") -> Recipe:
     """Typed :class:`Recipe` from a merged dict (task-specific sections typed by the task)."""
     raw = dict(raw)
     if "task" not in raw:
-        raise RecipeError(f"{source}: missing required key 'task'")
+        raise ConfigError(f"{source}: missing required key 'task'")
     if not isinstance(raw["task"], str):
-        raise RecipeError(f"{source}: task must be a string, got {raw['task']!r}")
+        raise ConfigError(f"{source}: task must be a string, got {raw['task']!r}")
     try:
         task_cls = resolve_task(raw["task"])
     except (ImportError, AttributeError, ValueError) as e:
-        raise RecipeError(f"{source}: task: {e}") from e
+        raise ConfigError(f"{source}: task: {e}") from e
     model = convert(task_cls.ModelConfig, raw.pop("model", None) or {}, "model", source)
     data = convert(task_cls.DataConfig, raw.pop("data", None) or {}, "data", source)
     recipe = from_dict(Recipe, raw, "", source)
@@ -210,7 +210,7 @@ def validate_paths(recipe: Recipe, source: str = "recipe") -> None:
     if r and r not in RESUME_KEYWORDS and not (Path(r) / "trainer_state").is_dir():
         problems.append(f"resume_from = {r!r} (not a checkpoint folder: no trainer_state/ inside)")
     if problems:
-        raise RecipeError(f"{source}: missing input paths: " + "; ".join(problems))
+        raise ConfigError(f"{source}: missing input paths: " + "; ".join(problems))
 
 
 def load_recipe(path: str | Path | None, overrides: Sequence[str] = (), check_paths: bool = True) -> Recipe:

@@ -12,7 +12,9 @@ video frame decodes (:mod:`data.decode_check`, cached by file size and mtime), h
 ``val_episodes`` episodes, picks the normalisation statistics the task needs (a ``KeyError`` naming the
 missing features and the file) and keeps them for every checkpoint's ``norm_stats.json``.
 
-Register a task by name in :data:`TASKS`, or name it in a recipe as ``package.module:ClassName``.
+A recipe names its task by the policy type it trains (``task: state_flow_policy``: the type's
+registration, :mod:`wam.core.policy_types`, names the task class) or, for a task outside the registry
+(the trainer's own toy task), by an import string ``package.module:ClassName``.
 """
 
 from __future__ import annotations
@@ -27,21 +29,12 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
-from wam.training.schema import input_path
+from wam.core.schema import input_path
 
 if TYPE_CHECKING:
     from data.normalize import FeatureStats
     from data.reader import LeRobotDataset
     from wam.training.recipe import Recipe
-
-# task name -> "module:ClassName"
-TASKS: dict[str, str] = {
-    "advantage": "wam.advantage.task:AdvantageTask",
-    "state_policy": "wam.state_policy.task:StatePolicyTask",
-    "toy": "wam.training.toy:ToyTask",
-    "wam": "wam.training.wam_task:WAMTask",
-}
-
 
 @dataclass(frozen=True)
 class EmptyConfig:
@@ -90,10 +83,10 @@ class Datasets:
 
 
 class Task(ABC):
-    """Subclass and set ``name``, ``ModelConfig`` and ``DataConfig`` (frozen dataclasses)."""
+    """Subclass and set ``name`` (the policy type it trains, the ``model_type`` of its checkpoints),
+    ``ModelConfig`` and ``DataConfig`` (frozen dataclasses)."""
 
     name: ClassVar[str] = "task"
-    model_type: ClassVar[str] = "task"  # written into model_config.json when the model has no save_pretrained
     ModelConfig: ClassVar[type] = EmptyConfig
     DataConfig: ClassVar[type] = EmptyConfig
 
@@ -158,20 +151,14 @@ class Task(ABC):
 
     def save_model(self, model: nn.Module, folder: Path) -> None:
         """Write the model folder: ``save_pretrained`` if the model has one, else
-        :func:`wam.checkpoint.write_model_folder` with :meth:`model_config_dict`."""
+        :func:`wam.core.checkpoint_folder.write_model_folder` with the recipe's ``model`` section."""
         if hasattr(model, "save_pretrained"):
             model.save_pretrained(folder)
             return
-        from wam.checkpoint import write_model_folder
+        from wam.core.checkpoint_folder import write_model_folder
+        from wam.core.schema import to_dict
 
-        config = {k: v for k, v in self.model_config_dict().items() if k != "model_type"}
-        write_model_folder(folder, model.state_dict(), config, self.model_type)
-
-    def model_config_dict(self) -> dict:
-        """``model_config.json`` content for models without ``save_pretrained``."""
-        from wam.training.schema import to_dict
-
-        return {"model_type": self.model_type, **(to_dict(self.recipe.model) or {})}
+        write_model_folder(folder, model.state_dict(), to_dict(self.recipe.model) or {}, self.name)
 
     def enable_gradient_checkpointing(self, model: nn.Module) -> None:
         for name in ("enable_gradient_checkpointing", "gradient_checkpointing_enable"):
@@ -197,13 +184,11 @@ class LossModule(nn.Module):
 
 
 def resolve_task(name: str) -> type[Task]:
-    """A registered task name or ``"module:Class"`` -> the Task subclass (``ValueError`` naming it)."""
-    from wam.resolve import resolve
+    """A policy type's name or ``"module:Class"`` -> the Task subclass (``ValueError`` naming it)."""
+    from wam.core.policy_types import get_policy_type
+    from wam.core.resolve import resolve
 
-    target = TASKS.get(name, name)
-    if ":" not in target:
-        raise ValueError(f"unknown task {name!r}; registered: {sorted(TASKS)} (or give 'module:Class')")
-    cls = resolve(target, f"task {name!r}")
+    cls = resolve(name, f"task {name!r}") if ":" in name else get_policy_type(name).task_class()
     if not (isinstance(cls, type) and issubclass(cls, Task)):
-        raise ValueError(f"task {name!r}: {target} is not a wam.training.task.Task subclass")
+        raise ValueError(f"task {name!r}: {cls!r} is not a wam.training.task.Task subclass")
     return cls

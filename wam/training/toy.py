@@ -16,8 +16,8 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
-from wam.fileio import atomic_write
-from wam.training.schema import input_path
+from wam.core.fileio import atomic_write
+from wam.core.schema import input_path
 from wam.training.task import Datasets, Task
 
 
@@ -92,8 +92,7 @@ class ToyDataset(Dataset):
 
 
 class ToyTask(Task):
-    name = "toy"
-    model_type = "toy_mlp"
+    name = "toy_mlp"  # outside the policy-type registry: recipes name it wam.training.toy:ToyTask
     ModelConfig = ToyModelConfig
     DataConfig = ToyDataConfig
 

@@ -26,14 +26,14 @@ from accelerate.state import AcceleratorState, GradientState
 from accelerate.utils import DistributedType, InitProcessGroupKwargs, set_seed
 from tqdm.auto import tqdm
 
-from wam import checkpoint
-from wam.training import checkpointing as ck
+from wam.core import checkpoint_folder as checkpoint
+from wam.core.schema import ConfigError
+from wam.training import trainer_state as ck
 from wam.training.data import BatchStream, DataPosition, make_loader, to_device
 from wam.training.ema import EMA
-from wam.training.metrics import LossWindow, RunWriters
 from wam.training.recipe import Recipe
+from wam.training.run_log import LossWindow, RunWriters
 from wam.training.schedule import build_scheduler
-from wam.training.schema import RecipeError
 from wam.training.task import Datasets, LossModule, Task, resolve_task
 
 EVAL_SEED_OFFSET = 100_003
@@ -118,7 +118,7 @@ class Trainer:
         existing = checkpoint.list_checkpoints(self.out)
         if r is None:
             if existing:
-                raise RecipeError(
+                raise ConfigError(
                     f"output_dir {self.out} already holds checkpoints (newest: {existing[-1][1].name}); "
                     "set resume_from=latest to continue, or choose another output_dir"
                 )
@@ -126,34 +126,34 @@ class Trainer:
         if r in ("latest", "auto"):
             full = [p for _, p in existing if (p / checkpoint.TRAINER_STATE).is_dir()]
             if not full and r == "latest":
-                raise RecipeError(f"resume_from=latest: no checkpoint with trainer_state/ in {self.out}")
+                raise ConfigError(f"resume_from=latest: no checkpoint with trainer_state/ in {self.out}")
             return full[-1] if full else None
         path = Path(r)
         if path.resolve().parent == self.out.resolve():
             later = [p.name for s, p in existing if s > checkpoint.checkpoint_step(path)]
             if later:
-                raise RecipeError(
+                raise ConfigError(
                     f"resume_from={r}: output_dir also holds later checkpoints {later}; remove them or "
                     "resume into a fresh output_dir"
                 )
         return path
 
     def _verify_resume(self, resume: Path) -> None:
-        """The main process checks the folder's manifest (:func:`~wam.training.checkpointing.verify_manifest`)
-        before any rank loads from it; every rank raises the same ``RecipeError`` if it fails."""
+        """The main process checks the folder's manifest (:func:`~wam.training.trainer_state.verify_manifest`)
+        before any rank loads from it; every rank raises the same ``ConfigError`` if it fails."""
         acc = self.accelerator
         problem = [None]
         if acc.is_main_process:
             try:
                 ck.verify_manifest(resume)
-            except RecipeError as e:
+            except ConfigError as e:
                 problem[0] = str(e)
         if acc.num_processes > 1:
             from accelerate.utils import broadcast_object_list
 
             broadcast_object_list(problem, from_process=0)
         if problem[0] is not None:
-            raise RecipeError(problem[0])
+            raise ConfigError(problem[0])
 
     def _build_optimizer(self, model: torch.nn.Module) -> torch.optim.Optimizer:
         o = self.recipe.optim
@@ -186,7 +186,7 @@ class Trainer:
             self._verify_resume(resume)
         resume_state = ck.read_state(resume) if resume else None
         if resume_state and resume_state["world_size"] != acc.num_processes:
-            raise RecipeError(
+            raise ConfigError(
                 f"resume_from={resume}: written by {resume_state['world_size']} processes, now "
                 f"{acc.num_processes}; exact resume needs the same number"
             )

@@ -1,0 +1,179 @@
+"""The privileged-state policy end to end on the real simulator: scene state, sampled scenes, collection
+without cameras, training through the common trainer, and one closed loop that must succeed."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from data.collect import collect, expand_items
+from data.features import ENVIRONMENT_OBJECTS, ENVIRONMENT_STATE, Schema, libero_features
+from data.lerobot_layout import DatasetError
+from data.reader import LeRobotDataset
+from data.writer import DatasetWriter, Episode
+from eval.libero_env import LiberoEnv
+from eval.policy_specs import check_policy_tasks
+from wam.core.policy_interface import ENV_STATE_FIELDS
+
+pytestmark = pytest.mark.sim
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = LiberoEnv("libero_spatial", 0, cameras=(), environment_state=True)
+    yield e
+    e.close()
+
+
+def test_environment_state_reads_the_live_scene(env):
+    obs = env.reset(0)
+    rows, names = obs.environment_state, obs.environment_objects
+    assert rows.shape == (len(names), len(ENV_STATE_FIELDS)) and "plate_1" in names
+    dom = env.domain
+    for i, name in enumerate(names):
+        np.testing.assert_allclose(rows[i, :3], dom.sim.data.body_xpos[dom.obj_body_id[name]], atol=1e-6)
+        np.testing.assert_allclose(np.linalg.norm(rows[i, 3:7]), 1.0, atol=1e-5)
+    # the cabinet's drawer slides are its joint fields: move one and read it back
+    cab = names.index("wooden_cabinet_1")
+    joint = next(j for j in dom.get_object("wooden_cabinet_1").joints)
+    addr = dom.sim.model.get_joint_qpos_addr(joint)
+    dom.sim.data.qpos[addr] = -0.05
+    dom.sim.forward()
+    assert env.observation().environment_state[cab, 7] == pytest.approx(-0.05, abs=1e-6)
+
+
+def test_sampled_scenes_are_seeded_and_not_the_fixed_ones(env):
+    a = env.reset(1000, init="sampled").environment_state
+    b = env.reset(1001, init="sampled").environment_state
+    again = env.reset(1000, init="sampled").environment_state
+    fixed = env.reset(0).environment_state
+    np.testing.assert_array_equal(a, again)
+    assert np.abs(a[:, :2] - b[:, :2]).max() > 0.01 and np.abs(a[:, :2] - fixed[:, :2]).max() > 0.01
+    env.reset(1000, init="sampled")
+    arm = env.sim.data.qpos[env.domain.robots[0]._ref_joint_pos_indexes]
+    deviation = arm - np.asarray(env.domain.robots[0].init_qpos)
+    assert 0 < np.abs(deviation).max() < 0.1  # robosuite-style initialisation noise, std 0.02 rad
+    with pytest.raises(ValueError, match="init="):
+        env.reset(0, init="random")
+
+
+def test_sampled_scenes_put_objects_on_their_regions():
+    """Objects placed relative to a fixture ("on the stove") land where LIBERO's own init states have them."""
+    with LiberoEnv("libero_spatial", 7, cameras=(), environment_state=True) as e:
+        names = e.reset(0).environment_objects
+        bowl, stove = names.index("akita_black_bowl_1"), names.index("flat_stove_1")
+
+        def offset(obs):
+            return obs.environment_state[bowl, :3] - obs.environment_state[stove, :3]
+
+        fixed = offset(e.observation())
+        e.reset(3)  # a different fixed placement first: the fixtures are left where it put them
+        for trial in (1000, 1001):
+            assert np.abs(offset(e.reset(trial, init="sampled")) - fixed).max() < 0.06
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    """Two oracle demonstrations of libero_spatial task 0 from init states 0 and 1, without cameras."""
+    out = tmp_path_factory.mktemp("state") / "demos"
+    summary = collect(expand_items(["libero_spatial"], [0], range(2)), out, cameras=(), progress=False)
+    assert summary["written"] == 2
+    return out
+
+
+def test_collection_without_cameras_records_the_scene(demos):
+    ds = LeRobotDataset(demos, names=None)
+    assert not ds.schema.video_keys and ENVIRONMENT_STATE in ds.schema.features
+    info = json.loads((demos / "meta" / "info.json").read_text())
+    assert info["features"][ENVIRONMENT_STATE]["info"]["fields"] == list(ENV_STATE_FIELDS)
+    e = ds.episode_ids[0]
+    names = ds.row(e)[ENVIRONMENT_OBJECTS]
+    assert "akita_black_bowl_1" in names and ds.row(e)["init"] == "fixed"
+    flat = ds.column(ENVIRONMENT_STATE, e)
+    assert flat.shape[1] == 16 * len(ENV_STATE_FIELDS) and not flat[:, len(names) * 10 :].any()
+
+
+def test_overfit_two_demos_and_replay_the_closed_loop(demos, tmp_path):
+    from eval.runner import EvalConfig, evaluate
+    from wam.training.cli import main as wam_train
+
+    run = tmp_path / "run"
+    rc = wam_train(
+        [
+            "recipes/state/libero_spatial.yaml",
+            f"data.path={demos}",
+            f"output_dir={run}",
+            "max_steps=400",
+            "save_every=400",
+            "eval_every=0",
+            "log_every=100",
+            "batch_size=64",
+            "data.val_episodes=0",
+            "optim.lr=1e-3",
+            "optim.warmup_ratio=0.02",
+            "model.expert_layers=2",
+            "model.dim=96",
+        ]
+    )
+    assert rc == 0
+    ckpt = run / "checkpoint-400"
+    doc = evaluate(
+        EvalConfig(
+            policy=str(ckpt),
+            suites=("libero_spatial",),
+            tasks=(0,),
+            trials=1,
+            out=str(tmp_path / "ev"),
+            execution="sync:8",
+        ),
+        show_progress=False,
+    )
+    assert doc["n_errors"] == 0
+    assert doc["suites"]["libero_spatial"]["success_rate"] == 1.0
+    with pytest.raises(ValueError, match="not trained on"):
+        check_policy_tasks(str(ckpt), [("libero_goal", 0)])
+    check_policy_tasks(str(ckpt), [("libero_spatial", 0)])
+
+
+def test_a_dataset_without_the_privileged_column_is_refused(tmp_path):
+    from wam.policies.state_flow_policy.data import open_dataset
+
+    root = tmp_path / "plain"
+    with DatasetWriter(root, Schema(libero_features((32, 32)))) as w:
+        n = 5
+        w.add(
+            Episode(
+                "a task",
+                {
+                    k: np.zeros((n, 32, 32, 3), np.uint8)
+                    for k in ("observation.images.image", "observation.images.wrist_image")
+                },
+                {"observation.state": np.zeros((n, 8)), "action": np.zeros((n, 7))},
+            )
+        )
+    with pytest.raises(DatasetError, match="observation.environment_state"):
+        open_dataset(str(root))
+
+
+def test_perturbed_execution_keeps_the_chosen_action_as_the_label(env):
+    """Noise injection (DART): the env executes ``perturb(action)``; ``on_step`` records both."""
+    from data.collect import CollectItem, Collector
+    from eval.episode import run_episode
+    from wam.core.execution import Sync
+    from wam.core.policy_interface import ZeroPolicy
+
+    records = []
+    push_x = lambda t, a: np.concatenate([[0.5], a[1:]]).astype(np.float32)  # noqa: E731
+    x0 = env.reset(0).state[0]
+    run_episode(env, ZeroPolicy(), Sync(), 0, on_step=records.append, max_steps=10, perturb=push_x)
+    assert all(r.action[0] == 0.0 and r.executed[0] == 0.5 for r in records)
+    assert env.observation().state[0] > x0 + 0.05  # the arm followed the executed command
+    noisy = Collector(action_noise=0.3).perturbation(CollectItem("libero_spatial", 0, 5))
+    again = Collector(action_noise=0.3).perturbation(CollectItem("libero_spatial", 0, 5))
+    a = np.zeros(7, np.float32)
+    first, second = noisy(0, a), again(0, a)
+    np.testing.assert_array_equal(first, second)  # seeded by the episode
+    assert first[6] == 0.0 and np.abs(first[:3]).max() > 0
+    assert Collector().perturbation(CollectItem("libero_spatial", 0, 5)) is None

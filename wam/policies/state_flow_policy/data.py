@@ -1,0 +1,161 @@
+"""Per-frame samples of the privileged-state policy: the observation at t -> the chunk ``a[t : t + H]``.
+
+:class:`StateChunkSource` reads a LeRobot dataset written by ``wam-data collect`` (any cameras, or none):
+the state, the action, ``observation.environment_state`` and the episodes' ``environment_objects``, and turns
+every frame into model inputs once (:class:`~.features.Featurizer`), in memory; no video
+is decoded.
+A chunk that runs past its episode's end repeats the last action and is masked out of the loss.
+
+:class:`StateChunkDataset` indexes the frames of some episodes; :func:`collate` stacks samples into the
+batch of :mod:`~.model`. A dataset without the privileged column is a named error.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from data.features import (
+    ACTION,
+    ENVIRONMENT_OBJECTS,
+    ENVIRONMENT_STATE,
+    STATE,
+    FeatureNames,
+    unpack_environment_state,
+)
+from data.lerobot_layout import DatasetError
+from data.normalize import FeatureStats, compute_stats, normalize
+from data.reader import LeRobotDataset
+from wam.policies.state_flow_policy.config import StateFlowConfig
+from wam.policies.state_flow_policy.features import OBJECT_FEATURES, SCENE_JOINTS, SCENE_POSITION, Featurizer
+
+STATE_ONLY = FeatureNames(views=())  # no camera is needed: the loaders read columns only
+
+
+def open_dataset(path: str, check_videos: bool = False) -> LeRobotDataset:
+    """The dataset at ``path``, checked for the columns this policy trains on (named errors otherwise)."""
+    ds = LeRobotDataset(path, names=STATE_ONLY, check_videos=check_videos)
+    if ENVIRONMENT_STATE not in ds.schema.features:
+        raise DatasetError(
+            f"{path}: no {ENVIRONMENT_STATE!r} column (the privileged scene state); record it with "
+            "`wam-data collect` (it always writes it), e.g. --cameras none",
+            path=ds.root,
+        )
+    for e in ds.episode_ids:
+        if not ds.row(e).get(ENVIRONMENT_OBJECTS):
+            raise DatasetError(
+                f"{path}: episode {e} has no {ENVIRONMENT_OBJECTS!r} in meta/episodes", path=ds.root
+            )
+    return ds
+
+
+def episode_objects(ds: LeRobotDataset, episode: int) -> list[str]:
+    return [str(o) for o in ds.row(episode)[ENVIRONMENT_OBJECTS]]
+
+
+def episode_task(ds: LeRobotDataset, episode: int) -> tuple[str, int, str]:
+    """``(suite, task_id, instruction)`` of an episode (suite and task id from ``meta/episodes``)."""
+    row = ds.row(episode)
+    return str(row.get("suite", "")), int(row.get("task_id", -1)), ds.task(episode)
+
+
+def scene_stats(ds: LeRobotDataset, episodes: list[int]) -> dict[str, FeatureStats]:
+    """q01/q99 statistics of object positions and joints over the present object rows of ``episodes``."""
+    positions, joints = [], []
+    for e in episodes:
+        rows = _rows(ds, e)
+        positions.append(rows[..., 0:3].reshape(-1, 3))
+        joints.append(rows[..., 7:10].reshape(-1, 3))
+    return compute_stats({SCENE_POSITION: positions, SCENE_JOINTS: joints})
+
+
+def _rows(ds: LeRobotDataset, episode: int) -> np.ndarray:
+    """``(T, K, F)`` scene rows of one episode (its K objects, slot padding removed)."""
+    return unpack_environment_state(ds.column(ENVIRONMENT_STATE, episode), len(episode_objects(ds, episode)))
+
+
+class StateChunkSource:
+    """Every frame of ``episodes`` as model inputs (arrays in memory; see the module docstring)."""
+
+    def __init__(
+        self,
+        ds: LeRobotDataset,
+        episodes: list[int],
+        config: StateFlowConfig,
+        stats: Mapping[str, FeatureStats],
+    ):
+        if not episodes:
+            raise ValueError(f"{ds.root}: no episodes selected")
+        feat = Featurizer(stats)
+        h, k_max, l_max = config.horizon, config.max_objects, config.max_words
+        robot, objects, object_ids, object_mask, words, word_mask, actions, action_mask = (
+            [] for _ in range(8)
+        )
+        for e in episodes:
+            state = ds.column(STATE, e).astype(np.float32)
+            act = normalize(ds.column(ACTION, e).astype(np.float32), stats[ACTION])
+            rows = _rows(ds, e)
+            t, k = len(state), rows.shape[1]
+            ids = config.object_ids(episode_objects(ds, e), where=f"{ds.root} episode {e}")
+            robot.append(feat.robot(state))
+            obj = np.zeros((t, k_max, OBJECT_FEATURES), np.float32)
+            obj[:, :k] = feat.objects(rows, state)
+            objects.append(obj)
+            oid = np.zeros((t, k_max), np.int64)
+            oid[:, :k] = ids
+            object_ids.append(oid)
+            om = np.zeros((t, k_max), bool)
+            om[:, :k] = True
+            object_mask.append(om)
+            wid = config.word_ids(ds.task(e))
+            w = np.zeros((t, l_max), np.int64)
+            w[:, : len(wid)] = wid
+            words.append(w)
+            wm = np.zeros((t, l_max), bool)
+            wm[:, : len(wid)] = True
+            word_mask.append(wm)
+            idx = np.arange(t)[:, None] + np.arange(h)[None]
+            actions.append(act[np.minimum(idx, t - 1)])
+            action_mask.append(idx < t)
+        self.arrays = {
+            "robot": np.concatenate(robot),
+            "objects": np.concatenate(objects),
+            "object_ids": np.concatenate(object_ids),
+            "object_mask": np.concatenate(object_mask),
+            "words": np.concatenate(words),
+            "word_mask": np.concatenate(word_mask),
+            "actions": np.concatenate(actions).astype(np.float32),
+            "action_mask": np.concatenate(action_mask),
+        }
+        self.n_objects = int(self.arrays["object_mask"].sum(1).max())
+
+    def __len__(self) -> int:
+        return len(self.arrays["robot"])
+
+
+class StateChunkDataset(Dataset):
+    """Map-style view of a :class:`StateChunkSource`; item ``i`` is the dict of frame ``i``'s arrays."""
+
+    def __init__(self, source: StateChunkSource):
+        self.source = source
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def __getitem__(self, i: int) -> dict[str, np.ndarray]:
+        return {k: v[i] for k, v in self.source.arrays.items()}
+
+
+def collate(items: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
+    """Stack samples into a batch; object slots and words are cut to the longest in the batch."""
+    batch = {k: torch.from_numpy(np.stack([it[k] for it in items])) for k in items[0]}
+    k = max(int(batch["object_mask"].sum(1).max()), 1)
+    n_words = max(int(batch["word_mask"].sum(1).max()), 1)
+    for key in ("objects", "object_ids", "object_mask"):
+        batch[key] = batch[key][:, :k]
+    for key in ("words", "word_mask"):
+        batch[key] = batch[key][:, :n_words]
+    return batch

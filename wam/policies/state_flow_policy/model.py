@@ -1,0 +1,221 @@
+"""``StateFlowModel``: an observation encoder and a flow-matching action expert, both small transformers.
+
+Encoder tokens (``dim`` wide, a type embedding each): one instruction token (word embeddings plus word
+positions, mean-pooled over the words), one robot token, one token per scene object (its name embedding plus
+a projection of its 15 features, :mod:`~.features`); absent objects are masked as keys.
+Action expert tokens: the noisy chunk ``x_tau (H, 7)`` cut into ``H / action_patch`` tokens; each expert block
+is self-attention over the action tokens, cross-attention to the encoder tokens and an MLP, each modulated by
+the flow time through adaLN-Zero (shift, scale and a zero-initialised gate). The velocity head is
+zero-initialised, so training starts from ``v = 0``.
+
+Flow matching in the project's convention (:mod:`wam.core.flow_matching`): ``x_tau = (1 - tau) x0 + tau x1``,
+target ``x1 - x0``, tau = 0 noise, 1 data; the loss is the MSE over the real (unpadded) chunk steps.
+
+Batch (all tensors, ``B`` samples; ``K`` object slots; ``L`` words):
+    ``words (B, L) int64``, ``word_mask (B, L) bool``, ``robot (B, 11) float32``, ``objects (B, K, 15)``,
+    ``object_ids (B, K) int64``, ``object_mask (B, K) bool`` (True = present), ``actions (B, H, 7)``
+    normalised, ``action_mask (B, H) bool`` (True = a real step, False = past the episode end).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from wam.core.flow_matching import interpolate, sample_noise, sample_time, velocity_target
+from wam.core.pretrained import PretrainedModel
+from wam.policies.state_flow_policy.config import MODEL_TYPE, StateFlowConfig
+from wam.policies.state_flow_policy.features import OBJECT_FEATURES, ROBOT_FEATURES
+
+
+@dataclass
+class Context:
+    """Encoded observation: ``tokens (B, S, dim)`` and ``mask (B, S) bool`` (True = a real token)."""
+
+    tokens: torch.Tensor
+    mask: torch.Tensor
+
+    def repeat(self, n: int) -> Context:
+        """Each sample repeated ``n`` times in a row (several flow draws per observation)."""
+        if n == 1:
+            return self
+        return Context(self.tokens.repeat_interleave(n, 0), self.mask.repeat_interleave(n, 0))
+
+
+def _attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, heads: int, key_mask: torch.Tensor | None):
+    """Multi-head SDPA on ``(B, S, D)`` inputs; ``key_mask (B, Sk) bool`` True = attend."""
+    b, sq, d = q.shape
+    q, k, v = (t.reshape(b, -1, heads, d // heads).transpose(1, 2) for t in (q, k, v))
+    mask = None if key_mask is None else key_mask[:, None, None, :]
+    out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+    return out.transpose(1, 2).reshape(b, sq, d)
+
+
+class SelfAttention(nn.Module):
+    def __init__(self, dim: int, heads: int):
+        super().__init__()
+        self.heads = heads
+        self.qkv = nn.Linear(dim, 3 * dim)
+        self.out = nn.Linear(dim, dim)
+
+    def forward(self, x: torch.Tensor, key_mask: torch.Tensor | None = None) -> torch.Tensor:
+        q, k, v = self.qkv(x).chunk(3, dim=-1)
+        return self.out(_attention(q, k, v, self.heads, key_mask))
+
+
+class CrossAttention(nn.Module):
+    def __init__(self, dim: int, heads: int):
+        super().__init__()
+        self.heads = heads
+        self.q = nn.Linear(dim, dim)
+        self.kv = nn.Linear(dim, 2 * dim)
+        self.out = nn.Linear(dim, dim)
+
+    def forward(self, x: torch.Tensor, ctx: torch.Tensor, ctx_mask: torch.Tensor) -> torch.Tensor:
+        k, v = self.kv(ctx).chunk(2, dim=-1)
+        return self.out(_attention(self.q(x), k, v, self.heads, ctx_mask))
+
+
+def mlp(dim: int, hidden: int, out: int | None = None) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(dim, hidden), nn.GELU(approximate="tanh"), nn.Linear(hidden, out or dim))
+
+
+class EncoderBlock(nn.Module):
+    """Pre-norm self-attention + MLP over the observation tokens."""
+
+    def __init__(self, dim: int, heads: int, mlp_ratio: int, dropout: float):
+        super().__init__()
+        self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
+        self.attn = SelfAttention(dim, heads)
+        self.mlp = mlp(dim, mlp_ratio * dim)
+        self.drop = nn.Dropout(dropout)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        x = x + self.drop(self.attn(self.norm1(x), mask))
+        return x + self.drop(self.mlp(self.norm2(x)))
+
+
+class ExpertBlock(nn.Module):
+    """adaLN-Zero block: self-attention over action tokens, cross-attention to the context, MLP."""
+
+    def __init__(self, dim: int, heads: int, mlp_ratio: int):
+        super().__init__()
+        self.norms = nn.ModuleList(nn.LayerNorm(dim, elementwise_affine=False) for _ in range(3))
+        self.self_attn = SelfAttention(dim, heads)
+        self.cross_attn = CrossAttention(dim, heads)
+        self.mlp = mlp(dim, mlp_ratio * dim)
+        self.modulation = nn.Linear(dim, 9 * dim)
+        nn.init.zeros_(self.modulation.weight)
+        nn.init.zeros_(self.modulation.bias)
+
+    def forward(self, x: torch.Tensor, c: torch.Tensor, ctx: Context) -> torch.Tensor:
+        mods = self.modulation(F.silu(c))[:, None].chunk(9, dim=-1)
+        for i, layer in enumerate((self.self_attn, self.cross_attn, self.mlp)):
+            shift, scale, gate = mods[3 * i : 3 * i + 3]
+            h = self.norms[i](x) * (1 + scale) + shift
+            if i == 0:
+                h = layer(h)
+            elif i == 1:
+                h = layer(h, ctx.tokens, ctx.mask)
+            else:
+                h = layer(h)
+            x = x + gate * h
+        return x
+
+
+def time_features(tau: torch.Tensor, dim: int) -> torch.Tensor:
+    """Sinusoidal features ``(B, dim)`` of flow times ``tau (B,)`` in [0, 1]."""
+    half = dim // 2
+    freqs = torch.exp(-math.log(10_000.0) * torch.arange(half, device=tau.device, dtype=torch.float32) / half)
+    angles = 1000.0 * tau.float()[:, None] * freqs[None]
+    return torch.cat([angles.sin(), angles.cos()], dim=-1)
+
+
+class StateFlowModel(PretrainedModel, nn.Module):
+    """See the module docstring. ``config.objects`` / ``words`` must be filled (the data's vocabulary)."""
+
+    model_type = MODEL_TYPE
+    config_class = StateFlowConfig
+
+    def __init__(self, config: StateFlowConfig):
+        super().__init__()
+        if not config.objects or not config.words:
+            raise ValueError(
+                "StateFlowConfig has no vocabulary: build it with with_vocabulary(...) from data"
+            )
+        self.config = c = config
+        d = c.dim
+        self.word_embed = nn.Embedding(len(c.words), d)
+        self.word_pos = nn.Parameter(torch.zeros(c.max_words, d))
+        self.instruction_proj = mlp(d, 2 * d)
+        self.robot_proj = mlp(ROBOT_FEATURES, 2 * d, d)
+        self.object_embed = nn.Embedding(len(c.objects), d)
+        self.object_proj = mlp(OBJECT_FEATURES, 2 * d, d)
+        self.type_embed = nn.Parameter(torch.zeros(3, d))
+        self.encoder = nn.ModuleList(
+            EncoderBlock(d, c.heads, c.mlp_ratio, c.dropout) for _ in range(c.encoder_layers)
+        )
+        self.encoder_norm = nn.LayerNorm(d)
+        width = c.action_patch * c.action_dim
+        self.action_in = nn.Linear(width, d)
+        self.action_pos = nn.Parameter(torch.zeros(c.n_action_tokens, d))
+        self.time_mlp = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
+        self.expert = nn.ModuleList(ExpertBlock(d, c.heads, c.mlp_ratio) for _ in range(c.expert_layers))
+        self.final_norm = nn.LayerNorm(d, elementwise_affine=False)
+        self.final_modulation = nn.Linear(d, 2 * d)
+        self.head = nn.Linear(d, width)
+        for p in (self.word_pos, self.type_embed, self.action_pos):
+            nn.init.normal_(p, std=0.02)
+        for layer in (self.final_modulation, self.head):
+            nn.init.zeros_(layer.weight)
+            nn.init.zeros_(layer.bias)
+
+    # ------------------------------------------------------------------ encoder
+    def encode(self, batch: dict[str, torch.Tensor]) -> Context:
+        """Observation tokens ``(B, 2 + K, dim)`` and their mask (see the module docstring for the batch)."""
+        words, word_mask = batch["words"], batch["word_mask"]
+        w = self.word_embed(words) + self.word_pos[: words.shape[1]]
+        wm = word_mask.to(w.dtype)[..., None]
+        pooled = (w * wm).sum(1) / wm.sum(1).clamp(min=1.0)
+        instruction = self.instruction_proj(pooled)[:, None] + self.type_embed[0]
+        robot = self.robot_proj(batch["robot"])[:, None] + self.type_embed[1]
+        objects = (
+            self.object_embed(batch["object_ids"]) + self.object_proj(batch["objects"]) + self.type_embed[2]
+        )
+        tokens = torch.cat([instruction, robot, objects], dim=1)
+        ones = torch.ones(tokens.shape[0], 2, dtype=torch.bool, device=tokens.device)
+        mask = torch.cat([ones, batch["object_mask"].bool()], dim=1)
+        for block in self.encoder:
+            tokens = block(tokens, mask)
+        return Context(self.encoder_norm(tokens), mask)
+
+    # ------------------------------------------------------------------ action expert
+    def velocity(self, x: torch.Tensor, tau: torch.Tensor, ctx: Context) -> torch.Tensor:
+        """``v(x_tau, tau | obs)``: ``x (B, H, 7)``, ``tau (B,)`` or a scalar, ``ctx`` from :meth:`encode`."""
+        c = self.config
+        b = x.shape[0]
+        tau = torch.as_tensor(tau, dtype=torch.float32, device=x.device).reshape(-1).expand(b)
+        h = self.action_in(x.reshape(b, c.n_action_tokens, c.action_patch * c.action_dim)) + self.action_pos
+        cond = self.time_mlp(time_features(tau, c.dim))
+        for block in self.expert:
+            h = block(h, cond, ctx)
+        shift, scale = self.final_modulation(F.silu(cond))[:, None].chunk(2, dim=-1)
+        h = self.final_norm(h) * (1 + scale) + shift
+        return self.head(h).reshape(b, c.horizon, c.action_dim)
+
+    def compute_loss(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """``{"loss"}``: the flow-matching MSE over real chunk steps (``flow_samples`` draws per sample)."""
+        n = self.config.flow_samples
+        ctx = self.encode(batch).repeat(n)
+        x1 = batch["actions"].float().repeat_interleave(n, 0)
+        step_mask = batch["action_mask"].bool().repeat_interleave(n, 0)
+        x0 = sample_noise(tuple(x1.shape), device=x1.device)
+        tau = sample_time((x1.shape[0],), self.config.time_sampling, device=x1.device)
+        pred = self.velocity(interpolate(x0, x1, tau), tau, ctx)
+        err = (pred - velocity_target(x0, x1)).pow(2).mean(-1)
+        m = step_mask.to(err.dtype)
+        return {"loss": (err * m).sum() / m.sum().clamp(min=1.0)}

@@ -1,0 +1,137 @@
+"""``StateFlowPolicy``: a trained privileged-state flow policy as a
+:class:`wam.core.policy_interface.FlowPolicy`.
+
+It renders nothing (``cameras = ()``) and asks the runner for the privileged scene state
+(``environment_state = True``); per query it encodes the observation once and integrates the action expert's
+velocity from noise to an ``(H, 7)`` chunk with ``inference_steps`` Euler steps, then unnormalises it with the
+checkpoint's ``norm_stats.json`` and clips it to the controller's bounds [-1, 1].
+
+Sampling is deterministic for a seed: the noise generator is re-seeded with ``seed`` at every ``reset``, so an
+episode's chunks depend on the seed and the observations only (not on what ran before in the process).
+``flow_sampler(obs)`` exposes the velocity function for guided samplers (real-time chunking).
+
+Bad input is a named ``ValueError``: an instruction the checkpoint was not trained on (at ``reset``), scene
+objects that differ from the checkpoint's, or an observation without ``environment_state``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from data.features import ACTION
+from data.normalize import FeatureStats, load_stats, normalize, unnormalize
+from wam.core import checkpoint_folder as ckpt
+from wam.core.flow_matching import sample_noise, time_grid
+from wam.core.policy_interface import Observation, sample_flow
+from wam.policies.state_flow_policy.features import STATS_KEYS, Featurizer
+from wam.policies.state_flow_policy.model import Context, StateFlowModel
+
+
+@dataclass
+class StateFlowSampler:
+    """One query's :class:`wam.core.policy_interface.FlowSampler` over the model's normalised action space."""
+
+    model: StateFlowModel
+    context: Context
+    generator: torch.Generator
+    action_stats: FeatureStats
+    steps: int
+
+    @property
+    def horizon(self) -> int:
+        return self.model.config.horizon
+
+    @property
+    def action_dim(self) -> int:
+        return self.model.config.action_dim
+
+    def noise(self) -> torch.Tensor:
+        return sample_noise((self.horizon, self.action_dim), generator=self.generator)
+
+    def velocity(self, x: torch.Tensor, tau: float) -> torch.Tensor:
+        return self.model.velocity(x[None], torch.tensor([float(tau)]), self.context)[0]
+
+    def time_grid(self) -> torch.Tensor:
+        return time_grid(self.steps)
+
+    def normalize(self, actions: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(normalize(np.asarray(actions, dtype=np.float32), self.action_stats))
+
+    def unnormalize(self, x: torch.Tensor) -> np.ndarray:
+        raw = unnormalize(x.detach().cpu().numpy().astype(np.float32), self.action_stats)
+        return np.clip(raw, -1.0, 1.0).astype(np.float32)
+
+
+class StateFlowPolicy:
+    """See the module docstring."""
+
+    cameras: tuple[str, ...] = ()
+    environment_state = True
+
+    def __init__(
+        self, model: StateFlowModel, stats: dict[str, FeatureStats], seed: int = 0, steps: int | None = None
+    ):
+        missing = [k for k in STATS_KEYS if k not in stats]
+        if missing:
+            raise KeyError(f"normalisation statistics lack {missing}; have {sorted(stats)}")
+        self.model = model.eval()
+        self.config = model.config
+        self.featurizer = Featurizer(stats)
+        self.action_stats = stats[ACTION]
+        self.seed = int(seed)
+        self.steps = int(steps or self.config.inference_steps)
+        self.horizon = self.config.horizon
+        self.generator = torch.Generator().manual_seed(self.seed)
+        self._words: list[int] | None = None
+        self._objects: tuple[tuple[str, ...], list[int]] | None = None
+
+    @classmethod
+    def from_checkpoint(cls, path: str | Path, seed: int = 0, steps: int | None = None) -> StateFlowPolicy:
+        path = Path(path)
+        return cls(
+            StateFlowModel.from_pretrained(path), load_stats(path / ckpt.NORM_STATS), seed=seed, steps=steps
+        )
+
+    def reset(self, task: str) -> None:
+        self.config.check_instruction(task)
+        self._words = self.config.word_ids(task)
+        self._objects = None
+        self.generator.manual_seed(self.seed)
+
+    def _object_ids(self, names: tuple[str, ...]) -> list[int]:
+        if self._objects is None or self._objects[0] != names:
+            self._objects = (names, self.config.object_ids(list(names), where="scene"))
+        return self._objects[1]
+
+    def batch(self, obs: Observation) -> dict[str, torch.Tensor]:
+        """The model batch (B = 1) of one observation."""
+        if self._words is None:
+            raise RuntimeError("StateFlowPolicy: call reset(task) before infer()")
+        if obs.environment_state is None:
+            raise ValueError(
+                "StateFlowPolicy needs obs.environment_state (the runner fills it for this policy)"
+            )
+        rows = np.asarray(obs.environment_state, dtype=np.float32)
+        ids = self._object_ids(tuple(obs.environment_objects))
+        state = np.asarray(obs.state, dtype=np.float32)
+        words = self._words or [0]
+        return {
+            "robot": torch.from_numpy(self.featurizer.robot(state))[None],
+            "objects": torch.from_numpy(self.featurizer.objects(rows, state))[None],
+            "object_ids": torch.tensor([ids], dtype=torch.int64),
+            "object_mask": torch.ones(1, len(ids), dtype=torch.bool),
+            "words": torch.tensor([words], dtype=torch.int64),
+            "word_mask": torch.tensor([[bool(self._words)] * len(words)]),
+        }
+
+    def flow_sampler(self, obs: Observation) -> StateFlowSampler:
+        with torch.no_grad():
+            context = self.model.encode(self.batch(obs))
+        return StateFlowSampler(self.model, context, self.generator, self.action_stats, self.steps)
+
+    def infer(self, obs: Observation) -> np.ndarray:
+        return sample_flow(self.flow_sampler(obs))
