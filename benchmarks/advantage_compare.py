@@ -1,11 +1,11 @@
-"""Direct stage advantage vs value difference on the same held-out data (χ0's stability claim, measured).
+"""Direct stage advantage vs value difference on the same held-out data ([Chi0]'s stability claim, measured).
 
 Every variant is trained by the common trainer from ``recipes/tiny/advantage.yaml`` with the same
 encoder, data, steps, learning rate and seed; only the objective / stage input differ:
 
-* ``direct``: A = f(s, s' | g) (Stage Advantage, Eq. 3);
+* ``direct``: A = f(s, s' | g) (Stage Advantage, [Chi0] Eq. 3);
 * ``direct_nostage``: A = f(s, s') (no stage label);
-* ``value``: A = V(s') - V(s), V without stage label (the paper's value-difference baseline);
+* ``value``: A = V(s') - V(s), V without stage label ([Chi0]'s value-difference baseline);
 * ``value_stage``: A = V(s' | g') - V(s | g).
 
 Measured on held-out episodes (never trained on), identical for every variant:

@@ -1,5 +1,5 @@
 """What latency-aware execution costs: per-step overhead of each execution policy against ``sync``, and
-RTC's guided sampling against plain sampling (LIBERO-LQ issue, section 5).
+RTC's guided sampling ([RTC]) against plain sampling ([LIBERO-LQ] section 5).
 
     nice -n 10 .venv/bin/python benchmarks/execution_overhead.py --out benchmarks/execution_overhead.json
 

@@ -1,4 +1,4 @@
-"""The world-action model at the paper's scale on one GPU: a prepared run that fits a 10-minute device slot.
+"""The world-action model at [WAM-AC]'s scale on one GPU: a prepared run that fits a 10-minute device slot.
 
 Random-initialised Wan2.2-TI2V-5B backbone (built on the device, no download), bf16 weights, gradient
 checkpointing, two 160 x 320 views, batch 1, the joint variant by default (``--variant``). A
@@ -11,12 +11,12 @@ encoded once per episode, off the control path). Sections, each timed after warm
    peak device memory, model FLOPs (counted once by ``torch.utils.flop_counter`` on a step without
    checkpointing: the recomputed forward is not model work) and MFU = FLOPs / time / ``--peak-tflops``.
    AdamW keeps its moments in the parameters' dtype (bf16): fp32 master weights and moments of 5 B
-   parameters (60 GB) do not fit one 80 GB GPU next to the model; the paper's ZeRO-2 shards them.
-2. ``inference``: closed-loop queries (:class:`wam.policies.world_action_model.sampling.ClosedLoopSession`, 10
-Euler steps,
-   one 24-action chunk each) once the window is full: with the cross-step context cache (the new
-   observation encoded and run once) and without it (the window's frames re-encoded and recomputed at
-   every query). The paper's goal: <= 150 ms per chunk on one H100.
+   parameters (60 GB) do not fit one 80 GB GPU next to the model; [WAM-AC]'s ZeRO-2 ([DeepSpeed]) shards them.
+2. ``inference``: closed-loop queries (:class:`wam.policies.world_action_model.sampling.ClosedLoopSession`,
+   10 Euler steps, one 24-action chunk each) once the window is full: with the cross-step context cache
+   (the new observation encoded and run once) and without it (the window's frames re-encoded and
+   recomputed at every query), to compare with the 150–190 ms per chunk that public world-action models
+   report on one GPU.
 3. ``attention``: one layer's self-attention at the 5B's heads (24 x 128) over the variant's training
    sequence with its block mask: SDPA with the dense boolean mask against flex attention with the
    equivalent ``BlockMask`` (compiled on CUDA; forward only on CPU, where flex has no backward).

@@ -2,7 +2,7 @@
 
 SDPA forward + backward on ``(B, heads, S, head_dim)`` with each variant's training mask (boolean,
 ``(1, 1, S, S)``) against the same call without a mask. Wan2.2-TI2V-5B head geometry (24 x 128) and the
-paper's token layout (160x320 views: 50 tokens per latent frame, 4 blocks x 24 actions). Also prints the
+token layout of [WAM-AC] (160x320 views: 50 tokens per latent frame, 4 blocks x 24 actions). Also prints the
 fraction of query/key pairs each mask keeps.
 
     nice -n 10 .venv/bin/python benchmarks/model_attention.py --repeats 10

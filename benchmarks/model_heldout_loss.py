@@ -2,9 +2,9 @@
 
 For every checkpoint given, scores ``loss_action`` and ``loss_video`` on the training clips of the
 held-out demonstrations in ``--data`` (:func:`wam.policies.world_action_model.offline.heldout_losses`): flow
-times drawn
-from ``--time-sampling`` (default: uniform, the paper's Eq. 1) and, with the noise, from ``--seed``, so
-checkpoints trained under different time distributions (``model.time_sampling``) compare pairwise.
+times drawn from ``--time-sampling`` (default: uniform, [WAM-AC] Eq. 1) and, with the noise, from
+``--seed``, so checkpoints trained under different time distributions (``model.time_sampling``) compare
+pairwise.
 
     nice -n 10 .venv/bin/python benchmarks/model_heldout_loss.py --data runs/small/data/spatial0_heldout \\
         runs/small/joint/checkpoint-8000 runs/small/joint_shifted/checkpoint-8000

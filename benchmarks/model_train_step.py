@@ -5,7 +5,7 @@ One step = ``compute_loss`` forward + backward + AdamW update on a batch from ``
 the last sample's final block is half padding, which switches attention to per-sample masks. Presets:
 
   tiny      the tiny CPU config (recipes/tiny): 2 layers x 64 wide, 64x128 images, 8 tokens per latent frame
-  geometry  the paper's token geometry (160x320 views, 50 tokens per latent frame, 4 blocks x 24 actions:
+  geometry  [WAM-AC]'s token geometry (160x320 views, 50 tokens per latent frame, 4 blocks x 24 actions:
             700 tokens for joint) at a reduced width (4 layers x 256) so it runs on a CPU
 
     nice -n 10 .venv/bin/python benchmarks/model_train_step.py --preset tiny --batch 4 --repeats 15

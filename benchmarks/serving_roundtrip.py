@@ -9,7 +9,7 @@ server, reply), the median server-side ``infer_ms``, the median per-call overhea
 server infer) and the ratio round trip / in-process.
 
 Policies: ``null`` (both views in, zeros out: the transport alone), ``tiny`` (the tiny world-action
-model, joint variant, random weights), ``geometry`` (the model benchmarks' larger preset: the paper's
+model, joint variant, random weights), ``geometry`` (the model benchmarks' larger preset: [WAM-AC]'s
 160 x 320 token geometry at a CPU-sized width) and ``state`` (the privileged-state flow policy at its
 default size, random weights, a scene of 8 objects: no images travel, only the (8, 10) environment state,
 so it is measured once). Both world-action models resize the views to their own input size themselves.

@@ -2,7 +2,7 @@
 
 Loader: the trainer's own loader (:func:`wam.training.data.make_loader`: sharded sampler, per-batch
 seeding, ``collate_clips``) over ``WAMClipDataset`` clips of a synthetic LeRobot dataset (MP4, 256x256
-views like the public LIBERO set), at the tiny recipes' geometry and the paper's 160x320, 33 frames, for
+views like the public LIBERO set), at the tiny recipes' geometry and [WAM-AC]'s 160x320, 33 frames, for
 0 / 1 / 2 workers. Consumption: the tiny joint model's training step (forward, backward, AdamW) on one
 fixed batch in memory, samples/s. Both measured in this process after a warm-up; medians of repeats.
 

@@ -1,1 +1,1 @@
-"""Datasets (LeRobot v3 layout), clip sampling, normalisation, augmentation and LIBERO collection."""
+"""Datasets ([LeRobot] v3 layout), clip sampling, normalisation, augmentation and LIBERO collection."""

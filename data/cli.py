@@ -15,6 +15,7 @@ import pkgutil
 import sys
 
 import data.commands
+from data.lerobot_layout import DatasetError
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,11 +30,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one subcommand; input it cannot take (a bad dataset, another dataset's schema, a folder another
+    process writes) is a named error with exit status 2, not a traceback."""
     args = build_parser().parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING, format="%(levelname)s %(name)s: %(message)s"
     )
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except (DatasetError, ValueError, FileNotFoundError, FileExistsError) as e:  # FolderLocked: a ValueError
+        print(f"wam-data: error: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -1,12 +1,16 @@
-"""Demonstrations from the LIBERO simulator, written as a LeRobot v3 dataset.
+"""Demonstrations from the LIBERO simulator ([LIBERO]), written as a LeRobot v3 dataset ([LeRobot]).
 
 Reuses the evaluation stack: :class:`eval.libero_env.LiberoEnv` (protocol: seed, init state ``trial``,
 10 settle steps, upright images, 8-D state), :func:`eval.episode.run_episode` (its ``on_step`` hook
 gives each executed ``(observation, action)`` pair with the :class:`eval.progress.ProgressTracker`
 stages) and :func:`eval.pool.imap_unordered` (spawned workers, one cached env per task). Workers
 return finished episodes; the main process is the only writer (atomic per episode, see
-:mod:`data.writer`), so an interrupted collection keeps every episode it completed and a rerun
-skips the ``(suite, task_id, trial)`` items already in the output.
+:mod:`data.writer`; a second process writing the same dataset is refused), so an interrupted collection
+keeps every episode it completed and a rerun skips the items already in the output. An item is done when
+the dataset holds an episode of the same ``(suite, task_id, trial, failure, init)`` *made the same way*
+(:func:`making`: policy, seed, action noise); one made otherwise (``--action-noise 0.3`` after a clean
+collection) is another episode and is recorded beside it. The views and their size are the dataset's
+schema: another ``--image-size`` or ``--cameras`` is refused by the writer, naming both.
 
 Per frame: the rendered views (none with ``cameras=()``: collection then runs at simulator speed), state,
 ``observation.environment_state`` (the privileged scene state, always: :mod:`eval.environment_state`), action,
@@ -245,7 +249,7 @@ class Collector:
         return rec.episode(env.language, bool(result.success), item.failure, meta)
 
     def perturbation(self, item: CollectItem) -> Callable[[int, np.ndarray], np.ndarray] | None:
-        """Noise injection (DART): the executed action is the chosen one plus N(0, sigma^2), per step.
+        """Noise injection ([DART]): the executed action is the chosen one plus N(0, sigma^2), per step.
 
         ``sigma = action_noise`` on the three position commands and half of it on the rotation commands
         (OSC units, 1 = the controller's full step), none on the gripper; clipped to [-1, 1]. The recorded
@@ -274,6 +278,21 @@ class Collector:
         for env in self._envs.values():
             env.close()
         self._envs.clear()
+
+
+def making(policy: str, seed: int, action_noise: float) -> tuple[str, int, float]:
+    """How an episode was made, beyond which scene it started in: part of its done-key."""
+    return (str(policy), int(seed), float(action_noise))
+
+
+def done_keys(staged: Iterable[dict]) -> set[tuple]:
+    """The done-key of every episode a dataset holds (its item key and :func:`making`)."""
+    return {
+        (r.get("suite"), r.get("task_id"), r.get("trial"), r.get("failure_type", "none"),
+         r.get("init", "fixed"),
+         making(r.get("policy", "oracle"), r.get("seed", 7), r.get("action_noise", 0.0)))
+        for r in staged
+    }
 
 
 def make_collector(cls: type = Collector, **kwargs) -> Collector:
@@ -322,15 +341,14 @@ def collect(
     from eval.pool import imap_unordered
 
     writer = DatasetWriter(out, collection_schema(image_size, tuple(cameras)))
-    done = {
-        (r.get("suite"), r.get("task_id"), r.get("trial"), r.get("failure_type", "none"),
-         r.get("init", "fixed"))
-        for r in writer.staged_meta()
-    }
-    todo = [it for it in items if it.key not in done]
+    done = done_keys(writer.staged_meta())
+    how = making(policy, seed, action_noise)
+    todo = [it for it in items if (*it.key, how) not in done]
+    made_otherwise = sum(1 for it in todo if any(key[:5] == it.key for key in done))
     summary = {
         "requested": len(items),
         "already_done": len(items) - len(todo),
+        "beside_other_makings": made_otherwise,
         "written": 0,
         "failed": 0,
         "dropped": 0,

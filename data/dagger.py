@@ -1,5 +1,6 @@
-"""Heuristic DAgger: start LIBERO episodes in designed, recoverable failure states and record the
-oracle's corrective demonstration (the held-out recovery split that model arithmetic validates on).
+"""Heuristic DAgger ([Chi0] Section III-D; after [DAgger]): start LIBERO episodes in designed, recoverable
+failure states and record the oracle's corrective demonstration (the held-out recovery split that model
+arithmetic validates on, [Chi0] Section III-B).
 
 After LIBERO's 10 settle steps, a ``modify_state`` hook (:class:`FailureInjector`) drives the
 simulator into the failure state through physics — nothing of this lead-in is recorded — and checks

@@ -1,4 +1,4 @@
-"""Feature schema of a LeRobot v3 dataset: names, dtypes, shapes, and the roles the loaders need.
+"""Feature schema of a LeRobot v3 dataset ([LeRobot]): names, dtypes, shapes, and the roles the loaders need.
 
 A feature is one column of ``meta/info.json["features"]``: ``{"dtype", "shape", "names", "info"?}``.
 ``dtype`` is a numpy dtype name (``float32``, ``int64``, ``bool``), ``"string"``, or ``"video"``

@@ -1,4 +1,4 @@
-"""LeRobot v3 on-disk layout: path templates, ``meta/*`` files, atomic file replacement.
+"""LeRobot v3 on-disk layout ([LeRobot]): path templates, ``meta/*`` files, atomic file replacement.
 
 ::
 

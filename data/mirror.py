@@ -1,4 +1,4 @@
-"""Mirroring augmentation: flip both camera views left-right and mirror state and action to match.
+"""Mirroring augmentation ([Chi0]): flip both camera views left-right and mirror state and action to match.
 
 Geometry (LIBERO). The world frame — which is also the Panda base frame's orientation and the frame
 of ``robot0_eef_pos`` and of the OSC position/rotation deltas — has x pointing away from the robot,

@@ -46,8 +46,11 @@ class FeatureStats:
     def from_json(cls, obj: Mapping, where: str = "stats") -> FeatureStats:
         missing = [k for k in (*STAT_KEYS, "count") if k not in obj]
         if missing:
-            raise KeyError(f"{where}: missing keys {missing}")
+            raise ValueError(f"{where}: missing keys {missing}")
         arrays = {k: np.asarray(obj[k], dtype=np.float64).reshape(-1) for k in STAT_KEYS}
+        bad = [k for k, v in arrays.items() if not np.isfinite(v).all()]
+        if bad:  # a NaN statistic would turn every normalised value into NaN, episode after episode
+            raise ValueError(f"{where}: non-finite values in {bad} (e.g. {bad[0]}={arrays[bad[0]].tolist()})")
         dims = {k: v.shape[0] for k, v in arrays.items()}
         if len(set(dims.values())) != 1:
             raise ValueError(f"{where}: per-dimension lists differ in length: {dims}")

@@ -1,4 +1,4 @@
-"""Time-scaling augmentation: keep every k-th frame and compose the skipped delta actions.
+"""Time-scaling augmentation ([Chi0]): keep every k-th frame and compose the skipped delta actions.
 
 LIBERO's OSC_POSE controller maps an action ``a`` in [-1, 1]^6 to a world-frame target offset from
 the *current* end-effector pose: position ``0.05 a[:3]`` m, rotation vector ``0.5 a[3:6]`` rad
@@ -17,11 +17,11 @@ convert through :mod:`wam.core.rotation` (angles in ``[0, pi]``, its one near-pi
 scales are :data:`eval.libero_env.OSC_POS_SCALE` / ``OSC_ROT_SCALE``.
 
 Two groupings: fixed groups of ``k`` (every k-th frame; fast segments get clipped and carry their
-remainder), and *partial* frame skipping (the default for datasets, after chi0's "partial
-frame-skipping"): a group grows to at most ``k`` steps while its composed command stays in bounds
-and the gripper command is unchanged, so commands are exact and grasp timing is kept; the speed-up
-then comes from the slow segments (fine approach, descent, release) — the oracle's transport moves
-are already at the controller's limit.
+remainder), and *partial* frame skipping (the default for datasets, after the "partial frame-skipping"
+of [Chi0] Section III-D): a group grows to at most ``k`` steps while its composed command stays in
+bounds and the gripper command is unchanged, so commands are exact and grasp timing is kept; the
+speed-up then comes from the slow segments (fine approach, descent, release) — the oracle's transport
+moves are already at the controller's limit.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Write LeRobot v3 datasets episode by episode: atomic per episode, resumable, stats in one pass.
+"""Write LeRobot v3 datasets ([LeRobot]) episode by episode: atomic per episode, resumable, stats in one pass.
 
 An episode is committed in two phases. **Stage**: its frames are encoded to MP4 and its columns to
 parquet inside ``.staging/episode-NNNNNN.tmp/`` together with ``plan.json`` (which data / video file
@@ -36,6 +36,7 @@ from data.normalize import RunningStats, save_stats
 from data.video_files import append_video, probe_video
 from wam.core.fileio import atomic_write, publish_dir
 from wam.core.mp4 import DEFAULT_CODEC, encode_video
+from wam.core.writer_lock import WriterLock
 
 MB = 1024 * 1024
 
@@ -84,7 +85,9 @@ class DatasetWriter:
     """Append episodes to a (new or existing) LeRobot v3 dataset at ``root``.
 
     ``schema`` is required for a new dataset and, for an existing one, must match its features.
-    Use as a context manager or call :meth:`close` to publish the last staged episodes.
+    Use as a context manager or call :meth:`close` to publish the last staged episodes. The writer holds the
+    dataset's :class:`~wam.core.writer_lock.WriterLock` from construction to :meth:`close`: a second writer of
+    the same dataset (another ``wam-data collect`` into one ``--out``) is refused, naming the first.
     """
 
     def __init__(
@@ -104,6 +107,20 @@ class DatasetWriter:
         self.publish_every = max(1, publish_every)
         self.codec = codec
         self.stats_bins = stats_bins
+        self.staging = self.root / layout.STAGING
+        self._lock = WriterLock(self.root, "dataset writer").acquire()
+        try:
+            self._open(schema, resume, chunks_size, data_mb, video_mb)
+            self.staging.mkdir(parents=True, exist_ok=True)
+            self._load_state()
+            self._recover()
+        except BaseException:
+            self._lock.release()
+            raise
+
+    def _open(self, schema: Schema | None, resume: bool, chunks_size: int, data_mb: float, video_mb: float
+              ) -> None:
+        """Read (and check) or create ``meta/info.json``."""
         info_path = self.root / layout.INFO
         if info_path.is_file():
             if not resume:
@@ -126,10 +143,6 @@ class DatasetWriter:
             self.schema = schema
             self.info = layout.new_info(schema, chunks_size, data_mb, video_mb)
             layout.write_json(info_path, self.info)
-        self.staging = self.root / layout.STAGING
-        self.staging.mkdir(parents=True, exist_ok=True)
-        self._load_state()
-        self._recover()
 
     # ----------------------------------------------------------------------------------- state
     def _load_state(self) -> None:
@@ -442,9 +455,12 @@ class DatasetWriter:
             save_stats(stats, self.root / layout.STATS)
 
     def close(self) -> None:
-        self.flush()
-        if self.staging.exists() and not any(self.staging.iterdir()):
-            self.staging.rmdir()
+        try:
+            self.flush()
+            if self.staging.exists() and not any(self.staging.iterdir()):
+                self.staging.rmdir()
+        finally:
+            self._lock.release()
 
     def __enter__(self) -> DatasetWriter:
         return self

@@ -1,10 +1,10 @@
-"""``wam-eval curve RUN [RUN ...]``: success rate and progress against training step (the paper's Fig. 2).
+"""``wam-eval curve RUN [RUN ...]``: success rate and progress against training step ([WAM-AC] Fig. 2).
 
 Reads ``RUN/eval/checkpoint-STEP/metrics.json`` (written by ``wam-eval watch`` or by
 ``wam-eval --policy RUN/checkpoint-STEP --out RUN/eval/checkpoint-STEP``) and, per run, takes the
 macro average over suites of ``success_rate`` and ``overall_mean_progress``. Prints one table,
 writes ``curve.json`` and ``curve.png`` (two panels: success rate, progress; one line per run, the
-paper's colours when a run's recipe is one of the four variants; conditioning variants solid).
+colours of [WAM-AC] Fig. 2 when a run's recipe is one of the four variants; conditioning variants solid).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from wam.core import checkpoint_folder as checkpoint
 from wam.core.fileio import atomic_write, write_json_atomic
 
 EVAL_DIR = "eval"
-# Figure 2: action-only gray, alignment blue, joint red, self-feedback orange; conditioning solid.
+# [WAM-AC] Figure 2: action-only gray, alignment blue, joint red, self-feedback orange; conditioning solid.
 STYLE = {
     "action_only": ("gray", "--"),
     "alignment": ("tab:blue", "--"),

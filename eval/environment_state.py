@@ -1,4 +1,4 @@
-"""The privileged scene state of a live LIBERO env: LeRobot's ``observation.environment_state``.
+"""The privileged scene state of a live LIBERO env: LeRobot's ``observation.environment_state`` ([LeRobot]).
 
 One row per scene object, in the order of LIBERO's ``obj_body_id`` (the BDDL's movable objects, then its
 fixtures: cabinets, stoves, racks, the microwave), with the fields

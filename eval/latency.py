@@ -1,4 +1,4 @@
-"""Inference latency and observation staleness in simulated time (LIBERO-LQ Section 3.1, Appendix A.1).
+"""Inference latency and observation staleness in simulated time ([LIBERO-LQ] Section 3.1, Appendix A.1).
 
 :class:`Latency` says how many control steps a query takes: a fixed ``d`` (``--delay d``), one derived
 from a latency in milliseconds, ``d = ceil(L / dt_c)`` with ``dt_c = 50 ms`` at LIBERO's 20 Hz
@@ -13,9 +13,9 @@ executes the action it returns. Per step ``t``:
 1. a chunk in flight whose delay has elapsed is handed to the execution policy (it may run at ``t``);
 2. if nothing is in flight and the execution policy wants a chunk, the policy is queried (through
    :meth:`wam.core.execution.ExecutionPolicy.query`, timed) with the observation of step ``t``: the current
-   proprioceptive ``state`` but, under staleness ``S`` (``--staleness S``), the camera images **and**
-   the privileged ``environment_state`` of step ``max(t - S, 0)`` (a privileged policy's perception is
-   its environment state, so that is its stale part; before the episode start the first frame repeats);
+   proprioceptive ``state`` but, under staleness ``S`` (``--staleness S``, [Staleness]), the camera images
+   **and** the privileged ``environment_state`` of step ``max(t - S, 0)`` (a privileged policy's perception
+   is its environment state, so that is its stale part; before the episode start the first frame repeats);
    the chunk lands at ``t + d`` (at ``t`` itself when ``d = 0``);
 3. the execution policy picks the action of step ``t`` (the simulator keeps stepping while a query is
    in flight: hold, or the previous chunk, as the execution policy chooses).

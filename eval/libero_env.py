@@ -1,4 +1,4 @@
-"""A LIBERO task as an environment: the evaluation protocol in one place.
+"""A LIBERO task ([LIBERO]) as an environment: the evaluation protocol in one place.
 
 :class:`LiberoEnv` wraps LIBERO's ``ControlEnv`` (no renderer, when the policy needs no camera) or
 ``OffScreenRenderEnv`` (EGL) for one task, and implements the episode protocol every number in this
@@ -7,7 +7,7 @@ project uses:
 1. ``env.seed(episode_seed(seed, trial))`` (``seed * 10000 + trial``), ``env.reset()``;
 2. ``set_init_state(init_states[trial])`` -- trial *i* uses LIBERO's fixed init state *i*;
 3. 10 settle steps of ``[0, 0, 0, 0, 0, 0, -1]`` (objects start a few cm above their supports);
-4. optionally ``modify_state(env)`` -- a hook for heuristic DAgger (perturb object poses, the gripper
+4. optionally ``modify_state(env)`` -- a hook for heuristic DAgger ([Chi0]; perturb object poses, the gripper
    ...) that runs after settling; the observation is regenerated after it;
 5. policy steps, at most the suite's cap (``MAX_STEPS``: spatial 220, object 280, goal 300,
    libero_10 520, libero_90 400); ``step`` returns ``done = True`` on the env's own success check.

@@ -1,4 +1,4 @@
-"""metrics.json: per-episode results aggregated with Appendix B's names, written atomically.
+"""metrics.json: per-episode results aggregated with the names of [WAM-AC] Appendix B, written atomically.
 
 Layout (all rates and progress in [0, 1])::
 
@@ -8,7 +8,7 @@ Layout (all rates and progress in [0, 1])::
         "libero_spatial": {
           "overall_mean_progress": float,    # prog_ep pooled over all episodes of all its tasks
           "success_rate": float,             # pooled the same way
-          "progress_std", "success_rate_std": float,   # over trial indices (ddof=1), as Table 1
+          "progress_std", "success_rate_std": float,   # over trial indices (ddof=1), as [WAM-AC] Table 1
           "n_episodes", "n_errors": int,
           "tasks": {
             "0": {

@@ -12,6 +12,13 @@ A spec is one of
   validates the server's metadata (bounded wait), so an unreachable or incompatible server is an
   error before any episode runs.
 
+**Identity.** :func:`policy_identity` is what a run keyed on the policy's *content* compares (an evaluation's
+resume, ``wam-eval watch``): a checkpoint's :func:`~wam.core.checkpoint_folder.model_fingerprint` (its model
+config, statistics and weights, wherever the folder lies) with its options; the oracle's source; a factory's
+module source with its options; a server's declared identity (``wam-serve`` sends the identity of what it
+serves as ``policy_identity``) or, for a server that declares none (openpi's), its metadata. A ``ws://``
+URL's transport options are not part of it.
+
 A checkpoint or a factory takes keyword options after a ``?``, as a URL's query: ``CKPT?feedback=still``,
 ``mypkg.policies:make?speed=0.5&seed=3`` (parsed against the loader's or factory's annotations; an
 option it does not take is an error naming those it takes). A ``ws://`` spec's query holds transport
@@ -54,6 +61,53 @@ def split_options(spec: str) -> tuple[str, dict[str, str]]:
     if query and not pairs:
         raise ValueError(f"policy {spec!r}: {query!r} is not key=value[&key=value...]")
     return target, options
+
+
+#: Metadata keys of a policy server that describe the connection, not the policy (not part of its identity).
+TRANSPORT_METADATA = ("slots", "max_frame_bytes", "wam_protocol")
+
+
+def _sha256_of_sources(paths: list[Path]) -> str:
+    import hashlib
+
+    digest = hashlib.sha256()
+    for path in sorted(paths):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes() + b"\n")
+    return f"sha256:{digest.hexdigest()}"
+
+
+def policy_identity(spec: str) -> dict:
+    """What the policy named by ``spec`` *is* (module docstring), as a JSON-ready dict."""
+    if spec == "zero":
+        return {"kind": "zero"}
+    if spec == "oracle":
+        import eval.oracle
+        import eval.scene
+
+        sources = [*Path(eval.oracle.__file__).parent.glob("*.py"), Path(eval.scene.__file__)]
+        return {"kind": "oracle", "sha256": _sha256_of_sources(sources)}
+    if _is_remote(spec):
+        meta = policy_metadata(spec)
+        served = meta.get("policy_identity")
+        if served is None:  # a server that does not say what it serves: its metadata is all there is
+            import hashlib
+            import json
+
+            body = {k: v for k, v in meta.items() if k not in TRANSPORT_METADATA}
+            text = json.dumps(body, sort_keys=True, default=str).encode()
+            served = {"metadata_sha256": hashlib.sha256(text).hexdigest()}
+        return {"kind": "server", "served": served}
+    target, options = split_options(spec)
+    if is_model_folder(target):
+        from wam.core.checkpoint_folder import model_fingerprint
+
+        return {"kind": "checkpoint", "sha256": model_fingerprint(target), "options": options}
+    import importlib
+
+    module = importlib.import_module(target.partition(":")[0])
+    source = getattr(module, "__file__", None)
+    return {"kind": "factory", "target": target, "options": options,
+            "sha256": _sha256_of_sources([Path(source)]) if source else None}
 
 
 def policy_metadata(spec: str) -> dict:

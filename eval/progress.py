@@ -1,7 +1,7 @@
-"""Stage-latched progress (Appendix B of the alignment-vs-conditioning paper), exactly.
+"""Stage-latched progress ([WAM-AC] Appendix B), exactly.
 
-A task's BDDL goal is a conjunction of sub-goals ``g_j = p_j(o_j)``. Each sub-goal gets an ordered
-stage template by family (Table 4):
+A task's BDDL goal ([LIBERO]) is a conjunction of sub-goals ``g_j = p_j(o_j)``. Each sub-goal gets an
+ordered stage template by family ([WAM-AC] Table 4):
 
 =================  ===========================  ===================================================
 family             predicates                    stages (K_j)
@@ -13,7 +13,7 @@ push               on, in with a ``main_table_``  approach_src, near_tgt, done (
 articulation       open, close, turnon, turnoff  approach, done (2)
 =================  ===========================  ===================================================
 
-After every executed step the instantaneous stage ``sigma_j(t)`` (Eq. 4, first true case wins) is
+After every executed step the instantaneous stage ``sigma_j(t)`` ([WAM-AC] Eq. 4, first true case wins) is
 computed from per-step facts and latched, ``M_j = max_t sigma_j(t)`` (Eq. 5); episode progress is
 ``mean_j M_j / K_j`` (Eq. 6). The rules themselves are the pure function :func:`instantaneous_stage`
 of a :class:`StepFacts`, so they are tested without a simulator; :class:`ProgressTracker` only reads
@@ -53,8 +53,8 @@ _FAMILY_OF_PREDICATE = {
     "turnon": ARTICULATION,
     "turnoff": ARTICULATION,
 }
-APPROACH_DIST = 0.07  # d_app, m
-PLACE_DIST = 0.12  # d_tgt, m
+APPROACH_DIST = 0.07  # d_app, m ([WAM-AC] Appendix B)
+PLACE_DIST = 0.12  # d_tgt, m ([WAM-AC] Appendix B)
 
 
 def subgoal_family(conjunct: list[str] | tuple[str, ...], instruction: str) -> str:
@@ -95,7 +95,7 @@ def instantaneous_stage(
     approach_dist: float = APPROACH_DIST,
     place_dist: float = PLACE_DIST,
 ) -> int:
-    """``sigma_j(t)`` of Eq. (4) and its push / articulation analogues; ``latched`` is ``M_j`` so far.
+    """``sigma_j(t)``, [WAM-AC] Eq. (4), and its push / articulation analogues; ``latched`` is ``M_j`` so far.
 
     The first satisfied case wins: the exact predicate gives the terminal stage (soft credit),
     then the geometric stages from the top down. The target stage is gated on having held the
@@ -136,7 +136,7 @@ def latch(
     approach_dist: float = APPROACH_DIST,
     place_dist: float = PLACE_DIST,
 ) -> tuple[list[int], list[int]]:
-    """One step for every sub-goal: returns ``(sigma(t), updated M)`` (Eq. 4 then Eq. 5)."""
+    """One step for every sub-goal: returns ``(sigma(t), updated M)`` ([WAM-AC] Eq. 4 then Eq. 5)."""
     sigma = [
         instantaneous_stage(f, x, m, approach_dist, place_dist)
         for f, x, m in zip(families, facts, maxima, strict=True)
@@ -145,7 +145,7 @@ def latch(
 
 
 def episode_progress(maxima: list[int], counts: list[int]) -> float:
-    """Eq. (6): ``mean_j M_j / K_j`` in [0, 1]."""
+    """[WAM-AC] Eq. (6): ``mean_j M_j / K_j`` in [0, 1]."""
     if len(maxima) != len(counts) or not counts:
         raise ValueError(
             f"need one stage maximum per sub-goal: got {len(maxima)} maxima, {len(counts)} counts"

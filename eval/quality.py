@@ -1,26 +1,26 @@
-"""Trajectory quality (LIBERO-LQ Appendix A; U_a of the ACTSmooth post): pure functions on arrays.
+"""Trajectory quality ([LIBERO-LQ] Appendix A; U_a of [ACTSmooth]): pure functions on arrays.
 
 Inputs are sampled at the control rate, ``dt = 0.05 s`` at LIBERO's 20 Hz: ``eef_pos (T, 3)`` metres,
 ``joint_pos`` / ``joint_vel`` ``(T, J)`` rad and rad/s, ``torques (T, J)`` N m. A metric that needs more
 samples than it gets returns ``nan`` (stored as null in metrics.json).
 
-* :func:`jerk` (Eq. 5-6): ``j_t = (p_t - 3 p_{t-1} + 3 p_{t-2} - p_{t-3}) / dt^3``,
+* :func:`jerk` ([LIBERO-LQ] Eq. 5-6): ``j_t = (p_t - 3 p_{t-1} + 3 p_{t-2} - p_{t-3}) / dt^3``,
   ``J = 1/(T-3) sum_t ||j_t||``, m/s^3. A cubic ``p(t) = a t^3 + ...`` has ``J = 6 ||a||``.
-* :func:`ee_oscillation` (A.3): over the last ``K`` samples (``K = 10`` by default, all if fewer),
+* :func:`ee_oscillation` ([LIBERO-LQ] A.3): over the last ``K`` samples (``K = 10`` by default, all if fewer),
   ``mean_i ||p_i - mean(p)||``, metres. Samples on a circle of radius ``r`` around their mean give ``r``.
 * :func:`path_length`: ``sum_t ||p_t - p_{t-1}||``, metres.
 * :func:`joint_rotation`: total absolute arm-joint rotation ``sum_t sum_j |q_{t,j} - q_{t-1,j}|``, rad.
 * :func:`actuator_energy`: ``sum_t sum_j |tau_{t,j} * qdot_{t,j}| * dt``, joules: the absolute mechanical
   work of each joint's actuator (a motor braking a joint spends energy too, so per-joint magnitudes are
-  summed; nothing is regenerated). From control-rate samples this is an estimate, as in LIBERO-LQ.
-* :func:`accel_uniformity` (ACTSmooth's U_a): ``v_t = q_t - q_{t-1}``, ``alpha_t = v_t - v_{t-1}``,
+  summed; nothing is regenerated). From control-rate samples this is an estimate, as in [LIBERO-LQ].
+* :func:`accel_uniformity` ([ACTSmooth]'s U_a): ``v_t = q_t - q_{t-1}``, ``alpha_t = v_t - v_{t-1}``,
   ``s_a[j] = Var_t(alpha_{t,j})`` (population variance), ``U_a = max_j s_a[j]``; rad^2/step^4 unless
   ``scale`` is given (``scale = dt**-4`` gives rad^2/s^4). A joint at constant acceleration has 0.
 * :func:`completion_time`: control steps to success (None for a failure).
-* :func:`relative_efficiency` (A.4, "relative, within-task comparisons among successful trials"): for
-  the successful trials of one task with path lengths ``L_i``, ``eta_i = min_j L_j / L_i`` in (0, 1] (1 =
-  the shortest successful trial of the task); failures get None. Applied to path length it is the
-  *trajectory efficiency*, to joint rotation the *joint efficiency*. It is relative within one run's
+* :func:`relative_efficiency` ([LIBERO-LQ] A.4, "relative, within-task comparisons among successful
+  trials"): for the successful trials of one task with path lengths ``L_i``, ``eta_i = min_j L_j / L_i``
+  in (0, 1] (1 = the shortest successful trial of the task); failures get None. Applied to path length it
+  is the *trajectory efficiency*, to joint rotation the *joint efficiency*. It is relative within one run's
   task: compare runs by the raw path length / joint rotation of their successful trials.
 """
 
@@ -31,7 +31,7 @@ import math
 import numpy as np
 
 DT = 0.05  # s, LIBERO's control period
-EE_OSC_WINDOW = 10  # K of Appendix A.3
+EE_OSC_WINDOW = 10  # K of [LIBERO-LQ] Appendix A.3
 
 
 def _points(x, name: str, width: int | None = None) -> np.ndarray:

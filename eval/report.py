@@ -1,4 +1,4 @@
-"""Reports of run folders: the paper's Tables 1-3 as Markdown, and the same as PNG bar charts.
+"""Reports of run folders: [WAM-AC]'s Tables 1-3 as Markdown, and the same as PNG bar charts.
 
 * Table 1: success rate / progress (%) per main suite and their macro average, mean +- std over
   trial indices;
@@ -6,10 +6,11 @@
   > 0, >= 0.25, >= 0.5, >= 0.75 and = 1 (the last equals the success rate);
 * Table 3: pick-and-place stage reach: % of (episode, pick-and-place sub-goal) instances whose
   latched stage reaches approach_src, grasp_src, approach_tgt, done;
-* Table 4 (LIBERO-LQ): trajectory quality beside SR / progress, per run and suite, with the run's
-  execution policy, delay ``d`` and staleness ``S``: jerk, EE oscillation, path length and trajectory
-  efficiency, joint rotation and joint efficiency, actuator energy, U_a, completion time (definitions
-  and which episodes each averages over: :mod:`eval.quality`, :mod:`eval.metrics`).
+* Table 4 (the report's own, on [LIBERO-LQ]'s metrics): trajectory quality beside SR / progress, per run
+  and suite, with the run's execution policy, delay ``d`` and staleness ``S``: jerk, EE oscillation, path
+  length and trajectory efficiency, joint rotation and joint efficiency, actuator energy, U_a
+  ([ACTSmooth]), completion time (definitions and which episodes each averages over: :mod:`eval.quality`,
+  :mod:`eval.metrics`).
 
 Each run is one row; :func:`format_tables` takes one metrics document or a list of ``(name, doc)``.
 """

@@ -30,7 +30,13 @@ from eval.episode import run_episode
 from eval.latency import Latency
 from eval.libero_env import DEFAULT_SEED, LiberoEnv
 from eval.metrics import aggregate, load_episodes
-from eval.policy_specs import check_policy_spec, check_policy_tasks, load_policy, policy_metadata
+from eval.policy_specs import (
+    check_policy_spec,
+    check_policy_tasks,
+    load_policy,
+    policy_identity,
+    policy_metadata,
+)
 from eval.pool import WorkerError, imap_unordered
 from eval.progress import APPROACH_DIST, PLACE_DIST, ProgressTracker
 from eval.serving.timing import round_timing
@@ -39,11 +45,12 @@ from eval.trajectory import save_trajectory, trajectory_path
 from wam.core.execution import ExecutionConfigError, canonical_spec, check_execution, make_execution
 from wam.core.fileio import write_json_atomic
 from wam.core.policy_interface import CAMERAS
+from wam.core.writer_lock import WriterLock
 
-#: Config fields a resumed run must share with the metrics.json it extends.
+#: Config fields a resumed run must share with the metrics.json it extends. The policy is compared by its
+#: content (``policy_identity``: its weights, not the path they are found at; :mod:`eval.policy_specs`).
 RESUME_KEYS = (
-    "policy",
-    "served_policy",
+    "policy_identity",
     "seed",
     "execution",
     "approach_dist",
@@ -78,8 +85,9 @@ class EvalConfig:
     ``ray`` (:mod:`eval.ray_pool`); address: the Ray cluster to join (None: a private local instance);
     worker_gpus: GPUs per Ray worker (fractions allowed); served_policy: set by :meth:`validated` for a
     ``ws://`` policy to what the server says it serves (its metadata ``policy``, e.g. the checkpoint),
-    so metrics.json records the provenance and a resume against a server that now serves something
-    else is refused.
+    so metrics.json records the provenance; policy_identity: set by :meth:`validated` to what the policy
+    is (:func:`eval.policy_specs.policy_identity`), the key a resume must match, so other weights at the
+    same path (or a server that now serves something else) are refused.
     """
 
     policy: str
@@ -104,6 +112,7 @@ class EvalConfig:
     address: str | None = None
     worker_gpus: float = 0.0
     served_policy: str | None = None
+    policy_identity: dict | None = None
     versions: dict = field(default_factory=dict, compare=False)
 
     def validated(self) -> EvalConfig:
@@ -148,6 +157,7 @@ class EvalConfig:
             suites=suites,
             policy=policy,
             served_policy=meta.get("policy"),
+            policy_identity=policy_identity(policy),
             image_size=size,
             execution=execution.spec(),
             latency=latency.mode,
@@ -314,6 +324,18 @@ def _resume_value(doc: dict, key: str):
 
 
 def _check_resume(path: Path, old: dict, new: dict) -> None:
+    if old.get("policy_identity") is None:
+        raise ValueError(
+            f"{path} was written before evaluation runs were keyed on the policy's content (no "
+            "policy_identity): whether the same policy made its episodes is unknown; use another --out"
+        )
+    if old["policy_identity"] != new["policy_identity"]:
+        raise ValueError(
+            f"{path} holds episodes of another policy: {old.get('policy')!r} was "
+            f"{_identity_text(old['policy_identity'])} there, {new.get('policy')!r} is "
+            f"{_identity_text(new['policy_identity'])} now (other weights at the same path, another served "
+            "policy or other options); use another --out or delete it"
+        )
     diff = {
         k: (_resume_value(old, k), _resume_value(new, k))
         for k in RESUME_KEYS
@@ -322,6 +344,10 @@ def _check_resume(path: Path, old: dict, new: dict) -> None:
     if diff:
         lines = ", ".join(f"{k}: {a!r} there vs {b!r} now" for k, (a, b) in diff.items())
         raise ValueError(f"{path} belongs to a different run ({lines}); use another --out or delete it")
+
+
+def _identity_text(identity: dict) -> str:
+    return ", ".join(f"{k}={v}" for k, v in identity.items() if v not in (None, {}))
 
 
 def preflight(cfg: EvalConfig):
@@ -360,12 +386,19 @@ def _close_policy(policy) -> None:
 
 
 def evaluate(cfg: EvalConfig, show_progress: bool = True) -> dict:
-    """Run (or resume) ``cfg`` and return the aggregated metrics document."""
+    """Run (or resume) ``cfg`` and return the aggregated metrics document.
+
+    The run folder is held with a :class:`~wam.core.writer_lock.WriterLock` for the whole run: a second
+    process writing the same ``out`` is refused, naming the first."""
+    cfg = cfg.validated()
+    with WriterLock(cfg.out, "wam-eval"):  # one writer per run folder
+        return _evaluate(cfg, show_progress)
+
+
+def _evaluate(cfg: EvalConfig, show_progress: bool) -> dict:
     from tqdm import tqdm
 
-    cfg = cfg.validated()
     path = Path(cfg.out) / "metrics.json"
-    path.parent.mkdir(parents=True, exist_ok=True)
     config_doc = cfg.to_json()
     episodes: dict[tuple[str, int, int], dict] = {}
     if path.exists():

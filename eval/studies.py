@@ -1,4 +1,4 @@
-"""The LIBERO-LQ and staleness studies as resumable sweeps: one ``wam-eval`` run folder per cell.
+"""The [LIBERO-LQ] and [Staleness] studies as resumable sweeps: one ``wam-eval`` run folder per cell.
 
 ``wam-eval study NAME --policy SPEC --out DIR`` builds the study's cells, runs each as an ordinary
 evaluation into ``DIR/<cell key>/`` (so a rerun skips finished cells and, inside a cell, finished
@@ -10,24 +10,24 @@ Studies (``H`` = the policy's declared ``horizon``; a cell that violates the exe
 at this ``H`` or for this policy, e.g. ``rtc`` on a policy without a velocity function, is left out and
 listed in ``study.json``):
 
-* ``latency`` (LIBERO-LQ Fig. 2): suite x execution policy x ``d`` in {0, 1, 2, 4, 8}. Policies: the
+* ``latency`` ([LIBERO-LQ] Fig. 2): suite x execution policy x ``d`` in {0, 1, 2, 4, 8}. Policies: the
   rows every registered execution policy declares (``ExecutionPolicy.latency_study``; ``rtc`` gives two,
   retain ``schedule=exp`` and release ``rtc_zero``, ``decoupled`` none — at ``d > 0`` it equals ``sync`` /
   ``sync_discard`` and is the staleness studies' subject); every chunked one runs
   ``s = min(max(d, s0), H - d)`` actions per query (``s0 = --execute``, default ``H / 4``), the same
   ``s`` for all at a given ``d``. Figure: success vs ``d`` per suite, jerk / EE-osc / energy vs
   ``d`` on the first suite below.
-* ``continuation`` (LIBERO-LQ Fig. 1 / 3): RTC with the editable overlap retained (``exp``) and
+* ``continuation`` ([LIBERO-LQ] Fig. 1 / 3): RTC with the editable overlap retained (``exp``) and
   released (``zeros``) at ``d = 4`` with an editable overlap of 6 (``s = H - d - 6``), naive async as
   the reference. Figure: success against jerk.
-* ``staleness`` (staleness paper Fig. 3): the ``(S, k)`` grid at ``e = 1`` (``decoupled:offset=k,
+* ``staleness`` ([Staleness] Fig. 3): the ``(S, k)`` grid at ``e = 1`` (``decoupled:offset=k,
   count=1``, ``d = 0``) on libero_spatial and libero_object, ``S`` in 0..8, ``k`` in 0..min(7, H-1).
   Figure: success heat maps.
-* ``matched_budget`` (staleness paper Table 2): at the paper's ``(e, S)`` rows, the chunk-forced
+* ``matched_budget`` ([Staleness] Table 2): at its ``(e, S)`` rows, the chunk-forced
   ``k = H - e`` (OFT-style) against the decoupled ``k = min(S, 4)``, same ``e``, same compute, on
-  libero_spatial; for ``H`` > the paper's ``K = 8`` also ``chunk_paper``, ``k = 8 - e``: the offset the
-  paper's chunk-forced protocol runs (the chunk's last ``e`` of its first 8 positions), which is what
-  its numbers measure. Table: the success rates and the gap (decoupled - chunk-forced).
+  libero_spatial; for ``H`` > its ``K = 8`` also ``chunk_paper``, ``k = 8 - e``: the offset the
+  chunk-forced protocol of [Staleness] runs (the chunk's last ``e`` of its first 8 positions), which is
+  what its numbers measure. Table: the success rates and the gap (decoupled - chunk-forced).
 
 The plan on this machine (2 shared cores). A cell costs ``episodes x seconds per episode``. Seconds per
 episode (:data:`SECONDS_PER_EPISODE`) are CPU seconds of one worker through the runner without rendering
@@ -46,8 +46,8 @@ staleness          2 suites x 9 S x 8 k = 144                 3 tasks x 2     86
 matched_budget     libero_spatial x 8 rows x 2 = 16           10 tasks x 3    480       <= 28 min
 =================  =========================================  ==============  ========  ===========
 
-Cut against the papers: 3 of 10 tasks and 2 trials per cell in the two grids (the papers run 50
-trials per task; the staleness paper alone ~132K episodes), hence binomial standard errors of ~20
+Cut against [LIBERO-LQ] and [Staleness]: 3 of 10 tasks and 2 trials per cell in the two grids (both run
+50 trials per task; [Staleness] alone ~132K episodes), hence binomial standard errors of ~20
 points per grid cell: read trends across neighbouring cells, not single cells; the continuation and
 matched-budget comparisons keep all 10 tasks (100 and 30 episodes per cell). ``--tasks`` /
 ``--trials`` / ``--suites`` change the plan; ``--dry-run`` prints its cost.
@@ -67,7 +67,7 @@ DELAYS = (0, 1, 2, 4, 8)
 #: label -> spec template ({s} = actions per query), generated from the execution registry
 LATENCY_POLICIES = latency_study_rows()
 STALENESS_SUITES = ("libero_spatial", "libero_object")
-#: The staleness paper's Table 2 rows (e, S) and its numbers on LIBERO-Spatial (chunk-forced k = 8 - e,
+#: [Staleness] Table 2: its rows (e, S) and its numbers on LIBERO-Spatial (chunk-forced k = 8 - e,
 #: decoupled k = min(S, 4), % success), for the comparison in benchmarks/results/latency.md.
 TABLE2 = {
     (2, 1): (0.8, 97.2),
@@ -79,7 +79,7 @@ TABLE2 = {
     (2, 7): (85.4, 90.8),
     (3, 5): (90.4, 97.4),
 }
-#: The staleness paper's chunk length K (OpenVLA-OFT's): its chunk-forced offset is ``k = K - e``.
+#: [Staleness]'s chunk length K (OpenVLA-OFT's, [OpenVLA-OFT]): its chunk-forced offset is ``k = K - e``.
 PAPER_CHUNK = 8
 #: CPU seconds per episode at the step cap (no rendering, runner included, one worker;
 #: benchmarks/study_cost.py, benchmarks/results/latency.md).
@@ -158,7 +158,7 @@ def matched_budget_cells(suites, horizon: int, rows=tuple(TABLE2)) -> list[Cell]
     for suite in suites:
         for e, S in rows:
             protocols = [("chunk", horizon - e), ("decoupled", min(S, 4))]
-            if horizon > PAPER_CHUNK:  # the paper's chunk-forced offset, from the first K positions
+            if horizon > PAPER_CHUNK:  # [Staleness]'s chunk-forced offset, from the first K positions
                 protocols.insert(1, ("chunk_paper", PAPER_CHUNK - e))
             for label, k in protocols:
                 spec = f"decoupled:offset={k},count={e}"

@@ -5,14 +5,14 @@
 study's own table) and the study's figure:
 
 * ``latency.png``: success rate vs ``d`` per suite (one line per execution policy); below, jerk,
-  EE-osc and energy vs ``d`` on the first suite (LIBERO-LQ Fig. 2);
+  EE-osc and energy vs ``d`` on the first suite ([LIBERO-LQ] Fig. 2);
 * ``continuation.png``: success rate against jerk per suite, RTC retain vs release, naive async as
-  dashed reference lines (LIBERO-LQ Fig. 1 / 3);
+  dashed reference lines ([LIBERO-LQ] Fig. 1 / 3);
 * ``staleness.png``: success-rate heat maps over staleness ``S`` (rows) and offset ``k`` (columns) per
-  suite (staleness paper Fig. 3);
+  suite ([Staleness] Fig. 3);
 * ``matched_budget.png`` and its table in ``study.md``: chunk-forced ``k = H - e`` (and, for H > 8,
-  ``k = 8 - e``, the paper's) against decoupled ``k = min(S, 4)`` per ``(e, S)`` row, with the paper's
-  numbers beside ours (Table 2).
+  ``k = 8 - e``, [Staleness]'s) against decoupled ``k = min(S, 4)`` per ``(e, S)`` row, with the numbers
+  of [Staleness] Table 2 beside ours.
 
 Cells without results yet are left out (a partial study draws what it has); a cell's value is the
 suite's pooled success rate (%) and its quality aggregate (:mod:`eval.metrics`).
@@ -66,7 +66,7 @@ def cells_table(manifest: dict, docs: dict) -> str:
 
 def _matched_protocols(rows: dict) -> tuple[str, ...]:
     """The matched-budget protocols present in ``rows`` (``{row: {protocol: ...}}``), in column order."""
-    if any("chunk_paper" in r for r in rows.values()):  # H > the paper's K: its offset beside ours
+    if any("chunk_paper" in r for r in rows.values()):  # H > [Staleness]'s K: its offset beside ours
         return ("chunk", "chunk_paper", "decoupled")
     return ("chunk", "decoupled")
 

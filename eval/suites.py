@@ -22,7 +22,7 @@ MAX_STEPS: dict[str, int] = {
     "libero_10": 520,
     "libero_90": 400,
 }
-#: The four suites of the paper's main table, in its column order.
+#: The four suites of [WAM-AC]'s main table (Table 1), in its column order.
 MAIN_SUITES: tuple[str, ...] = ("libero_spatial", "libero_object", "libero_goal", "libero_10")
 SUITES: tuple[str, ...] = (*MAIN_SUITES, "libero_90")
 

@@ -1,7 +1,7 @@
 """``wam-eval watch RUN``: evaluate each checkpoint of a training run as soon as it is saved.
 
-The paper's parallel validation GPU: while seven GPUs train, the eighth polls ``RUN/`` for new
-``checkpoint-STEP/`` folders (complete by construction: the trainer renames a finished temp folder)
+[WAM-AC]'s parallel validation GPU (Section 4): while seven GPUs train, the eighth polls ``RUN/`` for
+new ``checkpoint-STEP/`` folders (complete by construction: the trainer renames a finished temp folder)
 and runs the LIBERO evaluation on each, writing ``RUN/eval/checkpoint-STEP/metrics.json`` (the
 runner's own resumable file). It stops once the checkpoint of the recipe's last step (``max_steps`` in
 the checkpoint's ``config.json``) is evaluated, after ``--idle-timeout`` seconds without a new
@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from eval.policy_specs import policy_identity
 from wam.core import checkpoint_folder as checkpoint
 
 EVAL_DIR = "eval"
@@ -29,15 +30,17 @@ def eval_dir(run: Path, step: int, ema: bool = False) -> Path:
     return run / EVAL_DIR / (checkpoint.checkpoint_name(step) + ("-ema" if ema else ""))
 
 
-def is_complete(metrics_file: Path, expected: int) -> bool:
-    """Whether ``metrics.json`` holds ``expected`` episodes without errors."""
+def is_complete(metrics_file: Path, expected: int, identity: dict | None = None) -> bool:
+    """Whether ``metrics.json`` holds ``expected`` episodes without errors (of the policy ``identity``, when
+    given: a checkpoint republished with other weights is not complete, and its evaluation is refused)."""
     if not metrics_file.is_file():
         return False
     try:
         doc = json.loads(metrics_file.read_text())
     except json.JSONDecodeError:
         return False
-    return doc.get("n_episodes") == expected and not doc.get("n_errors")
+    same = identity is None or doc.get("config", {}).get("policy_identity") == identity
+    return same and doc.get("n_episodes") == expected and not doc.get("n_errors")
 
 
 def final_step(ckpt: Path) -> int | None:
@@ -80,10 +83,18 @@ def watch(
             metrics = out / "metrics.json"
             if final_step(ckpt) == step:
                 finished = True
-            if is_complete(metrics, expected) or (step, metrics) in done:
+            if (step, metrics) in done:
                 continue
             if not (target / checkpoint.MODEL_CONFIG).is_file():
-                log(f"wam-eval watch: {target} has no {checkpoint.MODEL_CONFIG} (pruned or no EMA), skipped")
+                if not is_complete(metrics, expected):
+                    missing = checkpoint.MODEL_CONFIG
+                    log(f"wam-eval watch: {target} has no {missing} (pruned or no EMA), skipped")
+                continue
+            try:
+                identity = policy_identity(str(target))
+            except FileNotFoundError:  # rotated away while it was read
+                continue
+            if is_complete(metrics, expected, identity):
                 continue
             log(f"wam-eval watch: evaluating {target} -> {out}")
             try:

@@ -1,4 +1,4 @@
-"""Thin entry point of ``wam-merge`` (model arithmetic): see ``wam/merge/cli.py``."""
+"""Thin entry point of ``wam-merge`` (model arithmetic, [Chi0]): see ``wam/merge/cli.py``."""
 
 import sys
 

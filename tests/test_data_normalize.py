@@ -52,7 +52,7 @@ def test_save_load_round_trip_and_errors(tmp_path):
     with pytest.raises(ValueError, match="does not match"):
         normalize(np.zeros((4, 5)), back["action"])
     (tmp_path / "bad.json").write_text('{"action": {"mean": [0]}}')
-    with pytest.raises(KeyError, match=r"bad.json.*action"):
+    with pytest.raises(ValueError, match=r"bad.json.*action"):
         load_stats(tmp_path / "bad.json")
     with pytest.raises(ValueError, match="NaN"):
         RunningStats().update(np.array([[np.nan]]))

@@ -1,4 +1,4 @@
-"""The stage logic of Appendix B as a pure function of per-step facts (no simulator)."""
+"""The stage logic of [WAM-AC] Appendix B as a pure function of per-step facts (no simulator)."""
 
 import numpy as np
 import pytest
@@ -126,8 +126,8 @@ def test_articulation_uses_the_target_distance_for_approach():
 
 
 def test_latch_keeps_the_best_stage_while_the_instantaneous_one_falls_back():
-    """Eq. 5: M_j(t) = max over t' <= t of sigma_j(t'). Over random facts the instantaneous stage does fall
-    back (a grasp lost, the object moved away) while M never does, and the target stage of
+    """[WAM-AC] Eq. 5: M_j(t) = max over t' <= t of sigma_j(t'). Over random facts the instantaneous stage
+    does fall back (a grasp lost, the object moved away) while M never does, and the target stage of
     pick-and-place / push is reached only after the source was held / approached (strict ordering)."""
     rng = np.random.default_rng(0)
     families = [PICK_AND_PLACE, PUSH, ARTICULATION]
@@ -146,7 +146,7 @@ def test_latch_keeps_the_best_stage_while_the_instantaneous_one_falls_back():
         before = list(maxima)
         sigma, maxima = latch(families, facts, maxima)
         for f, x, s, m in zip(families, facts, sigma, before, strict=True):
-            assert s == instantaneous_stage(f, x, m)  # sigma is Eq. 4 given the maximum so far
+            assert s == instantaneous_stage(f, x, m)  # sigma is [WAM-AC] Eq. 4 given the maximum so far
         sigmas.append(sigma)
         latched.append(maxima)
     sigmas, latched = np.array(sigmas), np.array(latched)

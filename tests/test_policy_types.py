@@ -69,7 +69,7 @@ def test_a_run_time_type_loads_its_model_and_its_policy_with_parsed_options(tmp_
     model = _Linear(_LinearConfig(width=4))
     model.save_pretrained(tmp_path)
     raw = json.loads((tmp_path / folder_io.MODEL_CONFIG).read_text())
-    assert raw == {"model_type": "test_linear", "width": 4}
+    assert raw == {"model_type": "test_linear", "config_version": 1, "width": 4}
     back = pt.load_model(tmp_path)
     assert isinstance(back, _Linear) and back.config == _LinearConfig(4) and not back.training
     torch.testing.assert_close(back.lin.weight, model.lin.weight, rtol=0, atol=0)

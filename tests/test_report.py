@@ -55,7 +55,7 @@ def test_aggregate_uses_appendix_b_names_and_values(doc):
     long8 = doc["suites"]["libero_10"]["tasks"]["8"]
     assert [s["family"] for s in long8["subgoals"]] == ["pick_and_place", "pick_and_place", "articulation"]
     assert long8["n_errors"] == 1 and doc["n_errors"] == 1
-    # macro average over the suites present, std over trial indices (ddof=1) as in Table 1
+    # macro average over the suites present, std over trial indices (ddof=1) as in [WAM-AC] Table 1
     assert doc["macro_average"]["success_rate"] == pytest.approx((1 / 3 + 0.0) / 2)
     per_trial_sr = [(1.0 + 0.0) / 2, 0.0, 0.0]
     mean = sum(per_trial_sr) / 3

@@ -196,6 +196,12 @@ def test_wam_slots_share_the_weights_and_keep_their_own_episodes(tmp_path):
     with serve(ckpt, slots=2) as srv:
         first, second = srv.server.policies
         assert second.model is first.model and second.session is not first.session
+        # a served checkpoint's identity is its weights', whatever the URL's transport options
+        from eval.policy_specs import policy_identity
+
+        served = policy_identity(f"{srv.url}?connect_timeout=7")
+        assert served == policy_identity(srv.url) == {"kind": "server", "served": policy_identity(ckpt)}
+        assert served["served"]["sha256"].startswith("sha256:")
         clients = [RemotePolicy(srv.url, connect_timeout=5) for _ in range(2)]
         size = srv.server.image_size[0]
         tasks = ("put the bowl on the plate", "open the drawer")

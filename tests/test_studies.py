@@ -108,7 +108,7 @@ def test_matched_budget_adds_the_papers_chunk_offset_for_longer_chunks():
     pairs = {(c.labels["e"], c.labels["S"], c.labels["protocol"]): c.execution for c in cells}
     assert len(cells) == 8 * 3
     assert pairs[(2, 7, "chunk")] == "decoupled:count=2,offset=14"  # k = H - e
-    assert pairs[(2, 7, "chunk_paper")] == "decoupled:count=2,offset=6"  # k = 8 - e, the paper's K
+    assert pairs[(2, 7, "chunk_paper")] == "decoupled:count=2,offset=6"  # k = 8 - e, [Staleness]'s K
     assert pairs[(3, 0, "decoupled")] == "decoupled:count=3"  # k = min(S, 4) = 0
     cells8, _ = build_cells("matched_budget", ("libero_spatial",), 8)
     assert {c.labels["protocol"] for c in cells8} == {"chunk", "decoupled"}  # k = 8 - e is "chunk"
@@ -137,5 +137,6 @@ def test_matched_budget_table_puts_the_papers_offset_beside_ours():
     table = matched_budget_table({"cells": [asdict(c) for c in cells]}, docs)
     head, _, row = table.splitlines()
     assert "chunk (paper K = 8) k" in head and "gap (decoupled - chunk (paper K = 8))" in head
-    # chunk k = 14: 0 %, paper's k = 6: 25 %, decoupled k = 4: 75 %, gap +50, the paper's 85.4 / 90.8
+    # chunk k = 14: 0 %, [Staleness]'s k = 6: 25 %, decoupled k = 4: 75 %, gap +50, [Staleness] Table 2's
+    # 85.4 / 90.8
     assert row == "| SPATIAL | (2, 7) | 14 | 0.0 | 6 | 25.0 | 4 | 75.0 | +50.0 | 85.4 / 90.8 / +5.4 |"

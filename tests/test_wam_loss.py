@@ -1,4 +1,4 @@
-"""WorldActionModel.compute_loss: the switches act through the mask and the loss, as the paper says."""
+"""WorldActionModel.compute_loss: the switches act through the mask and the loss, as [WAM-AC] says."""
 
 import pytest
 import torch

@@ -1,5 +1,5 @@
 """wam.policies.world_action_model.token_layout / masks / mask_image: each variant's mask against a dense
-reference (Figure 1)."""
+reference ([WAM-AC] Figure 1)."""
 
 import numpy as np
 import pytest
@@ -17,7 +17,8 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def reference_allowed(q, k, variant, window):
-    """Section 3 and Figure 1 with the causal window, written out pair by pair: may token q see token k?"""
+    """[WAM-AC] Section 3 and Figure 1 with the causal window, written out pair by pair: may token q see
+    token k?"""
     (qk, qb), (kk, kb) = q, k
     cond = variant in ("joint", "self_feedback")
     feedback = variant == "self_feedback"
@@ -146,7 +147,7 @@ def test_video_targets_sit_at_their_time_blocks_frames():
 
 
 def test_figure1_statements():
-    """A few cells read straight off Figure 1, independent of both implementations above."""
+    """A few cells read straight off [WAM-AC] Figure 1, independent of both implementations above."""
     cfg = small("joint", n_blocks=3, window=2)
     lay = training_layout(cfg)
     m = attention_mask(lay, MaskRules.from_config(cfg))

@@ -1,5 +1,6 @@
-"""The world-action model through the trainer: the recipes describe the paper, every tiny variant trains
-on a LeRobot dataset, checkpoints load as wam-eval policies, resume is exact with flow-matching noise."""
+"""The world-action model through the trainer: the recipes describe [WAM-AC] (Appendix C), every tiny
+variant trains on a LeRobot dataset, checkpoints load as wam-eval policies, resume is exact with
+flow-matching noise."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``wam-data dagger``: heuristic DAgger, oracle corrections from designed failure states."""
+"""``wam-data dagger``: heuristic DAgger ([Chi0]), oracle corrections from designed failure states."""
 
 from __future__ import annotations
 

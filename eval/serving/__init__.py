@@ -1,6 +1,6 @@
 """Serving: a policy behind openpi's websocket protocol, and the client the runner evaluates it through.
 
-* :mod:`eval.serving.wire`: msgpack-numpy frames (openpi's format, nothing pickled), the LIBERO
+* :mod:`eval.serving.wire`: msgpack-numpy frames (openpi's format, [openpi]; nothing pickled), the LIBERO
   observation / reply dicts and our protocol extensions (episode reset, control step, privileged
   environment state).
 * :mod:`eval.serving.server`: :class:`~eval.serving.server.PolicyServer` serves any ``--policy`` spec

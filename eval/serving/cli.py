@@ -1,4 +1,4 @@
-"""``wam-serve``: serve a policy over openpi's websocket protocol.
+"""``wam-serve``: serve a policy over openpi's websocket protocol ([openpi]).
 
     wam-serve --policy runs/libero/joint/checkpoint-40000             # ws://127.0.0.1:8000
     wam-serve --policy zero --port 0                                  # the OS picks the port

@@ -2,7 +2,7 @@
 
 The spec is a URL, ``ws://HOST:PORT[/PATH][?connect_timeout=S&request_timeout=S]`` (``wss://`` for TLS),
 so each runner worker builds its own client from a plain string. The server may be ``wam-serve`` or any
-openpi policy server:
+openpi policy server ([openpi]):
 
 * **Metadata** (read on connect, checked by :func:`check_metadata` before any episode runs): a server
   that declares ``action_dim`` other than 7, ``state_dim`` other than 8, an ``action_horizon`` below 1,
@@ -18,7 +18,7 @@ openpi policy server:
 * **Episodes**: ``reset(task)`` (re)connects if needed and, on ``wam-serve``, sends a ``reset`` message;
   on an openpi server (stateless per request) it only checks the connection with a ping.
 * **Timing**: ``infer`` blocks for the whole round trip, so a runner that times each ``infer`` call
-  (LIBERO-LQ's ``--latency measured``) sees the real network latency. After each call
+  ([LIBERO-LQ]'s ``--latency measured``) sees the real network latency. After each call
   :attr:`RemotePolicy.last_timing` holds ``{"infer_ms": server-side policy time or None,
   "roundtrip_ms": the whole call on the client (resize, pack, send, wait, unpack)}``, and
   :meth:`RemotePolicy.take_timing` returns (and forgets) every call since the last episode reset.

@@ -1,4 +1,4 @@
-"""``PolicyServer``: any policy the runner accepts, served over openpi's websocket protocol.
+"""``PolicyServer``: any policy the runner accepts, served over openpi's websocket protocol ([openpi]).
 
 Per connection (openpi's ``WebsocketPolicyServer``, plus the extensions of :mod:`eval.serving.wire`):
 
@@ -135,8 +135,9 @@ class PolicyServer:
         self.environment_state = bool(getattr(first, "environment_state", False))
         size = image_size or tuple(getattr(first, "image_size", DEFAULT_IMAGE_SIZE))
         self.image_size = (int(size[0]), int(size[1]))
-        from eval.policy_specs import trained_tasks
+        from eval.policy_specs import policy_identity, trained_tasks
 
+        self.identity = policy_identity(spec)  # what a client keys its runs on (weights, not the address)
         trained = trained_tasks(spec) if not spec.startswith(("ws://", "wss://")) else None
         self.tasks = [list(t) for t in trained] if trained else None  # what a checkpoint was trained on
         self._free: asyncio.Queue | None = None
@@ -149,6 +150,7 @@ class PolicyServer:
             "server": "wam-serve",
             wire.PROTOCOL_KEY: wire.PROTOCOL_VERSION,
             "policy": self.spec,
+            "policy_identity": self.identity,
             "action_dim": int(getattr(first, "action_dim", ACTION_DIM)),
             "action_horizon": int(horizon) if horizon is not None else None,
             "state_dim": STATE_DIM,

@@ -2,9 +2,9 @@
 
 Frames are msgpack maps. An array travels as the map ``{b"__ndarray__": True, b"data": raw bytes,
 b"dtype": dtype.str, b"shape": [...]}`` and a NumPy scalar as ``{b"__npgeneric__": True, b"data": value,
-b"dtype": dtype.str}``: byte for byte what ``openpi_client.msgpack_numpy`` writes and reads, so either side
-can be openpi's. Nothing is pickled: object, void and complex arrays are refused when packing and when
-unpacking, and a decoded array whose byte count does not match its dtype and shape is a
+b"dtype": dtype.str}``: byte for byte what ``openpi_client.msgpack_numpy`` ([openpi]) writes and reads, so
+either side can be openpi's. Nothing is pickled: object, void and complex arrays are refused when packing
+and when unpacking, and a decoded array whose byte count does not match its dtype and shape is a
 :class:`WireError` (never a silent reinterpretation).
 
 Request and reply (openpi's LIBERO client; keys in :data:`IMAGE_KEYS` and the constants below)::

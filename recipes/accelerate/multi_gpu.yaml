@@ -1,4 +1,4 @@
-# Data-parallel DDP on one node. The paper's layout: seven GPUs train, the eighth evaluates checkpoints
+# Data-parallel DDP on one node. [WAM-AC]'s layout: seven GPUs train, the eighth evaluates checkpoints
 # as they are saved (`CUDA_VISIBLE_DEVICES=7 wam-eval watch RUN ...`). Launch from the repository root:
 #   accelerate launch --config_file recipes/accelerate/multi_gpu.yaml scripts/train.py RECIPE key=value ...
 # Change num_processes / gpu_ids (or pass --num_processes N) for another node size.

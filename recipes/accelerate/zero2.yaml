@@ -1,4 +1,4 @@
-# DeepSpeed ZeRO-2 (optimizer state and gradients partitioned over the ranks), the paper's set-up:
+# DeepSpeed ZeRO-2 ([DeepSpeed]; optimizer state and gradients partitioned over the ranks), [WAM-AC]'s set-up:
 # seven training GPUs, per-device batch 1, bf16; the eighth GPU runs `wam-eval watch RUN`.
 # Launch from the repository root (the JSON path below is relative to it):
 #   accelerate launch --config_file recipes/accelerate/zero2.yaml scripts/train.py recipes/libero/joint.yaml ...

@@ -1,4 +1,4 @@
-# The paper's training set-up (world-action-model paper, Section 4 "Training" and Appendix C), shared by
+# [WAM-AC]'s training set-up (Section 4 "Training" and Appendix C), shared by
 # recipes/libero/<variant>.yaml: Wan2.2-TI2V-5B full fine-tune (frozen VAE and UMT5), two views side by
 # side at 160x320, 33-frame clips (1 context frame + 4 blocks of 8 frames = 9 latent frames), 24-step
 # action chunks, AdamW lr 1e-5 / weight decay 1e-5 / warm-up ratio 0.05, bf16, per-device batch 1,
@@ -22,7 +22,7 @@ optim:
   lr: 1.0e-5
   weight_decay: 1.0e-5
   warmup_ratio: 0.05
-  schedule: cosine  # the paper states only the warm-up ratio; set optim.schedule=constant to keep lr flat
+  schedule: cosine  # [WAM-AC] states only the warm-up ratio; set optim.schedule=constant to keep lr flat
   grad_clip: 1.0
 model:
   pretrained: checkpoints/Wan2.2-TI2V-5B-Diffusers  # diffusers folder: transformer/, vae/, text_encoder/, tokenizer/
@@ -48,7 +48,7 @@ model:
   text_encoder: umt5
   text_len: 512
   window: 4  # every block reads the 4 most recent context frames (the whole clip's, as teacher forcing)
-  time_sampling: uniform  # tau ~ U[0, 1] (Eq. 1); time_sampling=shifted time_shift=5.0 is Wan's option
+  time_sampling: uniform  # tau ~ U[0, 1] ([WAM-AC] Eq. 1); Wan's option: time_sampling=shifted time_shift=5.0
   inference_steps: 10
   inference_shift: 5.0
 data:

@@ -3,7 +3,7 @@
 #   wam-train recipes/libero/advantage.yaml data.path=PATH/libero_collected
 #   wam-data advantage label --checkpoint runs/libero/advantage/checkpoint-20000 --data PATH/libero_collected
 # The frames are decoded per pair by the loader workers (a frame cache of 273k frames x 2 views would
-# need ~6.7 GB per worker); pairs are any two frames of an episode, as in the χ0 code.
+# need ~6.7 GB per worker); pairs are any two frames of an episode, as in [kai0].
 task: stage_advantage_estimator
 output_dir: runs/libero/advantage
 max_steps: 20000

@@ -1,4 +1,4 @@
-# The paper's alignment variant at full scale. Representation alignment (row 2): lambda = 1, the video loss trains the backbone, the action cannot read the video.
+# [WAM-AC]'s alignment variant at full scale. Representation alignment (row 2): lambda = 1, the video loss trains the backbone, the action cannot read the video.
 base: _base.yaml
 output_dir: runs/libero/alignment
 model:

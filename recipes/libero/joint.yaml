@@ -1,4 +1,4 @@
-# The paper's joint variant at full scale. Joint denoising (row 3): lambda = 1, action and video blocks attend to each other.
+# [WAM-AC]'s joint variant at full scale. Joint denoising (row 3): lambda = 1, action and video blocks attend to each other.
 base: _base.yaml
 output_dir: runs/libero/joint
 model:

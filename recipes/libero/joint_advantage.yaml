@@ -1,4 +1,4 @@
-# The paper-scale joint world-action model conditioned on the stage-advantage indicator (see
+# The joint world-action model at [WAM-AC]'s scale, conditioned on the stage-advantage indicator ([Chi0]; see
 # recipes/tiny/joint_advantage.yaml); train on a dataset labelled by `wam-data advantage label`.
 base: joint.yaml
 output_dir: runs/libero/joint_advantage

@@ -1,9 +1,9 @@
 # The small scale of the world-action-model study (shared by recipes/small/<variant>.yaml): between tiny
-# (2 layers x 64) and the paper's 5B, sized to train in about 30 minutes per variant on 2 CPU cores.
+# (2 layers x 64) and [WAM-AC]'s 5B, sized to train in about 30 minutes per variant on 2 CPU cores.
 # A 4-layer Wan backbone (4 heads x 32, ffn 512, 2.1 M parameters), the pixel-patch codec (16 x 16 pixel
 # patches, 8 tokens per latent frame after the backbone's 2 x 2 patch), the byte-level text stand-in
 # (96 bytes: every libero_spatial instruction whole), two 64 x 64 views side by side. The clip geometry
-# is the paper's: 1 context frame + 4 blocks of 8 frames, 24-step action chunks, every block reading the
+# is [WAM-AC]'s: 1 context frame + 4 blocks of 8 frames, 24-step action chunks, every block reading the
 # 4 most recent context frames; tau ~ U[0, 1]. 8000 steps take ~20 min at ~6.7 steps/s on an idle 2-core
 # machine. Trained on oracle demonstrations (rendered at 64 x 64, ~8 s per episode on two workers), e.g.
 #   wam-data collect --policy oracle --suites libero_spatial --tasks 0 --episodes 100 --first-trial 1000 \
@@ -44,7 +44,7 @@ model:
   frames_per_block: 8
   action_horizon: 24
   window: 4
-  time_sampling: uniform  # tau ~ U[0, 1] (Eq. 1); time_sampling=shifted is Wan's option
+  time_sampling: uniform  # tau ~ U[0, 1] ([WAM-AC] Eq. 1); time_sampling=shifted is Wan's option
   codec: pixel_patch
   pixel_patch: 16
   text_encoder: byte

@@ -1,4 +1,4 @@
-# Small CPU scale of the paper's action_only variant. Action-only baseline: no video tokens, lambda = 0 (Section 3).
+# Small CPU scale of [WAM-AC]'s action_only variant. Action-only baseline: no video tokens, lambda = 0 (Section 3).
 base: _base.yaml
 output_dir: runs/small/action_only
 model:

@@ -1,4 +1,4 @@
-# Small CPU scale of the paper's alignment variant. Representation alignment: video loss on, the action cannot read the video.
+# Small CPU scale of [WAM-AC]'s alignment variant. Representation alignment: video loss on, the action cannot read the video.
 base: _base.yaml
 output_dir: runs/small/alignment
 model:

@@ -1,4 +1,4 @@
-# Small CPU scale of the paper's joint variant. Joint denoising: video loss on, action and video blocks attend to each other.
+# Small CPU scale of [WAM-AC]'s joint variant. Joint denoising: video loss on, action and video blocks attend to each other.
 base: _base.yaml
 output_dir: runs/small/joint
 model:

@@ -1,7 +1,7 @@
 # Shared by the tiny CPU recipes (recipes/tiny/<variant>.yaml): the same world-action model and loop as
 # recipes/libero/, shrunk to run a few steps per second on 2 CPU cores — a 2-layer Wan backbone
 # (2 heads x 32), a pixel-patch codec instead of the Wan VAE, a byte-level text stand-in instead of UMT5,
-# two 64x64 views side by side. The clip geometry is the paper's: 1 context frame + 4 blocks of 8 frames,
+# two 64x64 views side by side. The clip geometry is [WAM-AC]'s: 1 context frame + 4 blocks of 8 frames,
 # 24-step action chunks. Train on any LeRobot dataset, e.g. one made by
 #   wam-data collect --policy oracle --suites libero_spatial --tasks 0 --episodes 2 --out DIR
 # then: wam-train recipes/tiny/joint.yaml data.path=DIR
@@ -36,7 +36,7 @@ model:
   frames_per_block: 8
   action_horizon: 24
   window: 4  # context frames (one per block, the present and the 3 before it) each block reads
-  time_sampling: uniform  # tau ~ U[0, 1] (Eq. 1)
+  time_sampling: uniform  # tau ~ U[0, 1] ([WAM-AC] Eq. 1)
   codec: pixel_patch
   pixel_patch: 16
   text_encoder: byte

@@ -1,4 +1,4 @@
-# Tiny CPU version of the paper's action_only variant. Action-only baseline: no video tokens, lambda = 0 (Section 3).
+# Tiny CPU version of [WAM-AC]'s action_only variant. Action-only baseline: no video tokens, lambda = 0 (Section 3).
 base: _base.yaml
 output_dir: runs/tiny/action_only
 model:

@@ -1,4 +1,4 @@
-# Stage Advantage estimator (χ0, Eq. 3), tiny CPU size: A = f(s, s' | g) in [-1, 1] from two frames of an
+# Stage Advantage estimator ([Chi0] Eq. 3), tiny CPU size: A = f(s, s' | g) in [-1, 1] from two frames of an
 # episode (views side by side, 32x32 each, + 8-D state) and the stage label g of the first.
 # Trains in about a minute on 2 CPU cores. Any LeRobot dataset with a stage_index column works, e.g.
 #   wam-data collect --policy oracle --suites libero_spatial --tasks 0 --episodes 8 --out DIR
@@ -37,6 +37,6 @@ data:
   val_episodes: 2
   val_pairs: 256
   delta_min: 1
-  delta_max: 0  # any frame of the episode (the χ0 code's pairing)
+  delta_max: 0  # any frame of the episode ([kai0]'s pairing)
   stage_key: stage_index  # instantaneous stage (falls back after a failure); stage_max = latched
   min_stage_frames: 2  # the tracker's one-frame flickers at transitions are merged away

@@ -1,4 +1,4 @@
-# Tiny CPU version of the paper's alignment variant. Representation alignment: video loss on, action cannot read the video.
+# Tiny CPU version of [WAM-AC]'s alignment variant. Representation alignment: video loss on, action cannot read the video.
 base: _base.yaml
 output_dir: runs/tiny/alignment
 model:

@@ -1,4 +1,4 @@
-# Tiny CPU version of the paper's joint variant. Joint denoising: video loss on, action and video blocks attend to each other.
+# Tiny CPU version of [WAM-AC]'s joint variant. Joint denoising: video loss on, action and video blocks attend to each other.
 base: _base.yaml
 output_dir: runs/tiny/joint
 model:

@@ -1,4 +1,4 @@
-# The tiny joint world-action model conditioned on the stage-advantage indicator (χ0): a learned
+# The tiny joint world-action model conditioned on the stage-advantage indicator ([Chi0]): a learned
 # embedding of I in {0, 1} added to every state token, replaced by "unknown" in 10% of the training
 # samples, deployed "positive". Needs a labelled dataset:
 #   wam-data advantage label --checkpoint runs/tiny/advantage/checkpoint-600 --data DIR

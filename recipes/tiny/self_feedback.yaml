@@ -1,4 +1,4 @@
-# Tiny CPU version of the paper's self_feedback variant. Self-feedback: joint denoising with the video target one block ahead.
+# Tiny CPU version of [WAM-AC]'s self_feedback variant. Self-feedback: joint denoising with the video target one block ahead.
 base: _base.yaml
 output_dir: runs/tiny/self_feedback
 model:

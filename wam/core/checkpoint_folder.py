@@ -90,24 +90,26 @@ def is_model_folder(folder: str | Path) -> bool:
     return (Path(folder) / MODEL_CONFIG).is_file()
 
 
+class WeightsFileError(ValueError):
+    """A weights file that cannot be read (truncated, not safetensors); the message names it."""
+
+
 def load_weights(folder: str | Path, device: torch.device | str = "cpu") -> dict[str, torch.Tensor]:
-    """Every tensor of ``folder`` on ``device``: its ``model.safetensors``, or the shards its index names."""
+    """Every tensor of ``folder`` on ``device``: its ``model.safetensors``, or the shards its index names.
+
+    A file that does not read as safetensors (truncated, overwritten) is a :class:`WeightsFileError`
+    naming it."""
     from safetensors.torch import load_file
 
-    folder = Path(folder)
-    if (folder / WEIGHTS).is_file():
-        return load_file(str(folder / WEIGHTS), device=str(device))
-    index = folder / WEIGHTS_INDEX
-    if index.is_file():
+    state: dict[str, torch.Tensor] = {}
+    for path in model_files(folder):
+        if path.suffix != ".safetensors":
+            continue
         try:
-            shards = sorted(set(json.loads(index.read_text())["weight_map"].values()))
-        except (json.JSONDecodeError, KeyError) as e:
-            raise ValueError(f"{index}: not a safetensors index with a 'weight_map' ({e})") from e
-        state: dict[str, torch.Tensor] = {}
-        for shard in shards:
-            state.update(load_file(str(folder / shard), device=str(device)))
-        return state
-    raise FileNotFoundError(f"{folder}: no {WEIGHTS} (or {WEIGHTS_INDEX}) in this checkpoint folder")
+            state.update(load_file(str(path), device=str(device)))
+        except Exception as e:  # safetensors raises its own SafetensorError (and OSError, ValueError)
+            raise WeightsFileError(f"{path}: not a readable safetensors file ({e})") from e
+    return state
 
 
 def read_model_config(folder: str | Path, model_type: str | None = None) -> dict[str, Any]:
@@ -137,6 +139,36 @@ def model_type_of(folder: str | Path) -> str:
     if not isinstance(mt, str) or not mt:
         raise ValueError(f"{Path(folder) / MODEL_CONFIG}: no 'model_type'")
     return mt
+
+
+def model_files(folder: str | Path) -> list[Path]:
+    """The files that make ``folder``'s model what it is: ``model_config.json``, ``norm_stats.json`` (when
+    present) and the weights (``model.safetensors``, or the index and every shard it names)."""
+    folder = Path(folder)
+    files = [folder / MODEL_CONFIG] + ([folder / NORM_STATS] if (folder / NORM_STATS).is_file() else [])
+    if (folder / WEIGHTS).is_file():
+        return [*files, folder / WEIGHTS]
+    index = folder / WEIGHTS_INDEX
+    if not index.is_file():
+        raise FileNotFoundError(f"{folder}: no {WEIGHTS} (or {WEIGHTS_INDEX}) in this checkpoint folder")
+    try:
+        shards = sorted(set(json.loads(index.read_text())["weight_map"].values()))
+    except (json.JSONDecodeError, KeyError, AttributeError) as e:
+        raise ValueError(f"{index}: not a safetensors index with a 'weight_map' ({e})") from e
+    return [*files, index, *(folder / s for s in shards)]
+
+
+def model_fingerprint(folder: str | Path) -> str:
+    """``"sha256:<hex>"`` of ``folder``'s :func:`model_files` (names and contents): what a run keyed on the
+    model's content compares, whatever path the folder is found at."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for path in model_files(folder):
+        with open(path, "rb") as f:
+            file_hash = hashlib.file_digest(f, "sha256").hexdigest()
+        digest.update(f"{path.name}\0{file_hash}\n".encode())
+    return f"sha256:{digest.hexdigest()}"
 
 
 def write_model_folder(

@@ -1,18 +1,18 @@
-"""Flow matching with one time convention for the whole project (world-action model paper, Eq. 1).
+"""Flow matching with one time convention for the whole project ([WAM-AC] Eq. 1; [FlowMatching]).
 
     x_tau = (1 - tau) * x0 + tau * x1,   x0 ~ N(0, I) noise,  x1 data,  tau in [0, 1]
     velocity target  v = x1 - x0;  sampling integrates dx/dtau = v(x, tau) from tau = 0 (noise) to 1 (data).
 
 So tau = 0 is pure noise and tau = 1 is clean data; clean conditioning tokens carry tau = 1. Wan's own
-timestep runs the other way (0 = clean, 1000 = noise): :func:`to_wan_timestep` maps tau to it so a
-pretrained backbone sees the noise levels it was trained on. Real-time chunking and every other sampler
-in the project import these functions rather than re-deriving the convention.
+timestep ([Wan2.2]) runs the other way (0 = clean, 1000 = noise): :func:`to_wan_timestep` maps tau to it
+so a pretrained backbone sees the noise levels it was trained on. Real-time chunking and every other
+sampler in the project import these functions rather than re-deriving the convention.
 
 Time sampling (:func:`sample_time`):
-  ``"uniform"``: tau ~ U[0, 1).
-  ``"shifted"``: Wan's timestep shift. With the noise level sigma = 1 - tau drawn uniformly, the shifted
-  level is ``shift * sigma / (1 + (shift - 1) * sigma)``; shift 5 (Wan's default) spends most samples
-  at high noise. :func:`time_grid` uses the same map for the inference schedule.
+  ``"uniform"``: tau ~ U[0, 1) ([WAM-AC] Eq. 1).
+  ``"shifted"``: Wan's timestep shift ([Wan2.2]). With the noise level sigma = 1 - tau drawn uniformly,
+  the shifted level is ``shift * sigma / (1 + (shift - 1) * sigma)``; shift 5 (Wan's default) spends
+  most samples at high noise. :func:`time_grid` uses the same map for the inference schedule.
   ``"beta"``: pi0's [pi0] Beta(1.5, 1) on the noise level ``1 - tau`` (scaled by 0.999, so tau > 0), drawn
   by inverting its CDF ``x^1.5`` (one uniform draw per time, seedable like the others).
 """

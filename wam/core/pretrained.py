@@ -4,9 +4,13 @@ A model class sets :attr:`PretrainedModel.model_type` and :attr:`PretrainedModel
 dataclass, held as ``self.config``) and inherits:
 
 * :meth:`~PretrainedModel.save_pretrained` — ``model.safetensors`` + ``model_config.json`` (the config
-  through :func:`wam.core.schema.to_dict`, ``"model_type"`` added), each file atomically;
+  through :func:`wam.core.schema.to_dict`, with ``"model_type"`` and ``"config_version"``), each atomically;
 * :meth:`~PretrainedModel.read_config` — ``model_config.json`` back through the schema: the file's
-  ``model_type`` must be the class's, and every key and type is checked, errors naming the file and key;
+  ``model_type`` must be the class's, every key and type is checked, and **every field is required** — a
+  stored config says everything it means, so a missing ``image_size`` is an error naming the file and the
+  field, never the default of today's code. The one exception is a file of an earlier
+  ``config_version`` (no version: 0), which may lack the fields added since; the class declares what
+  they meant then in :attr:`~PretrainedModel.legacy_defaults`;
 * :meth:`~PretrainedModel.from_pretrained` — build from that config and load the weights strictly (a
   missing, unexpected or wrongly shaped tensor is a :class:`WeightsMismatch` naming the weights file).
 
@@ -22,7 +26,7 @@ from typing import Any, ClassVar
 import torch
 
 from wam.core import checkpoint_folder as folder_io
-from wam.core.schema import from_dict, to_dict
+from wam.core.schema import ConfigError, from_dict, to_dict
 
 
 class WeightsMismatch(ValueError):
@@ -34,19 +38,35 @@ class PretrainedModel:
 
     model_type: ClassVar[str] = ""
     config_class: ClassVar[type] = object
+    #: the layout of ``model_config.json`` this class writes; raise it when a field is added
+    config_version: ClassVar[int] = 1
+    #: field -> the value a file of an earlier ``config_version`` meant by not having it
+    legacy_defaults: ClassVar[dict[str, Any]] = {}
     config: Any
 
     def save_pretrained(self, folder: str | Path, state_dict: dict[str, torch.Tensor] | None = None) -> None:
         """Write the model folder; ``state_dict``: weights gathered by a launcher (default: the module's)."""
         state = self.state_dict() if state_dict is None else state_dict  # type: ignore[attr-defined]
-        folder_io.write_model_folder(folder, state, to_dict(self.config), self.model_type)
+        body = {"config_version": self.config_version, **to_dict(self.config)}
+        folder_io.write_model_folder(folder, state, body, self.model_type)
 
     @classmethod
     def read_config(cls, folder: str | Path) -> Any:
-        """``folder/model_config.json`` as a :attr:`config_class` (its ``model_type`` must be ours)."""
+        """``folder/model_config.json`` as a :attr:`config_class` (module docstring: every field required)."""
+        path = Path(folder) / folder_io.MODEL_CONFIG
         raw = folder_io.read_model_config(folder, cls.model_type)
-        body = {k: v for k, v in raw.items() if k != "model_type"}
-        return from_dict(cls.config_class, body, source=str(Path(folder) / folder_io.MODEL_CONFIG))
+        body = {k: v for k, v in raw.items() if k not in ("model_type", "config_version")}
+        version = raw.get("config_version", 0)
+        if not isinstance(version, int) or isinstance(version, bool) or version < 0:
+            raise ConfigError(f"{path}: config_version must be a non-negative integer, got {version!r}")
+        if version > cls.config_version:
+            raise ConfigError(
+                f"{path}: config_version {version} is newer than this code reads ({cls.config_version}); "
+                "update the package"
+            )
+        if version < cls.config_version:
+            body = {**{k: v for k, v in cls.legacy_defaults.items() if k not in body}, **body}
+        return from_dict(cls.config_class, body, source=str(path), require_all=True)
 
     @staticmethod
     def load_weights_into(

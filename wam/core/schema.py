@@ -15,8 +15,10 @@ recipe loader checks them (:func:`missing_paths`) before any compute.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import difflib
+import math
 import types
 import typing
 from collections.abc import Mapping
@@ -35,28 +37,35 @@ def input_path(default: str = "", kind: str = "any") -> Any:
     return dataclasses.field(default=default, metadata={"path": kind})
 
 
-def from_dict(cls: type, raw: Any, where: str = "", source: str = "recipe") -> Any:
-    """Build dataclass ``cls`` from mapping ``raw``; unknown keys, wrong types and missing keys raise."""
+def from_dict(cls: type, raw: Any, where: str = "", source: str = "recipe", require_all: bool = False) -> Any:
+    """Build dataclass ``cls`` from mapping ``raw``; unknown keys, wrong types and missing keys raise.
+
+    Every unknown key and every missing one is named in one error. ``require_all``: every field is
+    required, defaults included, in nested dataclasses too (a stored config must say everything it means).
+    """
     if not isinstance(raw, Mapping):
         raise ConfigError(f"{source}: {where or 'recipe'} must be a mapping, got {type(raw).__name__}")
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = [k for k in raw if k not in fields]
     if unknown:
-        key = unknown[0]
-        close = difflib.get_close_matches(str(key), list(fields), n=1)
-        hint = f" (did you mean {_join(where, close[0])!r}?)" if close else ""
+        named = []
+        for key in unknown:
+            close = difflib.get_close_matches(str(key), list(fields), n=1)
+            hint = f" (did you mean {_join(where, close[0])!r}?)" if close else ""
+            named.append(repr(_join(where, key)) + hint)
         raise ConfigError(
-            f"{source}: unknown key {_join(where, key)!r}{hint}; "
+            f"{source}: unknown key{'s' if len(named) > 1 else ''} {', '.join(named)}; "
             f"known keys{' of ' + repr(where) if where else ''}: {sorted(fields)}"
         )
-    kwargs = {}
-    for name, f in fields.items():
-        key = _join(where, name)
-        if name in raw:
-            kwargs[name] = convert(hints[name], raw[name], key, source)
-        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise ConfigError(f"{source}: missing required key {key!r}")
+    has_default = {n for n, f in fields.items()
+                   if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING}
+    missing = [_join(where, n) for n in fields if n not in raw and (require_all or n not in has_default)]
+    if missing:
+        keys = ", ".join(repr(k) for k in missing)
+        raise ConfigError(f"{source}: missing required key{'s' if len(missing) > 1 else ''} {keys}")
+    kwargs = {name: convert(hints[name], raw[name], _join(where, name), source, require_all)
+              for name in fields if name in raw}
     try:
         return cls(**kwargs)
     except (ValueError, TypeError) as e:
@@ -65,8 +74,8 @@ def from_dict(cls: type, raw: Any, where: str = "", source: str = "recipe") -> A
         raise ConfigError(f"{source}: {where or 'recipe'}: {e}") from e
 
 
-def convert(tp: Any, value: Any, key: str, source: str) -> Any:
-    """Check / convert one value against type ``tp``; errors name ``key``."""
+def convert(tp: Any, value: Any, key: str, source: str, require_all: bool = False) -> Any:
+    """Check / convert one value against type ``tp``; errors name ``key``. A float must be finite."""
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
     if tp is Any:
@@ -78,7 +87,7 @@ def convert(tp: Any, value: Any, key: str, source: str) -> Any:
         errors = []
         for option in options:
             try:
-                return convert(option, value, key, source)
+                return convert(option, value, key, source, require_all)
             except ConfigError as e:
                 errors.append(str(e))
         if len(errors) == 1:
@@ -91,7 +100,7 @@ def convert(tp: Any, value: Any, key: str, source: str) -> Any:
     if dataclasses.is_dataclass(tp):
         if dataclasses.is_dataclass(value) and isinstance(value, tp):
             return value
-        return from_dict(tp, value, key, source)
+        return from_dict(tp, value, key, source, require_all)
     if origin in (tuple, list):
         if not isinstance(value, (list, tuple)):
             raise ConfigError(f"{source}: {key} must be a list, got {type(value).__name__} {value!r}")
@@ -99,16 +108,16 @@ def convert(tp: Any, value: Any, key: str, source: str) -> Any:
             if len(value) != len(args):
                 raise ConfigError(f"{source}: {key} must have {len(args)} items, got {len(value)}")
             pairs = enumerate(zip(args, value, strict=True))
-            items = [convert(a, v, f"{key}[{i}]", source) for i, (a, v) in pairs]
+            items = [convert(a, v, f"{key}[{i}]", source, require_all) for i, (a, v) in pairs]
         else:
             item_tp = args[0] if args else Any
-            items = [convert(item_tp, v, f"{key}[{i}]", source) for i, v in enumerate(value)]
+            items = [convert(item_tp, v, f"{key}[{i}]", source, require_all) for i, v in enumerate(value)]
         return tuple(items) if origin is tuple else items
     if origin in (dict, Mapping) or tp is dict:
         if not isinstance(value, Mapping):
             raise ConfigError(f"{source}: {key} must be a mapping, got {type(value).__name__}")
         val_tp = args[1] if len(args) == 2 else Any
-        return {str(k): convert(val_tp, v, f"{key}.{k}", source) for k, v in value.items()}
+        return {str(k): convert(val_tp, v, f"{key}.{k}", source, require_all) for k, v in value.items()}
     if tp is bool:
         if isinstance(value, bool):
             return value
@@ -120,14 +129,17 @@ def convert(tp: Any, value: Any, key: str, source: str) -> Any:
             return int(value)
         raise ConfigError(f"{source}: {key} must be an integer, got {value!r}")
     if tp is float:
+        number = None
         if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
-        if isinstance(value, str):  # YAML 1.1 reads "1e-5" as a string
-            try:
-                return float(value)
-            except ValueError:
-                pass
-        raise ConfigError(f"{source}: {key} must be a number, got {value!r}")
+            number = float(value)
+        elif isinstance(value, str):  # YAML 1.1 reads "1e-5" as a string
+            with contextlib.suppress(ValueError):
+                number = float(value)
+        if number is None:
+            raise ConfigError(f"{source}: {key} must be a number, got {value!r}")
+        if not math.isfinite(number):
+            raise ConfigError(f"{source}: {key} must be a finite number, got {value!r}")
+        return number
     if tp is str:
         if isinstance(value, str):
             return value

@@ -1,4 +1,4 @@
-"""Model arithmetic (chi0, Section III-B, Eq. 2): theta_merged = sum_i alpha_i theta_i, alpha on the simplex.
+"""Model arithmetic ([Chi0] Section III-B, Eq. 2): theta_merged = sum_i alpha_i theta_i, alpha on the simplex.
 
 - :mod:`~wam.merge.candidates`: checking candidate checkpoints and the streamed float64 weighted sum.
 - :mod:`~wam.merge.objective`: the deterministic validation objective (the model's own loss).

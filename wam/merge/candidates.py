@@ -33,6 +33,7 @@ from safetensors import safe_open
 from data.normalize import FeatureStats, load_stats
 from wam.core import checkpoint_folder as checkpoint
 from wam.core.checkpoint_folder import MODEL_CONFIG, NORM_STATS, WEIGHTS, WEIGHTS_INDEX
+from wam.core.policy_types import policy_types
 
 # safetensors dtype tag -> bytes per element (the tags safe_open's slices report)
 DTYPE_BYTES = {
@@ -77,20 +78,26 @@ def _weight_map(folder: Path) -> dict[str, str]:
                 raise MergeInputError(f"{index} lists shard {file}, which is missing")
         return dict(wm)
     if single.is_file():
-        with safe_open(single, framework="pt") as f:
-            return {k: WEIGHTS for k in f.keys()}  # noqa: SIM118 (safe_open is not a dict)
+        try:
+            with safe_open(single, framework="pt") as f:
+                return {k: WEIGHTS for k in f.keys()}  # noqa: SIM118 (safe_open is not a dict)
+        except Exception as e:  # safetensors' own SafetensorError for a truncated or foreign file
+            raise MergeInputError(f"{single}: not a readable safetensors file ({e})") from e
     raise MergeInputError(f"{folder} is not a checkpoint folder: neither {WEIGHTS} nor {WEIGHTS_INDEX}")
 
 
 def _read_infos(folder: Path, weight_map: dict[str, str]) -> dict[str, TensorInfo]:
     infos: dict[str, TensorInfo] = {}
     for file in sorted(set(weight_map.values())):
-        with safe_open(folder / file, framework="pt") as f:
-            for name in f.keys():  # noqa: SIM118
-                if weight_map.get(name) != file:
-                    continue
-                sl = f.get_slice(name)
-                infos[name] = TensorInfo(name, sl.get_dtype(), tuple(sl.get_shape()))
+        try:
+            with safe_open(folder / file, framework="pt") as f:
+                for name in f.keys():  # noqa: SIM118
+                    if weight_map.get(name) != file:
+                        continue
+                    sl = f.get_slice(name)
+                    infos[name] = TensorInfo(name, sl.get_dtype(), tuple(sl.get_shape()))
+        except Exception as e:  # safetensors' own SafetensorError for a truncated or foreign file
+            raise MergeInputError(f"{folder / file}: not a readable safetensors file ({e})") from e
     missing = sorted(set(weight_map) - set(infos))
     if missing:
         raise MergeInputError(f"{folder}: tensors in the index but absent from their shard: {missing[:5]}")
@@ -155,9 +162,13 @@ class Candidates:
 
     def _check_model_configs(self) -> dict:
         configs = []
+        types = policy_types()
         for f in self.folders:
             try:
-                configs.append(checkpoint.read_model_config(f))
+                raw = checkpoint.read_model_config(f)
+                if raw.get("model_type") in types:  # a registered type's config must read as that type's
+                    types[raw["model_type"]].model_class().read_config(f)
+                configs.append(raw)
             except (FileNotFoundError, ValueError) as e:
                 raise MergeInputError(str(e)) from e
         for f, cfg in zip(self.folders[1:], configs[1:], strict=True):

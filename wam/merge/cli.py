@@ -1,4 +1,4 @@
-"""``wam-merge``: merge checkpoints by model arithmetic, optionally evaluate the result on LIBERO.
+"""``wam-merge``: merge checkpoints by model arithmetic ([Chi0]), optionally evaluate the result on LIBERO.
 
     wam-merge --checkpoints A B C --method greedy --val-data DIR --out OUT
     wam-merge --checkpoints A B C --weights 0.5 0.3 0.2 --out OUT

@@ -1,4 +1,4 @@
-"""Searches for the mixing weights alpha (on the simplex) of Eq. 2 of the chi0 paper.
+"""Searches for the mixing weights alpha (on the simplex) of [Chi0] Eq. 2, as [kai0] runs them.
 
 Every method returns a :class:`SearchResult`: the weights, the validation loss of the merged model
 (``None`` when nothing was scored), every candidate's own loss, and a trace of what was tried.

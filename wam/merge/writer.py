@@ -74,11 +74,22 @@ class StreamingSafetensorsWriter:
 
 
 def check_output_folder(out: str | Path, overwrite: bool, inputs: Sequence[str | Path] = ()) -> Path:
-    """Refuse an existing ``out`` unless ``overwrite``, and refuse ``out`` equal to an input folder."""
+    """Refuse an existing ``out`` unless ``overwrite``, and refuse, even with ``overwrite``, an ``out`` that
+    is, contains or lies inside an input folder (replacing it would delete the inputs: ``--out runs/a`` with
+    candidates ``runs/a/checkpoint-*`` would remove the whole run)."""
     out = Path(out)
+    mine = out.resolve()
     for f in inputs:
-        if out.resolve() == Path(f).resolve():
-            raise FileExistsError(f"output folder {out} is one of the input checkpoints")
+        theirs = Path(f).resolve()
+        if mine == theirs:
+            raise FileExistsError(f"output folder {out} is one of the input checkpoints ({f})")
+        if mine in theirs.parents:
+            raise FileExistsError(
+                f"output folder {out} contains the input checkpoint {f}; replacing it would delete the "
+                "input: write the merge elsewhere"
+            )
+        if theirs in mine.parents:
+            raise FileExistsError(f"output folder {out} lies inside the input checkpoint {f}")
     if out.exists() and not overwrite:
         raise FileExistsError(f"output folder {out} already exists (pass --overwrite to replace it)")
     if out.exists() and not out.is_dir():

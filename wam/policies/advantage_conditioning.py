@@ -1,4 +1,4 @@
-"""The stage-advantage indicator as an input of a policy (χ0: train on both labels, deploy "positive").
+"""The stage-advantage indicator as an input of a policy (χ0 [Chi0]: train on both labels, deploy "positive").
 
 :class:`AdvantageConditioner` is the world-action model's ``extra_conditioner`` when
 ``WAMConfig.advantage_condition`` is on: a learned embedding of the indicator, added to every state
@@ -6,9 +6,9 @@ token (``(B, D)``). Three rows: 0 = negative, 1 = positive, 2 = unknown. In trai
 indicator (``batch["advantage"] (B,)`` in {0, 1}, valid where ``batch["advantage_mask"]``) is replaced
 by "unknown" with probability ``dropout``, so one model learns the conditioned and the unconditioned
 branch (samples whose mask is False are "unknown" too). At inference (no batch: the closed loop) the
-configured deployment value is used — "positive" by default, as the paper deploys.
+configured deployment value is used — "positive" by default, as χ0's code [kai0] deploys.
 
-For text-conditioned policies without such a hook, :func:`advantage_prompt` is the χ0 code's
+For text-conditioned policies without such a hook, :func:`advantage_prompt` is [kai0]'s
 alternative: ``"<task> Advantage: positive|negative"``.
 """
 
@@ -25,7 +25,7 @@ DEPLOY = {"negative": NEGATIVE, "positive": POSITIVE, "none": UNKNOWN}
 
 
 def advantage_prompt(task: str, positive: bool | None) -> str:
-    """``task`` with the χ0 prompt suffix (``None``: unchanged)."""
+    """``task`` with the χ0 prompt suffix of [kai0] (``None``: unchanged)."""
     if positive is None:
         return task
     return f"{task} Advantage: {'positive' if positive else 'negative'}"

@@ -45,6 +45,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(yaml.safe_dump(recipe.to_dict(), sort_keys=False), end="")
         return 0
     from data.lerobot_layout import DatasetError
+    from wam.core.writer_lock import FolderLocked
     from wam.training.trainer import Trainer
 
     try:
@@ -54,6 +55,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except DatasetError as e:
         print(f"wam-train: bad dataset: {e}", file=sys.stderr)
+        return 2
+    except (FolderLocked, FileNotFoundError) as e:
+        print(f"wam-train: {e}", file=sys.stderr)
         return 2
     if result.checkpoint is not None and os.environ.get("RANK", "0") == "0":
         print(f"wam-train: step {result.step}, last checkpoint {result.checkpoint}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+import shutil
 import signal
 import threading
 import time
@@ -28,6 +29,7 @@ from tqdm.auto import tqdm
 
 from wam.core import checkpoint_folder as checkpoint
 from wam.core.schema import ConfigError
+from wam.core.writer_lock import LOCK_NAME, WriterLock
 from wam.training import trainer_state as ck
 from wam.training.data import BatchStream, DataPosition, make_loader, to_device
 from wam.training.ema import EMA
@@ -175,7 +177,28 @@ class Trainer:
 
     # ------------------------------------------------------------------ the loop
     def fit(self, until_step: int | None = None) -> FitResult:
-        """Train to ``max_steps`` (or stop after ``until_step``, e.g. to simulate an interruption)."""
+        """Train to ``max_steps`` (or stop after ``until_step``, e.g. to simulate an interruption).
+
+        The main process holds ``output_dir``'s :class:`~wam.core.writer_lock.WriterLock` throughout (a second
+        ``wam-train`` into the same folder is refused, naming the first); a run that fails before writing
+        anything removes the ``output_dir`` it created, so a failed start leaves no empty run folder behind.
+        """
+        acc = self.accelerator
+        lock, created = None, False
+        if acc.is_main_process:
+            created = not self.out.exists()
+            lock = WriterLock(self.out, "wam-train").acquire()
+        try:
+            return self._fit(until_step)
+        except BaseException:
+            if created:
+                _remove_if_empty(self.out)
+            raise
+        finally:
+            if lock is not None:
+                lock.release()
+
+    def _fit(self, until_step: int | None) -> FitResult:
         r, acc = self.recipe, self.accelerator
         if acc.is_main_process:
             self.out.mkdir(parents=True, exist_ok=True)
@@ -333,6 +356,12 @@ class Trainer:
         return RunWriters(self.out, step, tensorboard=lg.tensorboard, wandb=lg.wandb,
                           wandb_project=lg.wandb_project, run_name=lg.run_name or self.out.name,
                           config=self.recipe.to_dict())
+
+def _remove_if_empty(folder: Path) -> None:
+    """Remove ``folder`` when it holds no file but its writer lock (empty sub-folders aside)."""
+    if folder.is_dir() and not any(p.is_file() and p.name != LOCK_NAME for p in folder.rglob("*")):
+        shutil.rmtree(folder, ignore_errors=True)
+
 
 def _check_losses(losses: Any, task: str, step: int) -> None:
     if not isinstance(losses, dict) or "loss" not in losses:

@@ -1,14 +1,13 @@
 """Execution policies: which action of which chunk runs on each control step, and when to query.
 
 The runner's control loop (``eval.episode.run_episode``) talks to a policy only through an
-:class:`ExecutionPolicy`, and owns latency in simulated time (a chunk queried at step ``t`` is usable
-from ``t + d``); the execution policy decides what runs meanwhile and how chunks are joined. The
+:class:`ExecutionPolicy`, and owns latency in simulated time ([LIBERO-LQ]: a chunk queried at step ``t`` is
+usable from ``t + d``); the execution policy decides what runs meanwhile and how chunks are joined. The
 protocol, the hold action and the alignment conventions are in :mod:`wam.core.execution.base`; one module
-per scheme, and ``registry.EXECUTION_POLICIES`` lists them (``wam-eval run --help`` prints each with its keys
-and
-summary, generated from the classes): ``sync`` / ``sync_discard`` (:mod:`.sync`), ``naive_async``,
-``rtc`` (real-time chunking), ``temporal_ensemble`` (ACT), ``chunk_smoothing`` (χ0) and ``decoupled``
-(offset / count, the staleness paper).
+per scheme, and ``registry.EXECUTION_POLICIES`` lists them (``wam-eval run --help`` prints each with its
+keys and summary, generated from the classes): ``sync`` / ``sync_discard`` (:mod:`.sync`), ``naive_async``
+([LIBERO-LQ]), ``rtc`` (real-time chunking, [RTC]), ``temporal_ensemble`` ([ACT]), ``chunk_smoothing``
+(χ0 [Chi0]) and ``decoupled`` (offset / count, [Staleness]).
 
 Execution policies know nothing about the model that produced the chunk; ``rtc`` alone reaches into
 it, through the :class:`wam.core.policy_interface.FlowSampler` velocity function.

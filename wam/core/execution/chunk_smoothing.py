@@ -1,8 +1,9 @@
-"""χ0's temporal chunk-wise smoothing: an action buffer that blends each new chunk into the old one.
+"""χ0 [Chi0]'s temporal chunk-wise smoothing: an action buffer that blends each new chunk into the old one.
 
-``chunk_smoothing[:execute=s,d_max=D,overlap=L0]``. The robot executes from a buffer of actions, one a
-step. A query is issued every ``s`` steps (and at once if the buffer runs dry); it lands ``d`` steps
-later. On arrival, with ``k`` = the actions executed from the buffer since that query:
+``chunk_smoothing[:execute=s,d_max=D,overlap=L0]`` ([Chi0] Section III-D; in code,
+[kai0]'s ``StreamActionBuffer``). The robot executes from a buffer of actions, one a step. A query is issued
+every ``s`` steps (and at once if the buffer runs dry); it lands ``d`` steps later. On arrival, with ``k`` =
+the actions executed from the buffer since that query:
 
 1. drop the first ``min(k, d_max)`` actions of the new chunk (their time has passed; ``d_max`` caps how
    many may be dropped, no cap by default);
@@ -10,7 +11,7 @@ later. On arrival, with ``k`` = the actions executed from the buffer since that 
    when it is shorter; an empty remainder pads with the last action executed from the buffer;
 3. blend old -> new linearly over the overlap ``L = min(len(old), len(new))``: position ``i`` (0-based)
    gets ``(1 - w_i) old_i + w_i new_i`` with ``w_i = (i + 1) / (L + 1)``, strictly between the two
-   (our choice of the linear ramp; the χ0 text only says "linearly");
+   (our choice of the linear ramp; the [Chi0] text only says "linearly");
 4. append the rest of the new chunk; the longer rest of the old buffer, if any, is dropped.
 
 The buffer is then exactly ``len(new)`` actions. Valid: ``max(d, 1) <= s <= H - d`` (one query in

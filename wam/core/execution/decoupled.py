@@ -1,14 +1,15 @@
-"""Decoupled action position (offset ``k``) and execution count (``e``), after the staleness paper.
+"""Decoupled action position (offset ``k``) and execution count (``e``), after [Staleness].
 
 ``decoupled:offset=k,count=e``: query, execute positions ``a(k), ..., a(k+e-1)`` of the chunk, query
 again: the model is re-queried every ``e`` steps and the position inside the chunk is chosen
-independently of ``e`` (the paper's Section 3.3). Valid: ``k >= 0``, ``e >= 1``, ``k + e <= H``.
+independently of ``e`` ([Staleness] Section 3.3). Valid: ``k >= 0``, ``e >= 1``, ``k + e <= H``.
 
-Named presets for the offset (the paper's Table 1): ``offset=oft`` is OpenVLA-OFT's chunk-size protocol,
-``k = H - e`` (the suffix of the chunk; resolved once ``H`` is known), and ``offset=act`` is ACT's
-``k = 0`` (the prefix). The matched-budget rule ``k = min(S, 4)`` is an integer the caller computes.
+Named presets for the offset ([Staleness] Table 1): ``offset=oft`` is OpenVLA-OFT's chunk-size protocol
+([OpenVLA-OFT]), ``k = H - e`` (the suffix of the chunk; resolved once ``H`` is known), and ``offset=act``
+is ACT's ``k = 0`` (the prefix, [ACT]). The matched-budget rule ``k = min(S, 4)`` ([Staleness] Table 2)
+is an integer the caller computes.
 
-The paper measures at zero inference delay (staleness only). Under a delay ``d > 0`` this policy holds
+[Staleness] measures at zero inference delay (staleness only). Under a delay ``d > 0`` this policy holds
 while the query is in flight, like ``sync`` (a choice of ours: the protocol "execute e actions, then
 re-query" has no overlap), then runs ``a(k) .. a(k+e-1)`` from the arrival step on. ``offset=0`` is
 then :class:`~wam.core.execution.sync.Sync` with ``execute=e`` and ``offset=d`` is

@@ -1,10 +1,10 @@
-"""Naive asynchronous execution: keep running the previous chunk while the next one is computed.
+"""Naive asynchronous execution ([LIBERO-LQ]): keep running the previous chunk while the next one is computed.
 
 ``naive_async[:execute=s]``: a query is issued every ``s`` steps (``s`` actions of each chunk run per
 query); while it is in flight the previous chunk goes on; when the new chunk arrives ``d`` steps after
 its query it takes over at its position ``d`` (the position meant for the arrival step), without any
-alignment to what the previous chunk was doing (LIBERO-LQ's "Naive Async"). The same timeline carries
-real-time chunking (:mod:`wam.core.execution.rtc`), which only changes how the new chunk is sampled.
+alignment to what the previous chunk was doing ([LIBERO-LQ]'s "Naive Async", Table 1). The same timeline
+carries real-time chunking (:mod:`wam.core.execution.rtc`), which only changes how the new chunk is sampled.
 
 Valid: ``max(d, 1) <= s <= H - d``: one query in flight at a time needs ``s >= d``, and the previous chunk
 must last until the next one lands (its positions up to ``s + d - 1``), so ``s + d <= H``. ``s`` defaults

@@ -1,29 +1,31 @@
-"""Inference-time real-time chunking (RTC) for flow-matching policies: guided inpainting of the next chunk.
+"""Inference-time real-time chunking ([RTC]) for flow-matching policies: guided inpainting of the next chunk.
 
 Convention (the project's, :mod:`wam.core.flow_matching`): ``x_tau = (1 - tau) x0 + tau x1``, tau = 0 noise,
 tau = 1 data, ``dx/dtau = v(x, tau)``. The denoised estimate at ``tau`` is ``x1_hat = x + (1 - tau) v``.
 
 Timeline: that of :class:`~wam.core.execution.naive_async.NaiveAsync` (a query every ``s`` steps, the new
-chunk
-takes over at its arrival position). What changes is the sampling of the new chunk: the previous
+chunk takes over at its arrival position). What changes is the sampling of the new chunk: the previous
 chunk's unexecuted tail, aligned to the new chunk (new position ``j`` <-> previous position
 ``offset + j``, ``offset`` = steps from the previous chunk's origin to this query, ``s`` on schedule) and
-zero-padded to ``H``, is the guidance *target*; :func:`prefix_weights` weights it per position: 1 on
-the committed prefix ``[0, d)`` (positions the previous chunk executes while this query is in flight),
-a schedule over the editable overlap ``[d, H - offset)``, 0 on the unconstrained rest. Each Euler step
+zero-padded to ``H``, is the guidance *target*; :func:`prefix_weights` (the schedules of [kinetix]'s
+``get_prefix_weights``) weights it per position: 1 on the committed prefix ``[0, d)`` (positions the
+previous chunk executes while this query is in flight), a schedule over the editable overlap
+``[d, H - offset)``, 0 on the unconstrained rest. Each Euler step
 uses :func:`guided_velocity`::
 
     v_guided = v + w(tau) * J^T ((target - x1_hat) * W),   J = d x1_hat / d x,   w(tau) = guidance_weight
 
-(one vector-Jacobian product, i.e. a backward pass through the velocity network per denoising step).
+(one vector-Jacobian product, i.e. a backward pass through the velocity network per denoising step;
+``w(tau)`` clipped at ``beta = 5`` as in [kinetix]).
 Guidance *adds* ``J^T (target - x1_hat)``, the direction that moves ``x1_hat`` toward the target in the
 tau = 0-noise convention; a port from a tau = 1-noise code flips this sign (see the linear-field test).
 
-Choices the papers leave open, made here:
+Choices [RTC] and [LIBERO-LQ] leave open, made here:
 
-* Parameters: ``rtc:execute=s,schedule=zeros|ones|linear|exp,beta=5``; ``schedule=zeros`` is LIBERO-LQ's
-  RTC-Zero, i.e. the editable overlap *released* (only the committed prefix guides); ``exp`` (the
-  default, RTC-Exp) *retains* it with exponentially decaying weights. ``beta`` clips the guidance weight.
+* Parameters: ``rtc:execute=s,schedule=zeros|ones|linear|exp,beta=5``; ``schedule=zeros`` is
+  [LIBERO-LQ]'s RTC-Zero, i.e. the editable overlap *released* (only the committed prefix guides);
+  ``exp`` (the default, RTC-Exp) *retains* it with exponentially decaying weights. ``beta`` clips the
+  guidance weight.
 * The first chunk of an episode (nothing to continue) and a query whose previous chunk has no
   unexecuted tail are sampled unguided (:func:`wam.core.policy_interface.sample_flow`).
 * The expected delay ``d`` sets the committed prefix. With a fixed delay it is exact. Under a measured
@@ -115,7 +117,7 @@ class RTC(NaiveAsync):
 
     name = "rtc"
     params = {"execute": None, "schedule": "exp", "beta": DEFAULT_BETA}
-    #: the overlap retained (the paper's default) and released (LIBERO-LQ's RELEASE)
+    #: the overlap retained ([RTC]'s default, [LIBERO-LQ]'s RETAIN) and released ([LIBERO-LQ]'s RELEASE)
     latency_study = {"rtc": "rtc:execute={s},schedule=exp", "rtc_zero": "rtc:execute={s},schedule=zeros"}
     needs_velocity = True
 

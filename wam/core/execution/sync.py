@@ -2,9 +2,9 @@
 
 * :class:`Sync` (``sync[:execute=s]``): hold for the ``d`` steps of inference (zero motion, gripper
   command kept), then run positions ``0 .. s-1`` of the new chunk, then query again. ``s`` defaults to
-  the whole chunk. At ``d = 0`` this is the zero-latency protocol every LIBERO number is usually
-  measured with (``sync:N`` is accepted as ``sync:execute=N``).
-* :class:`SyncDiscard` (``sync_discard[:execute=s]``, "latency matching"): hold, then skip the
+  the whole chunk ([LIBERO-LQ]'s Sync). At ``d = 0`` this is the zero-latency protocol every LIBERO
+  number is usually measured with (``sync:N`` is accepted as ``sync:execute=N``).
+* :class:`SyncDiscard` (``sync_discard[:execute=s]``, [ACTSmooth]'s "latency matching"): hold, then skip the
   positions whose time has passed during inference (the first ``d`` of the new chunk; under a measured
   latency, that call's own delay) and run the next ``s`` (default: the rest of the chunk).
 

@@ -1,4 +1,4 @@
-"""ACT's temporal ensembling: query as often as possible, average every prediction for this step.
+"""ACT's temporal ensembling ([ACT]): query as often as possible, average every prediction for this step.
 
 ``temporal_ensemble[:m=0.01]``: at step ``t`` every chunk that has a position meant for ``t``
 contributes it, and the contributions are averaged with weights ``exp(-m * i)``, ``i = 0`` for the

@@ -1,7 +1,7 @@
-"""Training pairs (s_t, s_{t+Δ}) for the advantage estimator and the value-difference baseline.
+"""Training pairs (s_t, s_{t+Δ}) for the advantage estimator and the value-difference baseline ([Chi0]).
 
 An item is a pair of frames of one episode: the anchor ``t`` and a partner ``t' = t + Δ`` with
-``delta_min <= |Δ| <= delta_max`` (``delta_max = 0``: any frame of the episode, as the χ0 code does),
+``delta_min <= |Δ| <= delta_max`` (``delta_max = 0``: any frame of the episode, as [kai0] does),
 negative Δ included, drawn uniformly among the frames that fit inside the episode. Randomness comes from
 NumPy's global RNG, which the trainer seeds once per batch (:mod:`wam.training.data`), so a run is
 reproducible and resumable. :class:`PairDataset` enumerates every anchor frame once per epoch;

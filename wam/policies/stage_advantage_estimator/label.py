@@ -3,9 +3,9 @@
 ``A_t = f(s_t, s_{min(t + Δ, T - 1)} | g_t)`` from a trained estimator checkpoint (direct or value-difference;
 Δ defaults to one 24-step action chunk), then
 
-* ``epsilon=E``: ``I_t = 1[A_t > E]`` (the paper's fixed threshold), or
+* ``epsilon=E``: ``I_t = 1[A_t > E]`` ([Chi0]'s fixed threshold ε, Section III-C), or
 * ``percentile=P``: ``I_t = 1[A_t >= q_P(task, k)]`` where ``q_P`` is the P-th percentile of A over all frames
-  of the same task at the same scalar stage k (the χ0 code's per-stage rule; k = S counts as S - 1).
+  of the same task at the same scalar stage k ([kai0]'s per-stage rule; k = S counts as S - 1).
 
 **Where the labels go.** Two new per-frame columns, added to the dataset *in place*: ``advantage``
 (``float32`` in {0, 1}, :func:`data.features.advantage_feature`; what the WAM clip loader reads with
@@ -36,6 +36,7 @@ from data.lerobot_layout import DatasetError
 from data.normalize import compute_stats, load_stats
 from data.reader import LeRobotDataset
 from wam.core.fileio import publish_dir
+from wam.core.writer_lock import WriterLock
 
 DEFAULT_DELTA = 24  # frames: one action chunk at 20 Hz
 INDICATOR = ADVANTAGE  # the per-frame columns written (names from data.features)
@@ -134,7 +135,20 @@ def label_dataset(
     stage_key: str | None = None,
     min_stage_frames: int | None = None,
 ) -> LabelReport:
-    """Write ``advantage`` and ``advantage_value`` into ``data`` (or a labelled copy at ``out``)."""
+    """Write ``advantage`` and ``advantage_value`` into ``data`` (or a labelled copy at ``out``).
+
+    In place, the dataset's :class:`~wam.core.writer_lock.WriterLock` is held while it is rewritten: a
+    collection or another labelling of the same dataset meanwhile is refused, naming this one."""
+    if out is None:
+        with WriterLock(data, "wam-advantage label", create=False):
+            return _label(data, checkpoint, epsilon, percentile, delta, stage_counts, None, overwrite,
+                          batch_size, stage_key, min_stage_frames)
+    return _label(data, checkpoint, epsilon, percentile, delta, stage_counts, out, overwrite, batch_size,
+                  stage_key, min_stage_frames)
+
+
+def _label(data, checkpoint, epsilon, percentile, delta, stage_counts, out, overwrite, batch_size, stage_key,
+           min_stage_frames) -> LabelReport:
     from wam.policies.stage_advantage_estimator.stage_targets import load_episode_stages
 
     if epsilon is None and percentile is None:

@@ -1,11 +1,12 @@
 """The stage-advantage estimator and the value-difference baseline: one encoder, two heads.
 
-* ``objective="direct"`` (χ0's Stage Advantage, Eq. 3): ``A = f(s, s' | g) = tanh(head([z, z', z' - z,
-  e(g)]))`` in [-1, 1], trained with MSE against ``clip(p(s') - p(s), -1, 1)``.
-* ``objective="value"`` (the baseline the paper argues against): ``V(s) = sigmoid(head([z, e(g)]))``
+* ``objective="direct"`` (χ0's Stage Advantage, [Chi0] Eq. 3):
+  ``A = f(s, s' | g) = tanh(head([z, z', z' - z, e(g)]))`` in [-1, 1], trained with MSE against
+  ``clip(p(s') - p(s), -1, 1)``.
+* ``objective="value"`` (the baseline [Chi0] argues against): ``V(s) = sigmoid(head([z, e(g)]))``
   in [0, 1] trained with MSE against ``p(s)`` on both frames of each pair, and ``A = V(s') - V(s)``. With
   ``use_stage`` each frame is conditioned on its own stage label; without it V is the global progress
-  value of the paper's baseline.
+  value of [Chi0]'s baseline.
 
 ``z = encoder(image, state)``: a small CNN over the views side by side ``(3, h, n_views * w)`` (uint8,
 scaled to [-1, 1] here) and an MLP over the normalised 8-D state, fused to ``dim`` features; s and s'

@@ -1,6 +1,6 @@
 """Per-frame stage progress from a dataset's stage annotations: the *training targets* of χ0's Stage
-Advantage estimator (the evaluation metric of the same name, stage-latched episode progress in the
-simulator, is :mod:`eval.progress`).
+Advantage estimator ([Chi0] Section III-C; the progress of [kai0]). The evaluation metric of the same
+name, stage-latched episode progress in the simulator, is :mod:`eval.progress`.
 
 Input: a per-frame stage column (:func:`data.features.stage_feature`), written by ``wam-data collect``
 from :class:`eval.progress.ProgressTracker`: ``(MAX_CONJUNCTS,)`` int64 per frame, the stage of each goal
@@ -14,10 +14,10 @@ fewer than m frames into the run before them.
 ``S = sum_j K_j`` and the frame's stage is ``k = sum_j stage_j`` in ``0 .. S``. The oracle completes
 conjuncts one after the other, so ``k`` climbs one sub-stage at a time (libero_10 task 0, two
 pick-and-place conjuncts with K = 4 each: S = 8; stages 0-3 are the soup, 4-7 the sauce). It is the
-tracker's episode progress (Eq. 6 of the progress paper) with every sub-stage weighted equally instead of
+tracker's episode progress ([WAM-AC] Eq. 6) with every sub-stage weighted equally instead of
 every conjunct (the two agree when all K_j are equal).
 
-**Progress** (χ0 code): ``p(t) = k/S + (1/S) * (t - a) / L`` where ``[a, a + L)`` is the maximal run of
+**Progress** ([kai0]): ``p(t) = k/S + (1/S) * (t - a) / L`` where ``[a, a + L)`` is the maximal run of
 frames with the same ``k`` that holds ``t``; frames at the terminal stage ``k = S`` get ``p = 1``. So p
 lies in [0, 1], rises linearly inside a stage and steps at stage changes; if the annotation falls back
 (a failure annotated by an instantaneous stage) p falls back with it.
@@ -30,9 +30,8 @@ each conjunct reaches over the task's successful episodes (success reaches every
 agree across the episodes of one task (a task's instruction); tasks may differ.
 
 Bad input raises :class:`data.lerobot_layout.DatasetError` naming the episode: no ``stage_index`` column,
-frames
-whose conjunct stage is missing (``-1``) or out of ``0 .. K_j``, conjunct counts or S that disagree within
-a task, or no way to know K_j.
+frames whose conjunct stage is missing (``-1``) or out of ``0 .. K_j``, conjunct counts or S that disagree
+within a task, or no way to know K_j.
 """
 
 from __future__ import annotations

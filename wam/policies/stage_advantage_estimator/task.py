@@ -1,6 +1,6 @@
 """The advantage estimator as a trainer task (``task: stage_advantage_estimator`` in a recipe).
 
-``model``: an :class:`~.model.EstimatorConfig` — ``objective: direct`` (Stage Advantage)
+``model``: an :class:`~.model.EstimatorConfig` — ``objective: direct`` (Stage Advantage, [Chi0])
 or ``objective: value`` (the value-difference baseline), same encoder either way.
 
 ``data``: a LeRobot dataset with per-frame stage annotations; the last ``val_episodes`` episodes are
@@ -30,7 +30,7 @@ class AdvantageDataConfig(DatasetConfig):
 
     val_pairs: int = 256  # fixed validation pairs drawn from the held-out episodes
     delta_min: int = 1  # smallest |Δ| between the two frames of a pair (frames)
-    delta_max: int = 0  # largest |Δ| (0: any frame of the episode, as in the χ0 code)
+    delta_max: int = 0  # largest |Δ| (0: any frame of the episode, as in [kai0])
     stage_counts: tuple[int, ...] | None = None  # K_j per conjunct (default: from the dataset)
     stage_key: str = STAGE_INDEX  # per-frame stage column: instantaneous (stage_index) or latched (stage_max)
     min_stage_frames: int = 1  # stage runs shorter than this are merged into the one before (flicker)

@@ -2,9 +2,10 @@
 
 The CPU-scale research policy of the project: a small transformer encodes the instruction, the robot state
 and the scene's objects (a set of tokens with a mask: objects differ from task to task), and a small
-transformer action expert turns noise into an H-step action chunk by flow matching in the project's one
-time convention (tau = 0 noise, 1 data, :mod:`wam.core.flow_matching`). It exposes its velocity function
-(:class:`wam.core.policy_interface.FlowPolicy`), so latency-aware samplers (real-time chunking) can guide it.
+transformer action expert turns noise into an H-step action chunk by flow matching ([FlowMatching]) in the
+project's one time convention (tau = 0 noise, 1 data, :mod:`wam.core.flow_matching`; [pi0]'s Beta time
+sampling as an option). It exposes its velocity function (:class:`wam.core.policy_interface.FlowPolicy`),
+so latency-aware samplers (real-time chunking, [RTC]) can guide it.
 
 * :mod:`.config`: the architecture and the vocabularies (``model_config.json``);
 * :mod:`.features`: observation -> model inputs (numpy, shared by training and inference);

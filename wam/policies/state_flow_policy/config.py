@@ -33,7 +33,7 @@ class StateFlowConfig:
     horizon: H, actions per chunk; action_patch: actions per action-expert token (H must divide by it);
     dim / heads: transformer width and heads; encoder_layers / expert_layers: depths of the observation
     encoder and the action expert; mlp_ratio: feed-forward width / dim; max_words: instruction words kept;
-    time_sampling: training times tau (``uniform``: U[0, 1]; ``beta``: pi0's Beta(1.5, 1) on 1 - tau, more
+    time_sampling: training times tau (``uniform``: U[0, 1]; ``beta``: [pi0]'s Beta(1.5, 1) on 1 - tau, more
     samples near noise); flow_samples: (noise, tau) draws per observation in training (the observation is
     encoded once); inference_steps: Euler steps of the sampler; dropout: in the encoder.
     objects / words / tasks: filled from the training data (:meth:`with_vocabulary`): the scene object names,

@@ -5,7 +5,7 @@ positions, mean-pooled over the words), one robot token, one token per scene obj
 a projection of its 15 features, :mod:`~.features`); absent objects are masked as keys.
 Action expert tokens: the noisy chunk ``x_tau (H, 7)`` cut into ``H / action_patch`` tokens; each expert block
 is self-attention over the action tokens, cross-attention to the encoder tokens and an MLP, each modulated by
-the flow time through adaLN-Zero (shift, scale and a zero-initialised gate). The velocity head is
+the flow time through adaLN-Zero ([DiT]: shift, scale and a zero-initialised gate). The velocity head is
 zero-initialised, so training starts from ``v = 0``.
 
 Flow matching in the project's convention (:mod:`wam.core.flow_matching`): ``x_tau = (1 - tau) x0 + tau x1``,

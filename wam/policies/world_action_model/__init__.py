@@ -1,10 +1,11 @@
 """The world-action model: a shared Wan2.2 DiT over video latents and action chunks (:mod:`.model`).
 
-One folder, one registration (:data:`POLICY_TYPE`): the config (:mod:`.config`), the model and its
-pieces (:mod:`.backbone`, :mod:`.codecs`, :mod:`.text`, :mod:`.heads`, :mod:`.token_layout`,
-:mod:`.masks`), closed-loop sampling (:mod:`.sampling`), the policy ``wam-eval`` runs (:mod:`.policy`), the
-trainer task (:mod:`.task`), the training batch (:mod:`.batch`), offline checks (:mod:`.offline`) and a
-tiny random checkpoint for the contract tests (:mod:`.tiny`).
+After [WAM-AC], on the Wan2.2-TI2V-5B backbone ([Wan2.2]). One folder, one registration
+(:data:`POLICY_TYPE`): the config (:mod:`.config`), the model and its pieces (:mod:`.backbone`,
+:mod:`.codecs`, :mod:`.text`, :mod:`.heads`, :mod:`.token_layout`, :mod:`.masks`), closed-loop sampling
+(:mod:`.sampling`), the policy ``wam-eval`` runs (:mod:`.policy`), the trainer task (:mod:`.task`), the
+training batch (:mod:`.batch`), offline checks (:mod:`.offline`) and a tiny random checkpoint for the
+contract tests (:mod:`.tiny`).
 
 The public names below load on first use, so that reading the registration imports no model code.
 """

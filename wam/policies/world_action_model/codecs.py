@@ -1,8 +1,8 @@
 """Frozen video codecs: pixels ``(B, 3, T, H, W)`` in [-1, 1]  <->  latents ``(B, C, F, h, w)``.
 
-Both follow Wan2.2's causal temporal layout: ``T = 1 + 4 k`` frames give ``F = 1 + k`` latent frames; the
-first latent frame depends on the first frame only, so one observation ``T = 1`` encodes to the same
-context latent a clip starts with.
+Both follow Wan2.2's causal temporal layout ([Wan2.2]): ``T = 1 + 4 k`` frames give ``F = 1 + k`` latent
+frames; the first latent frame depends on the first frame only, so one observation ``T = 1`` encodes to
+the same context latent a clip starts with.
 
 * :class:`WanVAECodec` — diffusers' ``AutoencoderKLWan`` from a local folder, frozen; latents are the
   posterior mode normalised per channel with the VAE config's ``latents_mean`` / ``latents_std`` (as the

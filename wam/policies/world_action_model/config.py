@@ -1,6 +1,6 @@
-"""Configuration of the world-action model: one frozen dataclass, named configs, and the paper's variants.
+"""Configuration of the world-action model: one frozen dataclass, named configs, and [WAM-AC]'s variants.
 
-The paper's four rows are four settings of the same switches (:data:`VARIANTS`):
+[WAM-AC]'s four rows (Table 1) are four settings of the same switches (:data:`VARIANTS`):
 
 ============== ======== ========= ============= =====================================================
 variant        align λ  condition self_feedback  what changes
@@ -20,8 +20,8 @@ In every variant a block's state and action tokens read the present: the ``windo
 context frames (the real observation at the block's start and the ``window - 1`` before it, one action
 chunk apart), under teacher forcing as at inference (:mod:`~.masks`).
 
-Training times: ``time_sampling = "uniform"`` draws tau ~ U[0, 1] (the paper's Eq. 1, the default of
-every recipe); ``"shifted"`` is Wan's timestep shift (``time_shift``), kept as an option.
+Training times: ``time_sampling = "uniform"`` draws tau ~ U[0, 1] ([WAM-AC] Eq. 1, the default of
+every recipe); ``"shifted"`` is Wan's timestep shift ([Wan2.2], ``time_shift``), kept as an option.
 """
 
 from __future__ import annotations
@@ -143,7 +143,7 @@ class WAMConfig:
     align: float = 1.0
     condition: bool = True
     self_feedback: bool = False
-    # self-feedback training only (both 0 = the paper's teacher forcing, the default). Per sample and block:
+    # self-feedback training only (both 0 = [WAM-AC]'s teacher forcing, the default). Per sample and block:
     # with probability feedback_dropout the ground-truth HIST block is replaced by the still block (the
     # block's context frame repeated over its frames and encoded: what inference feeds on an episode's
     # first query, "nothing moves"); the other HIST blocks get noise, (1 - s) x + s eps with
@@ -365,7 +365,7 @@ CONFIGS: dict[str, WAMConfig] = {
         text_len=32,
         inference_steps=5,
     ),
-    # The paper's model: Wan2.2-TI2V-5B, Wan2.2 VAE and UMT5 from `components_path`.
+    # [WAM-AC]'s model (Appendix C): Wan2.2-TI2V-5B [Wan2.2], Wan2.2 VAE and UMT5 from `components_path`.
     "wan22_ti2v_5b": WAMConfig(
         backbone=WanBackboneConfig.from_diffusers(WAN22_TI2V_5B_TRANSFORMER),
         time_sampling="uniform",

@@ -1,6 +1,6 @@
-"""Draw an attention mask as a PNG, in the paper's reading order (per block: c, h, v, s, a).
+"""Draw an attention mask as a PNG, in [WAM-AC]'s reading order (per block: c, h, v, s, a).
 
-A filled (dark) cell means the row token attends to the column token, as in Figure 1.
+A filled (dark) cell means the row token attends to the column token, as in [WAM-AC] Figure 1.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Attention masks as data: ``mask[q, k] = True`` when token q may attend to token k.
 
-Built from the layout's ``kind`` and ``block`` vectors alone (Figure 1 of the world-action-model paper,
-with the causal window of Section 3; ``W`` = ``window``, ``ctx(i)`` = the context frames CTX_j with
+Built from the layout's ``kind`` and ``block`` vectors alone ([WAM-AC] Figure 1, with the causal window
+of its Section 3; ``W`` = ``window``, ``ctx(i)`` = the context frames CTX_j with
 ``i - W < j <= i``: the present of block i and the ``W - 1`` observations before it):
 
 * CTX_j sees only itself (each context frame is encoded on its own, so its keys/values are the same

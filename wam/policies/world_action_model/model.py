@@ -1,20 +1,20 @@
-"""``WorldActionModel``: one shared Wan2.2 DiT that denoises video latents and action chunks.
+"""``WorldActionModel``: one shared Wan2.2 DiT that denoises video latents and action chunks ([WAM-AC]).
 
 Tokens (:mod:`~.token_layout`): one clean context frame per block (the observation at the block's
 start, encoded on its own), under self-feedback one clean history block per block, one state token
 per block, and the noisy video and action tokens of each block; text enters through every block's
 cross-attention. Every block reads the ``window`` most recent context frames (the present). Who sees
-whom is data (:mod:`~.masks`); the variants differ only
-in the config switches (:mod:`~.config`). Flow matching follows :mod:`wam.core.flow_matching`
-(tau = 0 noise, 1 data; clean tokens at tau = 1; Wan timestep = (1 - tau) * 1000).
+whom is data (:mod:`~.masks`); the variants differ only in the config switches (:mod:`~.config`). Flow
+matching follows :mod:`wam.core.flow_matching` ([WAM-AC] Eq. 1: tau = 0 noise, 1 data; clean tokens at
+tau = 1; [Wan2.2] timestep = (1 - tau) * 1000).
 
 Training: ``model(batch)`` / ``model.compute_loss(batch)`` -> ``{"loss", "loss_action", "loss_video"}``
-with ``loss = loss_action + align * loss_video`` (``loss_video`` detached when ``align == 0``; a zero
-tensor for the action-only variant, which has no video tokens). Under DDP / DeepSpeed call the wrapped
-module (``forward``), not ``compute_loss`` directly. Inference: :mod:`~.sampling`.
+with ``loss = loss_action + align * loss_video`` ([WAM-AC] Eq. 3, λ = ``align``; ``loss_video`` detached
+when ``align == 0``; a zero tensor for the action-only variant, which has no video tokens). Under DDP /
+DeepSpeed call the wrapped module (``forward``), not ``compute_loss`` directly. Inference: :mod:`~.sampling`.
 
 Times: per sample and per block, video ``tau_v`` and action ``tau_a`` are drawn independently
-(``shared_time=False``) or ``tau_a = tau_v`` (``shared_time=True``), uniformly or with Wan's shift.
+(``shared_time=False``) or ``tau_a = tau_v`` (``shared_time=True``), uniformly or with Wan's shift ([Wan2.2]).
 """
 
 from __future__ import annotations
@@ -84,6 +84,8 @@ class WorldActionModel(PretrainedModel, nn.Module):
 
     model_type = MODEL_TYPE
     config_class = WAMConfig
+    #: checkpoints written before config_version 1 predate self-feedback's training options
+    legacy_defaults = {"feedback_dropout": 0.0, "feedback_noise": 0.0}
 
     def __init__(self, config: WAMConfig, backbone: WanTransformer3DModel | None = None):
         super().__init__()

@@ -17,7 +17,7 @@ that integrates the flow itself, e.g. real-time chunking):
 each query (same result; the cost the cache saves). ``use_cache=False`` also recomputes the clean prefix
 at every Euler step. :meth:`ClosedLoopSession.reset` starts an episode: the context cache, the fed-back
 block and the step counter are dropped (the action head's causal cache is reset at each episode
-boundary, as in the paper's evaluation).
+boundary, as in [WAM-AC]'s evaluation, Appendix C).
 
 RoPE positions are absolute in the episode (:meth:`WAMConfig.context_position`), so a cached frame's
 keys, rotated when it was observed, keep the same offset to every later block as in training.
@@ -179,7 +179,7 @@ class ClosedLoopSession:
     an optional ``(1, D)`` embedding added to the state token at every step, the inference side of the
     model's ``extra_conditioner`` hook (e.g. the embedding of "advantage = positive").
     ``feedback`` (self-feedback only): ``"forecast"`` feeds the block generated at the previous query
-    back (the paper's inference); ``"still"`` feeds the still block of the present observation at every
+    back ([WAM-AC]'s inference); ``"still"`` feeds the still block of the present observation at every
     query, so the fed-back forecast is never read (the ablation that says what the forecast adds).
     """
 

@@ -1,6 +1,6 @@
 """Frozen text encoders: instructions -> ``(B, text_len, text_dim)`` states, cached per instruction.
 
-* :class:`UMT5TextEncoder` — transformers' ``UMT5EncoderModel`` and its tokenizer from a local Wan
+* :class:`UMT5TextEncoder` — transformers' ``UMT5EncoderModel`` ([UMT5]) and its tokenizer from a local Wan
   folder (``text_encoder/``, ``tokenizer/``), as the Wan pipelines use them: pad/truncate to
   ``text_len`` tokens, states past each prompt's length set to zero.
 * :class:`ByteTextEncoder` — FOR TINY CPU CONFIGS ONLY: UTF-8 bytes looked up in a fixed random table
