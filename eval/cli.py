@@ -53,15 +53,28 @@ def setup_run(p: argparse.ArgumentParser) -> None:
         "--tasks", nargs="+", type=int, default=None, help="task ids in every suite (default: all)"
     )
     p.add_argument("--trials", type=int, default=10, help="trials per task; trial i uses init state i")
+    p.add_argument("--first-trial", type=int, default=0, help="first trial (trials first..first+N-1)")
+    p.add_argument(
+        "--init",
+        choices=("fixed", "sampled"),
+        default="fixed",
+        help="fixed: LIBERO's init state of each trial (the test states); sampled: a scene drawn by the "
+        "task's own samplers for the trial's seed (a validation split: take trials no demonstration used)",
+    )
+    p.add_argument(
+        "--allow-training-scenes",
+        action="store_true",
+        help="evaluate on scenes the policy's own training data started from (refused otherwise)",
+    )
     p.add_argument("--seed", type=int, default=DEFAULT_SEED)
     p.add_argument("--workers", type=int, default=1, help="episode worker processes")
     p.add_argument("--out", default="runs/eval", help="run folder (metrics.json, videos/); a rerun resumes")
     p.add_argument("--video", action="store_true", help="write one MP4 per episode under OUT/videos/")
     p.add_argument(
         "--execution",
-        default="sync",
-        help="execution policy NAME[:key=value,...] (default: sync; sync:N = sync:execute=N); the "
-        "registered ones and their keys are listed below",
+        default=None,
+        help="execution policy NAME[:key=value,...] (default: the checkpoint recipe's execution, else sync; "
+        "sync:N = sync:execute=N); the registered ones and their keys are listed below",
     )
     lat = p.add_mutually_exclusive_group()
     lat.add_argument("--delay", type=int, default=None, help="inference delay d, control steps (50 ms)")
@@ -123,6 +136,9 @@ def run_command(args: argparse.Namespace) -> int:
         suites=tuple(args.suites),
         tasks=tuple(args.tasks) if args.tasks is not None else None,
         trials=args.trials,
+        first_trial=args.first_trial,
+        init=args.init,
+        allow_training_scenes=args.allow_training_scenes,
         seed=args.seed,
         workers=args.workers,
         out=args.out,

@@ -181,6 +181,40 @@ def trained_tasks(spec: str) -> list[tuple[str, int]] | None:
     return [(str(s), int(t)) for s, t, *_ in trained] if trained else None
 
 
+def training_scenes(spec: str):
+    """``(provenance document, Scenes)`` of the scenes a policy's training data started from, or None when it
+    declares none: a checkpoint's ``provenance.json`` (:mod:`wam.core.scene_provenance`), or the provenance a
+    ``wam-serve`` server announces for the checkpoint it serves."""
+    from wam.core.checkpoint_folder import PROVENANCE
+    from wam.core.scene_provenance import Scenes, read_provenance
+
+    if _is_remote(spec):
+        doc = policy_metadata(spec).get("provenance")
+        return (doc, Scenes.from_json(doc["scenes"], where=f"{spec} provenance")) if doc else None
+    folder = _checkpoint_of(spec)
+    if folder is None or not (folder / PROVENANCE).is_file():
+        return None
+    return read_provenance(folder / PROVENANCE)
+
+
+def default_execution(spec: str) -> str | None:
+    """The execution setting a policy was trained to run with: its recipe's ``execution`` (a checkpoint's
+    ``config.json``, or what a ``wam-serve`` server announces), None when it names none."""
+    if _is_remote(spec):
+        return policy_metadata(spec).get("execution")
+    folder = _checkpoint_of(spec)
+    recipe = folder / "config.json" if folder is not None else None
+    if recipe is None or not recipe.is_file():
+        return None
+    import json
+
+    try:
+        value = json.loads(recipe.read_text()).get("execution")
+    except (json.JSONDecodeError, AttributeError) as e:
+        raise ValueError(f"{recipe}: not a recipe ({e})") from None
+    return value if isinstance(value, str) and value else None
+
+
 def check_policy_tasks(spec: str, tasks: list[tuple[str, int]]) -> None:
     """Refuse, before any episode runs, ``(suite, task_id)`` pairs a policy says it was not trained on
     (:func:`trained_tasks`); policies that declare nothing are not checked."""

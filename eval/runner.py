@@ -33,9 +33,11 @@ from eval.metrics import aggregate, load_episodes
 from eval.policy_specs import (
     check_policy_spec,
     check_policy_tasks,
+    default_execution,
     load_policy,
     policy_identity,
     policy_metadata,
+    training_scenes,
 )
 from eval.pool import WorkerError, imap_unordered
 from eval.progress import APPROACH_DIST, PLACE_DIST, ProgressTracker
@@ -51,6 +53,7 @@ from wam.core.writer_lock import WriterLock
 #: content (``policy_identity``: its weights, not the path they are found at; :mod:`eval.policy_specs`).
 RESUME_KEYS = (
     "policy_identity",
+    "init",
     "seed",
     "execution",
     "approach_dist",
@@ -63,7 +66,8 @@ RESUME_KEYS = (
     "staleness",
 )
 #: What a metrics.json written before a key existed means by its absence.
-RESUME_DEFAULTS = {"latency": "fixed", "delay": 0, "latency_ms": None, "staleness": 0}
+RESUME_DEFAULTS = {"latency": "fixed", "delay": 0, "latency_ms": None, "staleness": 0, "init": "fixed"}
+INIT_MODES = ("fixed", "sampled")
 DEFAULT_IMAGE_SIZE = (128, 128)
 BACKENDS = ("local", "ray")
 
@@ -73,10 +77,15 @@ class EvalConfig:
     """One evaluation run.
 
     policy: a policy spec (:mod:`eval.policy_specs`); suites / tasks: what to run (``tasks=None``: all
-    tasks of each suite); trials: trials ``0..trials-1`` per task (trial i = init state i); seed: run
-    seed; workers: processes; out: run folder (``metrics.json``, ``videos/``); video: write one MP4
-    per episode; execution: execution-policy spec (``NAME[:key=value,...]``, :mod:`wam.core.execution`;
-    stored canonical); approach_dist / place_dist: d_app / d_tgt of the progress metric (m);
+    tasks of each suite); trials / first_trial: trials ``first_trial .. first_trial + trials - 1`` per task;
+    init: ``fixed`` (trial i = LIBERO's init state i: the benchmark's test states) or ``sampled`` (trial i = a
+    scene drawn by the task's own samplers from the episode seed of ``(seed, i)``: a validation split, away
+    from the test states; take trials disjoint from every demonstration's); seed: run seed; workers:
+    processes; out: run folder (``metrics.json``, ``videos/``); video: write one MP4 per episode; execution:
+    execution-policy spec (``NAME[:key=value,...]``, :mod:`wam.core.execution`; stored canonical; None: the
+    policy's own, its recipe's ``execution``, else ``sync``); allow_training_scenes: report the policy on
+    scenes its own training data started from (refused otherwise, :func:`check_training_scenes`);
+    approach_dist / place_dist: d_app / d_tgt of the progress metric (m);
     image_size: per-camera ``(h, w)`` (default: the policy's ``image_size``, else 128 x 128);
     max_steps: override the suites' step caps (tests); latency: ``fixed`` or ``measured``; delay: the
     fixed delay ``d`` (control steps); latency_ms: ``L`` (ms) instead of ``delay``, ``d = ceil(L / 50)``
@@ -87,18 +96,22 @@ class EvalConfig:
     ``ws://`` policy to what the server says it serves (its metadata ``policy``, e.g. the checkpoint),
     so metrics.json records the provenance; policy_identity: set by :meth:`validated` to what the policy
     is (:func:`eval.policy_specs.policy_identity`), the key a resume must match, so other weights at the
-    same path (or a server that now serves something else) are refused.
+    same path (or a server that now serves something else) are refused; execution_source and
+    scene_check: set by :meth:`validated` (where the execution setting came from; the provenance guard's
+    verdict), recorded in metrics.json.
     """
 
     policy: str
     suites: tuple[str, ...] = MAIN_SUITES
     tasks: tuple[int, ...] | None = None
     trials: int = 10
+    first_trial: int = 0
+    init: str = "fixed"
     seed: int = DEFAULT_SEED
     workers: int = 1
     out: str = "runs/eval"
     video: bool = False
-    execution: str = "sync"
+    execution: str | None = None
     approach_dist: float = APPROACH_DIST
     place_dist: float = PLACE_DIST
     image_size: tuple[int, int] | None = None
@@ -113,6 +126,9 @@ class EvalConfig:
     worker_gpus: float = 0.0
     served_policy: str | None = None
     policy_identity: dict | None = None
+    allow_training_scenes: bool = False
+    execution_source: str | None = None
+    scene_check: dict | None = None
     versions: dict = field(default_factory=dict, compare=False)
 
     def validated(self) -> EvalConfig:
@@ -122,9 +138,17 @@ class EvalConfig:
             raise ValueError("suites: need at least one suite")
         for s in suites:
             resolve_tasks(s, list(self.tasks) if self.tasks is not None else None)
+        if self.init not in INIT_MODES:
+            raise ValueError(f"init must be one of {INIT_MODES}, got {self.init!r}")
+        if self.trials < 1 or self.first_trial < 0:
+            raise ValueError(f"need trials >= 1 and first_trial >= 0, got {self.trials}, {self.first_trial}")
         n_init = min(task_spec(s, t).n_init_states for s in suites for t in resolve_tasks(s, self._tasks()))
-        if not 1 <= self.trials <= n_init:
-            raise ValueError(f"trials must be in 1..{n_init} (one per init state), got {self.trials}")
+        if self.init == "fixed" and self.first_trial + self.trials > n_init:
+            last = self.first_trial + self.trials - 1
+            raise ValueError(
+                f"trials {self.first_trial}..{last} with init 'fixed': LIBERO has init states "
+                f"0..{n_init - 1} (one per trial); sampled scenes have no such bound (init 'sampled')"
+            )
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {self.workers}")
         if self.max_steps is not None and self.max_steps < 1:
@@ -136,10 +160,13 @@ class EvalConfig:
         latency = self.latency_model()
         if self.staleness < 0:
             raise ValueError(f"staleness must be >= 0 control steps, got {self.staleness}")
-        execution = make_execution(self.execution)
-        execution.configure(latency.planning_delay, None, latency.measured)
         self._check_backend()
         policy = check_policy_spec(self.policy)
+        own = default_execution(policy)
+        spec = self.execution or own or "sync"
+        source = "given" if self.execution else ("the policy's recipe" if own else "default")
+        execution = make_execution(spec)
+        execution.configure(latency.planning_delay, None, latency.measured)
         meta = policy_metadata(policy)  # a policy server's declaration; {} for in-process policies
         horizon = meta.get("action_horizon")
         if horizon is not None:  # a server declares its chunk length: the execution policy must fit it
@@ -147,11 +174,13 @@ class EvalConfig:
                 execution.configure(latency.planning_delay, int(horizon), latency.measured)
             except ExecutionConfigError as e:
                 raise ExecutionConfigError(
-                    f"execution {self.execution!r} does not fit policy {policy!r}, which declares chunks of "
+                    f"execution {spec!r} does not fit policy {policy!r}, which declares chunks of "
                     f"{horizon} (action_horizon): {e}"
                 ) from None
         size = tuple(int(v) for v in self.image_size) if self.image_size is not None else None
         check_policy_tasks(policy, sorted({(s, t) for s, t, _ in self.episodes()}))
+        scene_check = check_training_scenes(policy, self.episodes(), self.init, self.seed,
+                                            self.allow_training_scenes)
         return dataclasses.replace(
             self,
             suites=suites,
@@ -160,6 +189,8 @@ class EvalConfig:
             policy_identity=policy_identity(policy),
             image_size=size,
             execution=execution.spec(),
+            execution_source=source,
+            scene_check=scene_check,
             latency=latency.mode,
             delay=latency.delay if not latency.measured else None,
             latency_ms=latency.latency_ms,
@@ -213,7 +244,7 @@ class EvalConfig:
             (s, t, i)
             for s in self.suites
             for t in resolve_tasks(s, self._tasks())
-            for i in range(self.trials)
+            for i in range(self.first_trial, self.first_trial + self.trials)
         ]
 
     def to_json(self) -> dict:
@@ -222,6 +253,38 @@ class EvalConfig:
         d["tasks"] = list(self.tasks) if self.tasks is not None else None
         d["image_size"] = list(self.image_size) if self.image_size is not None else None
         return d
+
+
+def check_training_scenes(policy: str, episodes: list[tuple[str, int, int]], init: str, seed: int,
+                          allow: bool) -> dict:
+    """The provenance guard: refuse (``ValueError``) to evaluate ``policy`` on scenes its own training data
+    started from (:func:`eval.policy_specs.training_scenes`), unless ``allow``; returns the verdict that
+    metrics.json records (``status``: ``held out``, ``overlap allowed`` or ``unknown`` for a policy that
+    declares no provenance)."""
+    from wam.core.scene_provenance import Scenes
+
+    declared = training_scenes(policy)
+    if declared is None:
+        return {"status": "unknown", "reason": "the policy declares no provenance.json"}
+    doc, trained = declared
+    mine = Scenes()
+    for suite, task_id, trial in episodes:
+        mine.add(suite, task_id, init, trial, seed)
+    overlap = trained.overlap(mine)
+    verdict = {"status": "held out", "training_episodes": doc.get("episodes"),
+               "datasets": doc.get("datasets"), "overlap": len(overlap)}
+    if overlap and not allow:
+        shown = ", ".join(f"{s} task {t} {i} trial {k}" for s, t, i, k in overlap[:4])
+        raise ValueError(
+            f"policy {policy}: {len(overlap)} of the {len(episodes)} scenes to evaluate are scenes its own "
+            f"training data started from ({shown}{', ...' if len(overlap) > 4 else ''}; datasets "
+            f"{doc.get('datasets')}); a figure on them is not a held-out one. Evaluate other scenes "
+            "(--init sampled with trials disjoint from the demonstrations', or the fixed init states), or "
+            "pass --allow-training-scenes if that is what you mean"
+        )
+    if overlap:
+        verdict["status"] = "overlap allowed"
+    return verdict
 
 
 def _versions() -> dict:
@@ -286,6 +349,7 @@ class EpisodeWorker:
             tracker,
             frames=frames,
             max_steps=self.cfg.max_steps,
+            init=self.cfg.init,
             latency=self.latency,
             staleness=self.cfg.staleness,
         )

@@ -130,7 +130,8 @@ def setup(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=DEFAULT_SEED)
     p.add_argument("--workers", type=int, default=1, help="episode worker processes")
     p.add_argument("--video", action="store_true", help="one MP4 per episode (videos/)")
-    p.add_argument("--execution", default="sync", help="execution policy: sync (whole chunk) or sync:N")
+    p.add_argument("--execution", default=None,
+                   help="execution policy (default: the checkpoint recipe's execution, else sync)")
     p.add_argument("--approach-dist", type=float, default=APPROACH_DIST, help="d_app of the progress metric")
     p.add_argument("--place-dist", type=float, default=PLACE_DIST, help="d_tgt of the progress metric")
     p.add_argument("--image-size", nargs=2, type=int, default=None, metavar=("H", "W"), help="per camera")

@@ -41,7 +41,7 @@ def holder(folder: Path):
     code = textwrap.dedent(f"""
         import sys
         from wam.core.writer_lock import WriterLock
-        WriterLock({str(folder)!r}, "wam-eval").acquire()
+        lock = WriterLock({str(folder)!r}, "wam-eval").acquire()
         print("locked", flush=True)
         sys.stdin.read()
     """)

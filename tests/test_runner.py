@@ -151,8 +151,13 @@ def test_config_validation_names_the_bad_field(tmp_path):
         cfg(tmp_path, suites=("libero_100",)).validated()
     with pytest.raises(ValueError, match="unknown task id 12"):
         cfg(tmp_path, tasks=(12,)).validated()
-    with pytest.raises(ValueError, match=r"trials must be in 1\.\.50"):
+    with pytest.raises(ValueError, match=r"trials 0\.\.50 with init 'fixed': LIBERO has init states 0\.\.49"):
         cfg(tmp_path, trials=51).validated()
+    with pytest.raises(ValueError, match=r"trials 45\.\.54 with init 'fixed'"):
+        cfg(tmp_path, trials=10, first_trial=45).validated()
+    assert len(cfg(tmp_path, trials=10, first_trial=5000, init="sampled").validated().episodes()) == 10
+    with pytest.raises(ValueError, match="init must be one of"):
+        cfg(tmp_path, init="random").validated()
     with pytest.raises(ValueError, match="policy 'nope'"):
         cfg(tmp_path, policy="nope").validated()
     with pytest.raises(ValueError, match="cannot import module 'no_such_module'"):

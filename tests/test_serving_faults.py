@@ -53,7 +53,8 @@ def test_served_policy_gives_the_in_process_episodes_and_per_call_timing(tmp_pat
         ServerThread(PolicyServer("_serving_helpers:hang_after", port=srv.port)),
         pytest.raises(
             ValueError,
-            match="served_policy: '_serving_helpers:echo_blind' there vs '_serving_helpers:hang_after' now",
+            match=r"holds episodes of another policy: .* was kind=server, served=\{'kind': 'factory', "
+            r"'target': '_serving_helpers:echo_blind'.* now",
         ),
     ):
         evaluate(cfg(tmp_path / "remote", url), show_progress=False)

@@ -3,6 +3,7 @@ without cameras, training through the common trainer, and one closed loop that m
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -119,19 +120,18 @@ def test_overfit_two_demos_and_replay_the_closed_loop(demos, tmp_path):
     )
     assert rc == 0
     ckpt = run / "checkpoint-400"
-    doc = evaluate(
-        EvalConfig(
-            policy=str(ckpt),
-            suites=("libero_spatial",),
-            tasks=(0,),
-            trials=1,
-            out=str(tmp_path / "ev"),
-            execution="sync:8",
-        ),
-        show_progress=False,
-    )
-    assert doc["n_errors"] == 0
-    assert doc["suites"]["libero_spatial"]["success_rate"] == 1.0
+    provenance = json.loads((ckpt / "provenance.json").read_text())  # the scenes its data started from
+    assert provenance["episodes"] == 2
+    assert provenance["scenes"] == {"libero_spatial/0": {"fixed": [0, 1], "sampled": {}}}
+    replay = EvalConfig(policy=str(ckpt), suites=("libero_spatial",), tasks=(0,), trials=1,
+                        out=str(tmp_path / "ev"), execution="sync:8")
+    with pytest.raises(ValueError, match=r"1 of the 1 scenes to evaluate are scenes its own training data "
+                                         r"started from \(libero_spatial task 0 fixed trial 0"):
+        evaluate(replay, show_progress=False)  # the provenance guard: init state 0 is a demonstration's
+    assert not (tmp_path / "ev" / "metrics.json").exists()
+    doc = evaluate(dataclasses.replace(replay, allow_training_scenes=True), show_progress=False)
+    assert doc["n_errors"] == 0 and doc["config"]["scene_check"]["status"] == "overlap allowed"
+    assert doc["suites"]["libero_spatial"]["success_rate"] == 1.0  # the replay of its own demonstration
     with pytest.raises(ValueError, match="not trained on"):
         check_policy_tasks(str(ckpt), [("libero_goal", 0)])
     check_policy_tasks(str(ckpt), [("libero_spatial", 0)])

@@ -50,7 +50,10 @@ def scorer(seen: list):
             }
             for t in range(cfg.trials)
         }
-        doc = aggregate(cfg.to_json(), episodes)
+        from eval.policy_specs import policy_identity
+
+        config = {**cfg.to_json(), "policy_identity": policy_identity(cfg.policy)}  # as validated() sets it
+        doc = aggregate(config, episodes)
         Path(cfg.out).mkdir(parents=True, exist_ok=True)
         write_json_atomic(Path(cfg.out) / "metrics.json", doc)
         return doc

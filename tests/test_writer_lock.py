@@ -17,7 +17,7 @@ def hold(folder, what="holder"):
     code = textwrap.dedent(f"""
         import sys
         from wam.core.writer_lock import WriterLock
-        WriterLock({str(folder)!r}, {what!r}).acquire()
+        lock = WriterLock({str(folder)!r}, {what!r}).acquire()
         print("locked", flush=True)
         sys.stdin.read()
     """)

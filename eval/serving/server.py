@@ -135,9 +135,12 @@ class PolicyServer:
         self.environment_state = bool(getattr(first, "environment_state", False))
         size = image_size or tuple(getattr(first, "image_size", DEFAULT_IMAGE_SIZE))
         self.image_size = (int(size[0]), int(size[1]))
-        from eval.policy_specs import policy_identity, trained_tasks
+        from eval.policy_specs import default_execution, policy_identity, trained_tasks, training_scenes
 
         self.identity = policy_identity(spec)  # what a client keys its runs on (weights, not the address)
+        scenes = training_scenes(spec)
+        self.provenance = scenes[0] if scenes is not None else None  # what the client's guard checks
+        self.execution = default_execution(spec)
         trained = trained_tasks(spec) if not spec.startswith(("ws://", "wss://")) else None
         self.tasks = [list(t) for t in trained] if trained else None  # what a checkpoint was trained on
         self._free: asyncio.Queue | None = None
@@ -162,6 +165,8 @@ class PolicyServer:
             "slots": len(self.policies),
             "max_frame_bytes": self.max_frame_bytes,
             "tasks": self.tasks,
+            "provenance": self.provenance,
+            "execution": self.execution,
         }
 
     # ------------------------------------------------------------------ connections

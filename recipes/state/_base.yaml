@@ -5,7 +5,7 @@
 #       --cameras none --only-success --workers 2 --out datasets/state/libero_spatial
 #   wam-train recipes/state/libero_spatial.yaml data.path=datasets/state/libero_spatial
 #   wam-eval --policy runs/state/libero_spatial/checkpoint-N --suites libero_spatial --trials 50 \
-#       --execution sync:8 --workers 2 --out runs/eval/state_spatial
+#       --workers 2 --out runs/eval/state_spatial     # runs with the suite recipe's `execution`
 task: state_flow_policy
 max_steps: 6000
 batch_size: 128

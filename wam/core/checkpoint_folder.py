@@ -12,6 +12,7 @@ never sees a half-written checkpoint::
         model_config.json      the model's own config + "model_type"
         norm_stats.json        normalisation statistics (data.normalize format)
         config.json            the full resolved training recipe
+        provenance.json        the LIBERO scenes the training data started from (wam.core.scene_provenance)
         ema/                   optional: the EMA weights as a model folder of the same layout
         trainer_state/         optimizer, scheduler, RNG of every rank, data position (state.json), and
                                manifest.json: size and SHA-256 of every file of the folder, written at
@@ -43,6 +44,7 @@ WEIGHTS_INDEX = "model.safetensors.index.json"
 MODEL_CONFIG = "model_config.json"
 NORM_STATS = "norm_stats.json"
 RECIPE = "config.json"
+PROVENANCE = "provenance.json"  # the scenes of the training data (wam.core.scene_provenance)
 TRAINER_STATE = "trainer_state"
 MANIFEST = "manifest.json"  # under TRAINER_STATE
 EMA = "ema"

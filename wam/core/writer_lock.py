@@ -76,6 +76,9 @@ class WriterLock:
             os.close(self._fd)
             self._fd = None
 
+    def __del__(self) -> None:  # an abandoned holder (a writer object dropped mid-run) frees the folder
+        self.release()
+
     def __enter__(self) -> WriterLock:
         return self.acquire()
 

@@ -22,8 +22,9 @@ from safetensors import safe_open
 from torch import nn
 
 from data.normalize import save_stats
-from wam.core.checkpoint_folder import MODEL_CONFIG, NORM_STATS, RECIPE, WEIGHTS_INDEX
+from wam.core.checkpoint_folder import MODEL_CONFIG, NORM_STATS, PROVENANCE, RECIPE, WEIGHTS_INDEX
 from wam.core.fileio import write_json_atomic
+from wam.core.scene_provenance import Scenes, provenance_doc, read_provenance
 from wam.merge import search
 from wam.merge.candidates import GROUP_BYTES, Candidates, MergeInputError, check_weights
 from wam.merge.objective import LossFn, ValidationObjective, compute_loss
@@ -60,6 +61,22 @@ def write_merged(candidates: Candidates, weights: Sequence[float], out: Path,
     top = candidates.folders[int(np.argmax(weights))] / RECIPE
     if top.is_file():  # verbatim: a valid recipe that recipe readers accept; provenance is in the report
         shutil.copyfile(top, out / RECIPE)
+    write_merged_provenance(candidates.folders, out)
+
+
+def write_merged_provenance(folders: Sequence[Path], out: Path) -> None:
+    """``provenance.json`` of a merge: every candidate's training scenes (all of them shaped the weights).
+    Written only when every candidate carries one (otherwise the merge's scenes are unknown)."""
+    files = [Path(f) / PROVENANCE for f in folders]
+    if not all(f.is_file() for f in files):
+        return
+    docs = [read_provenance(f) for f in files]
+    scenes = Scenes()
+    for _, s in docs:
+        scenes = scenes.union(s)
+    datasets = list(dict.fromkeys(d for doc, _ in docs for d in doc["datasets"]))
+    episodes = sum(doc["episodes"] for doc, _ in docs)
+    write_json_atomic(out / PROVENANCE, provenance_doc(datasets, episodes, scenes))
 
 
 def run_merge(

@@ -94,6 +94,9 @@ class Recipe:
     eval_batches: int = 8
     num_workers: int = 2  # DataLoader worker processes per rank
     resume_from: str | None = None  # a checkpoint folder, "latest" (must exist) or "auto" (if any)
+    # how the trained policy is meant to run (an --execution spec, e.g. "sync:4"): every checkpoint's
+    # config.json carries it, and wam-eval / wam-serve use it unless --execution is given
+    execution: str | None = None
     optim: OptimConfig = field(default_factory=OptimConfig)
     ema: EMAConfig = field(default_factory=EMAConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
@@ -110,6 +113,10 @@ class Recipe:
         _check(self.num_workers >= 0, "num_workers must be >= 0")
         _check(self.cpu_threads >= 0, "cpu_threads must be >= 0 (0 = torch's default)")
         _check(bool(self.output_dir), "output_dir must not be empty")
+        if self.execution is not None:
+            from wam.core.execution import make_execution
+
+            make_execution(self.execution)  # an ExecutionConfigError (a ValueError) names what is wrong
 
     def to_dict(self) -> dict:
         return to_dict(self)

@@ -93,6 +93,7 @@ class Task(ABC):
     def __init__(self, recipe: Recipe):
         self.recipe = recipe
         self._norm_stats: dict[str, FeatureStats] | None = None
+        self._provenance: dict | None = None
 
     @abstractmethod
     def build_model(self) -> nn.Module:
@@ -111,6 +112,19 @@ class Task(ABC):
     def compute_losses(self, model: nn.Module, batch: Any) -> Mapping[str, torch.Tensor]:
         """Scalar losses for one batch (already on the model's device). ``"loss"`` is the one minimised;
         every other entry is logged. ``model`` is the bare model (not a DDP / DeepSpeed wrapper)."""
+
+    def provenance(self) -> dict | None:
+        """The scenes of the training data (:mod:`wam.core.scene_provenance`), written into every checkpoint
+        as ``provenance.json`` (None: unknown); by default what :meth:`open_dataset` (or
+        :meth:`record_provenance`) recorded."""
+        return self._provenance
+
+    def record_provenance(self, dataset: LeRobotDataset, episodes: Sequence[int]) -> None:
+        """Record the scenes of ``episodes`` of ``dataset`` (all it trains or validates on)."""
+        from wam.core.scene_provenance import episodes_scenes, provenance_doc
+
+        scenes = episodes_scenes(dataset.row(e) for e in episodes)
+        self._provenance = provenance_doc([str(dataset.root)], len(episodes), scenes)
 
     def norm_stats(self) -> Mapping[str, FeatureStats] | None:
         """Normalisation statistics written to ``norm_stats.json`` in every checkpoint (None: none);
@@ -146,6 +160,7 @@ class Task(ABC):
         if missing:
             raise KeyError(f"data: no normalisation statistics for {missing} in {d.stats or d.path}")
         self._norm_stats = {k: stats[k] for k in stats_keys}
+        self.record_provenance(ds, episodes)
         cut = len(episodes) - d.val_episodes
         return EpisodeSplit(ds, episodes[:cut], episodes[cut:], dict(stats))
 

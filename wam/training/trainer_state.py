@@ -158,6 +158,9 @@ def save_model_files(task: Task, recipe: Recipe, model: nn.Module, folder: Path)
         from data.normalize import save_stats
 
         save_stats(stats, folder / checkpoint.NORM_STATS)
+    provenance = task.provenance()
+    if provenance is not None:
+        write_json_atomic(folder / checkpoint.PROVENANCE, provenance)
 
 
 def save_checkpoint(acc, task: Task, recipe: Recipe, step: int, position: DataPosition, ts: TrainingState,

@@ -76,6 +76,7 @@ class StateFlowTask(Task):
             d: StateFlowDataConfig = self.recipe.data
             self._ds = open_dataset(d.path)
             self._split = split_episodes(self._ds, d.val_episodes, d.only_success)
+            self.record_provenance(self._ds, self._split[0] + self._split[1])
         return self._ds
 
     def model_config(self) -> StateFlowConfig:
