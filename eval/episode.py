@@ -178,6 +178,7 @@ def run_episode(
         )
     recorder = TrajectoryRecorder(env)
     recorder.sample()
+    wants_progress = bool(getattr(policy, "goal_progress", False))
     stage = "policy.reset"
     try:
         if hasattr(policy, "attach"):  # privileged policies (the oracle) read the live sim
@@ -187,6 +188,8 @@ def run_episode(
             if frames is not None and obs.images:
                 frames.append(np.concatenate([obs.images[c] for c in env.cameras], axis=1))
             stage = f"policy.infer at step {t}"
+            if wants_progress:  # as of this observation: stale with it under staleness, like the scene state
+                obs.goal_progress = tracker.progress_vector()
             action = loop.step(t, obs)
             executed = action if perturb is None else np.asarray(perturb(t, action), dtype=np.float32)
             stage = f"env.step at step {t}"

@@ -314,6 +314,11 @@ class ProgressTracker:
     def episode_progress(self) -> float:
         return episode_progress(self.stage_maxima, self.stage_counts)
 
+    def progress_vector(self) -> np.ndarray:
+        """``(J,) float32``: the latched stage of each goal conjunct over its stage count (``M_j / K_j``)."""
+        pairs = zip(self.stage_maxima, self.stage_counts, strict=True)
+        return np.array([m / k for m, k in pairs], np.float32)
+
     @property
     def all_done(self) -> bool:
         """Every sub-goal at its terminal stage (equals the env's success on a success step)."""

@@ -162,3 +162,28 @@ def test_policy_bad_input():
         policy.infer(blind)
     with pytest.raises(KeyError, match="lack"):
         StateFlowPolicy(StateFlowModel(small_config()), {STATE: feature_stats(8)})
+
+
+def test_goal_progress_adds_one_token_and_the_policy_requires_it(tmp_path):
+    from data.normalize import save_stats
+    from wam.policies.state_flow_policy.model import StateFlowModel
+    from wam.policies.state_flow_policy.policy import StateFlowPolicy
+
+    cfg = small_config(goal_progress=True)
+    model = StateFlowModel(cfg)
+    model.save_pretrained(tmp_path)
+    save_stats(stats(), tmp_path / "norm_stats.json")
+    policy = StateFlowPolicy.from_checkpoint(tmp_path)
+    assert policy.goal_progress is True
+    policy.reset(TASK)
+    obs = observation(np.random.default_rng(0))
+    with pytest.raises(ValueError, match="reads goal progress .* and the observation has none"):
+        policy.infer(obs)
+    obs.goal_progress = np.array([0.5], np.float32)
+    ctx = model.encode(policy.batch(obs))
+    assert ctx.tokens.shape[1] == 3 + len(OBJECTS)  # instruction, robot, goal progress, objects
+    obs_done = observation(np.random.default_rng(0))
+    obs_done.goal_progress = np.array([1.0], np.float32)
+    done = model.encode(policy.batch(obs_done))
+    assert not torch.allclose(ctx.tokens[:, 1], done.tokens[:, 1])  # the progress reaches the robot token
+    assert policy.infer(obs).shape == (8, 7)

@@ -177,3 +177,40 @@ def test_perturbed_execution_keeps_the_chosen_action_as_the_label(env):
     np.testing.assert_array_equal(first, second)  # seeded by the episode
     assert first[6] == 0.0 and np.abs(first[:3]).max() > 0
     assert Collector().perturbation(CollectItem("libero_spatial", 0, 5)) is None
+
+
+def test_goal_progress_in_training_is_what_the_runner_gives_at_each_step(demos):
+    """``model.goal_progress``: the dataset-side progress of frame t equals ``Observation.goal_progress`` the
+    runner hands a policy at step t, on a replay of the same episode (same trial, seed, actions)."""
+    from eval.episode import run_episode
+    from wam.core.execution import Sync
+    from wam.policies.state_flow_policy.data import goal_progress
+
+    ds = LeRobotDataset(demos, names=None)
+    e = ds.episode_ids[0]
+    recorded = ds.column("action", e).astype(np.float32)
+    expected, mask = goal_progress(ds, e)
+    j = int(mask[0].sum())
+    assert j == 1 and expected[0, 0] == 0.0 and expected[-1, 0] > 0.5  # libero_spatial task 0: one conjunct
+
+    class Replay:
+        cameras, environment_state, goal_progress = (), True, True
+
+        def __init__(self):
+            self.seen = []
+
+        def reset(self, task):
+            self.t = 0
+
+        def infer(self, obs):
+            self.seen.append(np.asarray(obs.goal_progress, np.float32).copy())
+            self.t += 1
+            return recorded[self.t - 1][None]
+
+    policy = Replay()
+    with LiberoEnv("libero_spatial", 0, cameras=(), environment_state=True) as env:
+        row = ds.row(e)
+        trial, seed = int(row["trial"]), int(row["seed"])
+        result = run_episode(env, policy, Sync(), trial, seed, max_steps=len(recorded))
+    assert result.success and len(policy.seen) == len(recorded), result.error
+    np.testing.assert_allclose(np.stack(policy.seen)[:, :j], expected[:, :j])

@@ -49,6 +49,10 @@ class Observation:
         ``observation.environment_state``; fields and units in ``eval.environment_state``), or None when
         the policy did not ask for it (``Policy.environment_state = True`` asks).
     environment_objects: the K object names, row by row (constant over an episode).
+    goal_progress: ``(J,) float32`` in [0, 1], one value per goal conjunct of the task: its latched stage
+        over its stage count (``M_j / K_j`` of the progress tracker, :mod:`eval.progress`), as of this
+        observation; None unless the policy asked for it (``Policy.goal_progress = True``). Privileged,
+        like the scene state.
     extras: what an execution policy or a wrapper adds (e.g. the committed prefix of real-time chunking).
     """
 
@@ -59,6 +63,7 @@ class Observation:
     extras: dict = field(default_factory=dict)
     environment_state: np.ndarray | None = None
     environment_objects: tuple[str, ...] = ()
+    goal_progress: np.ndarray | None = None
 
 
 @runtime_checkable
@@ -69,6 +74,7 @@ class Policy(Protocol):
       ``cameras``: tuple of camera names to render (default: both; ``()`` disables rendering).
       ``image_size``: ``(height, width)`` per camera (default 128 x 128).
       ``environment_state``: True to receive the privileged scene state in every observation.
+      ``goal_progress``: True to receive the goal conjuncts' progress in every observation.
       ``horizon``: the chunk length H, when fixed (execution policies validate against it up front).
       ``attach(env)``: called with the live ``eval.libero_env.LiberoEnv`` before every ``reset(task)``
         (privileged policies such as the scripted oracle read the simulator through it).

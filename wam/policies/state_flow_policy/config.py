@@ -35,7 +35,10 @@ class StateFlowConfig:
     encoder and the action expert; mlp_ratio: feed-forward width / dim; max_words: instruction words kept;
     time_sampling: training times tau (``uniform``: U[0, 1]; ``beta``: [pi0]'s Beta(1.5, 1) on 1 - tau, more
     samples near noise); flow_samples: (noise, tau) draws per observation in training (the observation is
-    encoded once); inference_steps: Euler steps of the sampler; dropout: in the encoder.
+    encoded once); inference_steps: Euler steps of the sampler; dropout: in the encoder; goal_progress: one
+    more observation token, the progress of each goal conjunct (``Observation.goal_progress``; in training,
+    the dataset's latched ``stage_max`` over the episode's ``stage_counts``), so a policy of a task of several
+    sub-goals reads which are done.
     objects / words / tasks: filled from the training data (:meth:`with_vocabulary`): the scene object names,
     the instruction words, and ``[suite, task_id, instruction]`` of every task trained on.
     """
@@ -52,6 +55,7 @@ class StateFlowConfig:
     flow_samples: int = 1
     inference_steps: int = 10
     dropout: float = 0.0
+    goal_progress: bool = False
     objects: tuple[str, ...] = ()
     words: tuple[str, ...] = ()
     tasks: tuple[tuple[str, int, str], ...] = ()

@@ -22,6 +22,8 @@ from data.features import (
     ACTION,
     ENVIRONMENT_OBJECTS,
     ENVIRONMENT_STATE,
+    MAX_CONJUNCTS,
+    STAGE_MAX,
     STATE,
     FeatureNames,
     unpack_environment_state,
@@ -50,6 +52,41 @@ def open_dataset(path: str, check_videos: bool = False) -> LeRobotDataset:
                 f"{path}: episode {e} has no {ENVIRONMENT_OBJECTS!r} in meta/episodes", path=ds.root
             )
     return ds
+
+
+def goal_progress(ds: LeRobotDataset, episode: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(T, MAX_CONJUNCTS)`` goal progress as each frame's observation saw it, and its mask.
+
+    Frame t's value is the latched stage of each conjunct after the t steps before it (``stage_max`` of
+    frame t - 1, zero at t = 0) over the conjunct's stage count (``stage_counts`` of ``meta/episodes``): what
+    the runner gives a ``goal_progress`` policy at step t (``Observation.goal_progress``)."""
+    row = ds.row(episode)
+    counts = row.get("stage_counts")
+    if STAGE_MAX not in ds.schema.features or not counts:
+        raise DatasetError(
+            f"{ds.root}: episode {episode} has no {STAGE_MAX!r} column or 'stage_counts' (needed by "
+            "model.goal_progress; `wam-data collect` records both)", episode=episode, path=ds.root
+        )
+    latched = ds.column(STAGE_MAX, episode).astype(np.float32)  # (T, MAX_CONJUNCTS), -1 past the conjuncts
+    j = len(counts)
+    out = np.zeros_like(latched)
+    out[1:, :j] = latched[:-1, :j] / np.asarray(counts, np.float32)
+    mask = np.zeros(latched.shape, bool)
+    mask[:, :j] = True
+    return out, mask
+
+
+def pad_goal_progress(progress: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """An observation's ``(J,)`` goal progress -> ``(MAX_CONJUNCTS,)`` values and mask."""
+    if progress is None:
+        raise ValueError("the policy reads goal progress (model.goal_progress) and the observation has none: "
+                         "run it through the episode runner, which fills Observation.goal_progress")
+    p = np.asarray(progress, np.float32).reshape(-1)
+    if len(p) > MAX_CONJUNCTS:
+        raise ValueError(f"goal_progress has {len(p)} conjuncts > MAX_CONJUNCTS={MAX_CONJUNCTS}")
+    out, mask = np.zeros(MAX_CONJUNCTS, np.float32), np.zeros(MAX_CONJUNCTS, bool)
+    out[: len(p)], mask[: len(p)] = p, True
+    return out, mask
 
 
 def episode_objects(ds: LeRobotDataset, episode: int) -> list[str]:
@@ -94,6 +131,7 @@ class StateChunkSource:
         robot, objects, object_ids, object_mask, words, word_mask, actions, action_mask = (
             [] for _ in range(8)
         )
+        goals, goal_masks = [], []
         for e in episodes:
             state = ds.column(STATE, e).astype(np.float32)
             act = normalize(ds.column(ACTION, e).astype(np.float32), stats[ACTION])
@@ -120,6 +158,10 @@ class StateChunkSource:
             idx = np.arange(t)[:, None] + np.arange(h)[None]
             actions.append(act[np.minimum(idx, t - 1)])
             action_mask.append(idx < t)
+            if config.goal_progress:
+                g, gm = goal_progress(ds, e)
+                goals.append(g)
+                goal_masks.append(gm)
         self.arrays = {
             "robot": np.concatenate(robot),
             "objects": np.concatenate(objects),
@@ -130,6 +172,9 @@ class StateChunkSource:
             "actions": np.concatenate(actions).astype(np.float32),
             "action_mask": np.concatenate(action_mask),
         }
+        if config.goal_progress:
+            self.arrays["goal"] = np.concatenate(goals)
+            self.arrays["goal_mask"] = np.concatenate(goal_masks)
         self.n_objects = int(self.arrays["object_mask"].sum(1).max())
 
     def __len__(self) -> int:

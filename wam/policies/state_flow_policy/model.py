@@ -26,6 +26,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from data.features import MAX_CONJUNCTS
 from wam.core.flow_matching import interpolate, sample_noise, sample_time, velocity_target
 from wam.core.pretrained import PretrainedModel
 from wam.policies.state_flow_policy.config import MODEL_TYPE, StateFlowConfig
@@ -140,6 +141,8 @@ class StateFlowModel(PretrainedModel, nn.Module):
 
     model_type = MODEL_TYPE
     config_class = StateFlowConfig
+    config_version = 2  # 2: goal_progress
+    legacy_defaults = {"goal_progress": False}
 
     def __init__(self, config: StateFlowConfig):
         super().__init__()
@@ -156,6 +159,8 @@ class StateFlowModel(PretrainedModel, nn.Module):
         self.object_embed = nn.Embedding(len(c.objects), d)
         self.object_proj = mlp(OBJECT_FEATURES, 2 * d, d)
         self.type_embed = nn.Parameter(torch.zeros(3, d))
+        if c.goal_progress:  # (progress, present) of each of MAX_CONJUNCTS goal conjuncts -> one token
+            self.goal_proj = mlp(2 * MAX_CONJUNCTS, 2 * d, d)
         self.encoder = nn.ModuleList(
             EncoderBlock(d, c.heads, c.mlp_ratio, c.dropout) for _ in range(c.encoder_layers)
         )
@@ -176,7 +181,8 @@ class StateFlowModel(PretrainedModel, nn.Module):
 
     # ------------------------------------------------------------------ encoder
     def encode(self, batch: dict[str, torch.Tensor]) -> Context:
-        """Observation tokens ``(B, 2 + K, dim)`` and their mask (see the module docstring for the batch)."""
+        """Observation tokens ``(B, 2 + K, dim)`` (``3 + K`` with ``goal_progress``: ``batch["goal"]`` and
+        ``batch["goal_mask"]``, ``(B, MAX_CONJUNCTS)``) and their mask (module docstring for the batch)."""
         words, word_mask = batch["words"], batch["word_mask"]
         w = self.word_embed(words) + self.word_pos[: words.shape[1]]
         wm = word_mask.to(w.dtype)[..., None]
@@ -186,8 +192,12 @@ class StateFlowModel(PretrainedModel, nn.Module):
         objects = (
             self.object_embed(batch["object_ids"]) + self.object_proj(batch["objects"]) + self.type_embed[2]
         )
-        tokens = torch.cat([instruction, robot, objects], dim=1)
-        ones = torch.ones(tokens.shape[0], 2, dtype=torch.bool, device=tokens.device)
+        fixed = [instruction, robot]
+        if self.config.goal_progress:
+            goal = torch.cat([batch["goal"], batch["goal_mask"].to(batch["goal"].dtype)], dim=-1)
+            fixed.append(self.goal_proj(goal)[:, None])
+        tokens = torch.cat([*fixed, objects], dim=1)
+        ones = torch.ones(tokens.shape[0], len(fixed), dtype=torch.bool, device=tokens.device)
         mask = torch.cat([ones, batch["object_mask"].bool()], dim=1)
         for block in self.encoder:
             tokens = block(tokens, mask)

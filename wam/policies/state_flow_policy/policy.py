@@ -27,6 +27,7 @@ from data.normalize import FeatureStats, load_stats, normalize, unnormalize
 from wam.core import checkpoint_folder as ckpt
 from wam.core.flow_matching import sample_noise, time_grid
 from wam.core.policy_interface import Observation, sample_flow
+from wam.policies.state_flow_policy.data import pad_goal_progress
 from wam.policies.state_flow_policy.features import STATS_KEYS, Featurizer
 from wam.policies.state_flow_policy.model import Context, StateFlowModel
 
@@ -85,6 +86,7 @@ class StateFlowPolicy:
         self.seed = int(seed)
         self.steps = int(steps or self.config.inference_steps)
         self.horizon = self.config.horizon
+        self.goal_progress = self.config.goal_progress  # asks the runner for Observation.goal_progress
         self.generator = torch.Generator().manual_seed(self.seed)
         self._words: list[int] | None = None
         self._objects: tuple[tuple[str, ...], list[int]] | None = None
@@ -119,7 +121,7 @@ class StateFlowPolicy:
         ids = self._object_ids(tuple(obs.environment_objects))
         state = np.asarray(obs.state, dtype=np.float32)
         words = self._words or [0]
-        return {
+        batch = {
             "robot": torch.from_numpy(self.featurizer.robot(state))[None],
             "objects": torch.from_numpy(self.featurizer.objects(rows, state))[None],
             "object_ids": torch.tensor([ids], dtype=torch.int64),
@@ -127,6 +129,10 @@ class StateFlowPolicy:
             "words": torch.tensor([words], dtype=torch.int64),
             "word_mask": torch.tensor([[bool(self._words)] * len(words)]),
         }
+        if self.goal_progress:
+            goal, mask = pad_goal_progress(obs.goal_progress)
+            batch["goal"], batch["goal_mask"] = torch.from_numpy(goal)[None], torch.from_numpy(mask)[None]
+        return batch
 
     def flow_sampler(self, obs: Observation) -> StateFlowSampler:
         with torch.no_grad():
