@@ -1,17 +1,23 @@
-"""The privileged-state flow policy on one LIBERO suite: demonstrations, timed training, held-out evaluation.
+"""The privileged-state flow policy on one LIBERO suite, measured with a validation split and several seeds.
 
-Stages (each resumable: a rerun skips what is done; outputs under ``--root``):
+Stages, each resumable (a rerun skips every finished piece; outputs under ``ROOT/<suite>/``, the summary in
+``summary.json`` written after each piece):
 
-1. ``collect``: ``wam-data collect --policy oracle --init sampled --cameras none --only-success`` for
-   every task of the suite, ``--episodes`` per task from scene seeds ``1000..`` -- scenes drawn by LIBERO's
-   own samplers, so no demonstration shares one of the 50 fixed init states the evaluation uses;
-2. ``train``: ``wam-train recipes/state/<suite>.yaml`` (wall-clock and CPU time recorded);
-3. ``evaluate``: ``wam-eval`` of the final checkpoint on init states ``0..trials-1`` of every task (all
-   held out), with ``--execution``;
-4. prints the per-task success table, training time and episodes per hour, and writes them to
-   ``ROOT/<suite>/summary.json``.
+1. ``collect``: scripted-oracle demonstrations on sampled scenes, ``--episodes`` per task clean (scene seeds
+   ``1000..``) and ``--dart-episodes`` per task with DART noise ``--action-noise`` (seeds ``2000..``);
+2. ``train``: ``wam-train recipes/state/<suite>.yaml seed=S`` for every ``--seeds`` S (wall and CPU time);
+3. ``validate``: every seed's checkpoint under every ``--executions`` setting on sampled validation scenes
+   (``--init sampled``, trials ``--val-first-trial..``, disjoint from every demonstration's seeds);
+4. ``choose``: the execution setting with the best validation success averaged over seeds (ties: the
+   first listed) -- the only selection made, and made on validation scenes;
+5. ``test``: every seed's checkpoint, once, with the chosen setting, on the fixed init states
+   ``0..trials-1`` (``--trials``, 50: all of them, the test set).
 
-    python benchmarks/state_policy_suite.py libero_spatial --episodes 50 --trials 50 --workers 2
+It prints, and writes to the summary, the per-task table (mean and standard deviation over seeds, validation
+and test side by side), training time and episodes per hour.
+
+    python benchmarks/state_policy_suite.py libero_10 --seeds 0 1 2 --executions sync:1 sync:4
+    python benchmarks/state_policy_suite.py libero_10 --seeds 0 --executions sync:1 model.goal_progress=true
 """
 
 from __future__ import annotations
@@ -24,7 +30,11 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
+CLEAN_FIRST_SEED, DART_FIRST_SEED = 1000, 2000
+VALIDATION_FIRST_TRIAL = 5000  # sampled-scene seeds far from the demonstrations' 1000.. and 2000..
 
 
 def cpu_seconds() -> float:
@@ -33,29 +43,41 @@ def cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def collect(suite: str, out: Path, episodes: int, workers: int) -> dict:
+def collect(
+    suite: str, tasks: list[int] | None, out: Path, episodes: int, first_seed: int, noise: float, workers: int
+) -> dict:
     from data.collect import collect as run
     from data.collect import expand_items
 
     t0 = time.perf_counter()
     summary = run(
-        expand_items([suite], None, range(1000, 1000 + episodes), init="sampled"),
+        expand_items([suite], tasks, range(first_seed, first_seed + episodes), init="sampled"),
         out,
         workers=workers,
         cameras=(),
         only_success=True,
+        action_noise=noise,
     )
-    summary["wall_s"] = time.perf_counter() - t0
-    return summary
+    # requested / written / failed: the oracle's own success on these scenes is 1 - failed / attempted
+    return {**summary, "wall_s": time.perf_counter() - t0, "noise": noise}
 
 
-def train(suite: str, data: Path, run: Path, overrides: list[str]) -> dict:
+def train(suite: str, data: Path, run: Path, seed: int, overrides: list[str]) -> dict:
     from wam.core.checkpoint_folder import latest_checkpoint
     from wam.training.cli import main as wam_train
 
     recipe = ROOT / "recipes" / "state" / f"{suite}.yaml"
     t0, c0 = time.perf_counter(), cpu_seconds()
-    rc = wam_train([str(recipe), f"data.path={data}", f"output_dir={run}", "resume_from=auto", *overrides])
+    rc = wam_train(
+        [
+            str(recipe),
+            f"data.path={data}",
+            f"output_dir={run}",
+            f"seed={seed}",
+            "resume_from=auto",
+            *overrides,
+        ]
+    )
     if rc:
         raise SystemExit(f"wam-train failed with status {rc}")
     return {
@@ -65,7 +87,18 @@ def train(suite: str, data: Path, run: Path, overrides: list[str]) -> dict:
     }
 
 
-def evaluate(suite: str, checkpoint: str, out: Path, trials: int, workers: int, execution: str) -> dict:
+def evaluate(
+    suite: str,
+    tasks: list[int] | None,
+    checkpoint: str,
+    out: Path,
+    execution: str,
+    trials: int,
+    first_trial: int,
+    init: str,
+    workers: int,
+) -> dict:
+    """One ``wam-eval`` run; returns the per-task success rates, the mean and the wall time."""
     from eval.runner import EvalConfig
     from eval.runner import evaluate as run
 
@@ -74,57 +107,158 @@ def evaluate(suite: str, checkpoint: str, out: Path, trials: int, workers: int, 
         EvalConfig(
             policy=checkpoint,
             suites=(suite,),
+            tasks=tuple(tasks) if tasks else None,
             trials=trials,
+            first_trial=first_trial,
+            init=init,
             workers=workers,
             out=str(out),
             execution=execution,
         )
     )
-    return {"wall_s": time.perf_counter() - t0, "doc": doc}
+    s = doc["suites"][suite]
+    return {
+        "wall_s": time.perf_counter() - t0,
+        "episodes": s["n_episodes"],
+        "success": s["success_rate"],
+        "progress": s.get("episode_progress"),
+        "per_task": {k: t["success_rate"] for k, t in s["tasks"].items()},
+    }
+
+
+def mean_sd(values: list[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (0 for one value)."""
+    a = np.asarray(values, float)
+    return float(a.mean()), float(a.std(ddof=1)) if len(a) > 1 else 0.0
+
+
+def table(runs: list[dict]) -> dict[str, tuple[float, float]]:
+    """Per task and ``mean``: (mean, sd) over seeds of the success rate."""
+    tasks = sorted(runs[0]["per_task"], key=int)
+    out = {k: mean_sd([r["per_task"][k] for r in runs]) for k in tasks}
+    out["mean"] = mean_sd([r["success"] for r in runs])
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("suite")
+    p.add_argument("--tasks", type=int, nargs="+", default=None, help="task ids (default: all)")
     p.add_argument("--root", default="runs/state_suite", help="output folder (resumable)")
-    p.add_argument("--episodes", type=int, default=50, help="demonstrations per task")
-    p.add_argument("--trials", type=int, default=50, help="held-out init states per task")
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--execution", default="sync:8")
+    p.add_argument("--tag", default="", help="name of this configuration (default: from the overrides)")
     p.add_argument("--data", default=None, help="use this dataset instead of collecting one")
+    p.add_argument("--episodes", type=int, default=50, help="clean demonstrations per task")
+    p.add_argument("--dart-episodes", type=int, default=50, help="DART demonstrations per task")
+    p.add_argument("--action-noise", type=float, default=0.3, help="DART noise sigma")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds")
+    p.add_argument(
+        "--executions", nargs="+", default=["sync:1", "sync:4"], help="candidates, chosen on validation"
+    )
+    p.add_argument("--val-trials", type=int, default=10, help="validation scenes per task")
+    p.add_argument("--val-first-trial", type=int, default=VALIDATION_FIRST_TRIAL)
+    p.add_argument("--trials", type=int, default=50, help="fixed init states per task (the test set)")
+    p.add_argument("--skip-test", action="store_true", help="stop after the choice (lever studies)")
+    p.add_argument("--workers", type=int, default=2)
     p.add_argument("overrides", nargs="*", help="recipe overrides key=value")
-    args = p.parse_args(argv)
-    root = Path(args.root) / args.suite
+    args = p.parse_intermixed_args(argv)
+    from wam.core.fileio import write_json_atomic
+
+    suite_root = Path(args.root) / args.suite
+    data = Path(args.data) if args.data else suite_root / "data"
+    tag = args.tag or ("_".join(o.replace("=", "-").replace(".", "-") for o in args.overrides) or "recipe")
+    root = suite_root / tag
     root.mkdir(parents=True, exist_ok=True)
     summary_path = root / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-    data = Path(args.data) if args.data else root / "data"
-    if not args.data and "collect" not in summary:
-        summary["collect"] = collect(args.suite, data, args.episodes, args.workers)
-    if "train" not in summary:
-        summary["train"] = train(args.suite, data, root / "run", args.overrides)
-    result = evaluate(
-        args.suite, summary["train"]["checkpoint"], root / "eval", args.trials, args.workers, args.execution
-    )
-    suite_doc = result["doc"]["suites"][args.suite]
-    n = suite_doc["n_episodes"]
-    summary["evaluate"] = {
-        "wall_s": result["wall_s"],
-        "episodes": n,
-        "success_rate": suite_doc["success_rate"],
-        "per_task": {k: t["success_rate"] for k, t in suite_doc["tasks"].items()},
-        "execution": args.execution,
-    }
-    from wam.core.fileio import write_json_atomic
+    summary.setdefault("overrides", args.overrides)
 
-    write_json_atomic(summary_path, summary)
-    ev, tr = summary["evaluate"], summary["train"]
-    print(f"{args.suite}: success {ev['success_rate']:.1%} over {n} held-out episodes ({args.execution})")
-    print("per task: " + ", ".join(f"{k}: {v:.0%}" for k, v in ev["per_task"].items()))
+    def save() -> None:
+        write_json_atomic(summary_path, summary)
+
+    if not args.data:
+        for name, n, first, noise in (
+            ("clean", args.episodes, CLEAN_FIRST_SEED, 0.0),
+            ("dart", args.dart_episodes, DART_FIRST_SEED, args.action_noise),
+        ):
+            key = f"collect_{name}"
+            if n and key not in summary:
+                summary[key] = collect(args.suite, args.tasks, data, n, first, noise, args.workers)
+                save()
+    trained = summary.setdefault("train", {})
+    for s in args.seeds:
+        if str(s) not in trained:
+            trained[str(s)] = train(args.suite, data, root / f"seed{s}", s, args.overrides)
+            save()
+    val = summary.setdefault("validate", {})
+    for ex in args.executions:
+        for s in args.seeds:
+            key = f"{ex}/seed{s}"
+            if key not in val:
+                out = root / "eval" / f"val_{ex.replace(':', '-')}_seed{s}"
+                val[key] = evaluate(
+                    args.suite,
+                    args.tasks,
+                    trained[str(s)]["checkpoint"],
+                    out,
+                    ex,
+                    args.val_trials,
+                    args.val_first_trial,
+                    "sampled",
+                    args.workers,
+                )
+                save()
+    scores = {ex: mean_sd([val[f"{ex}/seed{s}"]["success"] for s in args.seeds])[0] for ex in args.executions}
+    chosen = max(args.executions, key=lambda ex: (scores[ex], -args.executions.index(ex)))
+    summary["choice"] = {"execution": chosen, "validation_success": scores}
+    save()
+    test = summary.setdefault("test", {})
+    if not args.skip_test:
+        for s in args.seeds:
+            key = f"{chosen}/seed{s}"
+            if key not in test:
+                out = root / "eval" / f"test_{chosen.replace(':', '-')}_seed{s}"
+                test[key] = evaluate(
+                    args.suite,
+                    args.tasks,
+                    trained[str(s)]["checkpoint"],
+                    out,
+                    chosen,
+                    args.trials,
+                    0,
+                    "fixed",
+                    args.workers,
+                )
+                save()
+    val_table = table([val[f"{chosen}/seed{s}"] for s in args.seeds])
+    summary["validation_table"] = val_table
+    test_runs = [test[f"{chosen}/seed{s}"] for s in args.seeds if f"{chosen}/seed{s}" in test]
+    if len(test_runs) == len(args.seeds):
+        summary["test_table"] = test_table = table(test_runs)
+    else:
+        test_table = None
+    save()
+
+    def cell(t: dict, k: str) -> str:
+        m, sd = t[k]
+        return f"{100 * m:.0f} ± {100 * sd:.0f}"
+
+    keys = list(val_table)
     print(
-        f"training {tr['wall_s'] / 60:.1f} min wall, {tr['cpu_s'] / 60:.1f} min CPU; "
-        f"evaluation {ev['wall_s'] / 60:.1f} min ({3600 * n / max(ev['wall_s'], 1e-9):.0f} episodes/h, "
-        f"{args.workers} workers); {os.cpu_count()} cores"
+        f"{args.suite} [{tag}], {len(args.seeds)} seeds, execution {chosen} (validation: "
+        + ", ".join(f"{ex} {100 * v:.1f} %" for ex, v in scores.items())
+        + ")"
+    )
+    print("| | " + " | ".join(keys) + " |")
+    print("|---" * (len(keys) + 1) + "|")
+    print("| validation, success % | " + " | ".join(cell(val_table, k) for k in keys) + " |")
+    if test_table:
+        print("| test, success % | " + " | ".join(cell(test_table, k) for k in keys) + " |")
+    walls = [t["wall_s"] for t in trained.values()]
+    evals = list(val.values()) + list(test.values())
+    eph = 3600 * sum(r["episodes"] for r in evals) / max(sum(r["wall_s"] for r in evals), 1e-9)
+    print(
+        f"training {np.median(walls) / 60:.1f} min wall (median of {len(walls)}); evaluation "
+        f"{eph:.0f} episodes/h with {args.workers} workers; {os.cpu_count()} cores"
     )
     return 0
 

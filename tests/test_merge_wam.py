@@ -84,7 +84,8 @@ def test_fine_tuned_subset_models_merge_into_a_better_held_out_model(experiment,
     assert "identical in every candidate" in report["validation"]["stats"]
     assert report["merged_loss"] < min(report["candidate_losses"]), report
     assert sorted(p.name for p in out.iterdir()) == [
-        "config.json", "merge_report.json", "model.safetensors", "model_config.json", "norm_stats.json"]
+        "config.json", "merge_report.json", "model.safetensors", "model_config.json", "norm_stats.json",
+        "provenance.json"]  # provenance: the candidates' training scenes, for wam-eval's guard
 
     from wam.core.policy_interface import Observation
     from wam.core.policy_types import load_checkpoint_policy
