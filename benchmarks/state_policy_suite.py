@@ -121,7 +121,7 @@ def evaluate(
         "wall_s": time.perf_counter() - t0,
         "episodes": s["n_episodes"],
         "success": s["success_rate"],
-        "progress": s.get("episode_progress"),
+        "progress": s.get("overall_mean_progress"),
         "per_task": {k: t["success_rate"] for k, t in s["tasks"].items()},
     }
 
