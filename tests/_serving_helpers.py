@@ -104,6 +104,21 @@ def privileged():
     return Privileged(cameras=())
 
 
+class GoalReader(Echo):
+    """Reads the goal progress: row 0 = the progress values, the rest zero."""
+
+    goal_progress = True
+
+    def infer(self, obs):
+        chunk = np.zeros((self.horizon, 7), np.float32)
+        chunk[0, : len(obs.goal_progress)] = obs.goal_progress
+        return chunk
+
+
+def goal_reader():
+    return GoalReader(cameras=())
+
+
 class Slow(Echo):
     def infer(self, obs):
         time.sleep(float(os.environ.get("WAM_TEST_SLOW_S", "0.5")))

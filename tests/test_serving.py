@@ -291,6 +291,18 @@ def test_privileged_state_travels_as_our_extension():
             client.infer(Observation(images={}, state=np.zeros(8, np.float32), task="t"))
 
 
+def test_goal_progress_travels_as_our_extension():
+    with serve("_serving_helpers:goal_reader") as srv:
+        client = RemotePolicy(srv.url, connect_timeout=5)
+        assert client.goal_progress is True and client.environment_state is False
+        client.reset("t")
+        o = Observation(images={}, state=np.zeros(8, np.float32), task="t",
+                        goal_progress=np.array([0.25, 1.0], np.float32))
+        np.testing.assert_array_equal(client.infer(o)[0, :3], [0.25, 1.0, 0.0])
+        with pytest.raises(RemotePolicyError, match="goal_progress.*carries none"):
+            client.infer(Observation(images={}, state=np.zeros(8, np.float32), task="t"))
+
+
 def test_bad_server_setups_are_refused_before_listening(capsys):
     with pytest.raises(ServeError, match="reads the live simulator"):
         PolicyServer("oracle", port=0)

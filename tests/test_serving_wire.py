@@ -142,3 +142,16 @@ def test_encoding_needs_what_the_server_reads():
         wire.encode_observation(obs(images={}), ("wrist",), None)
     with pytest.raises(wire.RequestError, match="carries no environment state"):
         wire.encode_observation(obs(), (), None, environment_state=True)
+
+
+def test_goal_progress_round_trip_and_its_checks():
+    o = obs(goal_progress=np.array([0.5, 0.0], np.float32))
+    msg = wire.encode_observation(o, (), None, extensions=True, goal_progress=True)
+    back = wire.decode_observation(wire.unpackb(wire.packb(msg)), (), goal_progress=True)
+    np.testing.assert_array_equal(back.goal_progress, [0.5, 0.0])
+    assert wire.decode_observation(msg, ()).goal_progress is None  # a policy that does not read it
+    with pytest.raises(wire.RequestError, match="carries none"):
+        wire.encode_observation(obs(), (), None, goal_progress=True)
+    for bad in (np.array([1.5], np.float32), np.zeros((1, 2), np.float32), np.array([1], np.int64)):
+        with pytest.raises(wire.RequestError, match="'observation/goal_progress' must be a \\(J,\\) float"):
+            wire.decode_observation({**msg, wire.GOAL_PROGRESS_KEY: bad}, (), goal_progress=True)

@@ -188,6 +188,7 @@ class RemotePolicy:
         else:
             self.send_size, self.image_size = OPENPI_IMAGE_SIZE, OPENPI_RENDER_SIZE
         self.environment_state = bool(meta.get("environment_state", False))
+        self.goal_progress = bool(meta.get("goal_progress", False))  # the runner then fills it
         if meta.get("action_horizon") is not None:
             self.horizon = int(meta["action_horizon"])
         if meta.get("requires_whole_chunks"):
@@ -326,7 +327,7 @@ class RemotePolicy:
         t0 = time.perf_counter()
         try:
             msg = wire.encode_observation(
-                obs, self.cameras, self.send_size, self.extensions, self.environment_state
+                obs, self.cameras, self.send_size, self.extensions, self.environment_state, self.goal_progress
             )
         except wire.RequestError as e:
             raise RemotePolicyError(f"cannot query {self.url}: {e}") from None

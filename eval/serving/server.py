@@ -133,6 +133,7 @@ class PolicyServer:
         first = self.policies[0]
         self.cameras = tuple(getattr(first, "cameras", CAMERAS))
         self.environment_state = bool(getattr(first, "environment_state", False))
+        self.goal_progress = bool(getattr(first, "goal_progress", False))
         size = image_size or tuple(getattr(first, "image_size", DEFAULT_IMAGE_SIZE))
         self.image_size = (int(size[0]), int(size[1]))
         from eval.policy_specs import default_execution, policy_identity, trained_tasks, training_scenes
@@ -161,6 +162,7 @@ class PolicyServer:
             "image_keys": {cam: wire.IMAGE_KEYS[cam] for cam in self.cameras},
             "image_size": list(self.image_size),
             "environment_state": self.environment_state,
+            "goal_progress": self.goal_progress,
             "requires_whole_chunks": bool(getattr(first, "requires_whole_chunks", False)),
             "slots": len(self.policies),
             "max_frame_bytes": self.max_frame_bytes,
@@ -238,7 +240,7 @@ class PolicyServer:
             await asyncio.to_thread(session.policy.reset, prompt)
             session.prompt, session.next_step = prompt, 0
             return {wire.RESET_KEY: True, wire.TIMING_KEY: {"reset_ms": (time.monotonic() - t0) * 1e3}}
-        obs = wire.decode_observation(msg, self.cameras, self.environment_state)
+        obs = wire.decode_observation(msg, self.cameras, self.environment_state, self.goal_progress)
         if obs.task != session.prompt:
             await asyncio.to_thread(session.policy.reset, obs.task)
             session.prompt = obs.task

@@ -16,8 +16,9 @@ Request and reply (openpi's LIBERO client; keys in :data:`IMAGE_KEYS` and the co
 Our extensions, sent only to a server whose metadata holds ``"wam_protocol"`` (openpi servers never see
 them): ``"observation/step"`` (int, the control step), ``"observation/environment_state"`` ((K, F)
 float32, the privileged scene state) with ``"observation/environment_objects"`` (K names), for policies
-that declare ``environment_state = True``; and the control message ``{"reset": True, "prompt": str}``,
-answered with ``{"reset": True, "server_timing": {"reset_ms": float}}``.
+that declare ``environment_state = True``; ``"observation/goal_progress"`` ((J,) float32, each goal
+conjunct's latched progress) for policies that declare ``goal_progress = True``; and the control message
+``{"reset": True, "prompt": str}``, answered with ``{"reset": True, "server_timing": {"reset_ms": float}}``.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ PROMPT_KEY = "prompt"
 STEP_KEY = "observation/step"
 ENV_STATE_KEY = "observation/environment_state"
 ENV_OBJECTS_KEY = "observation/environment_objects"
+GOAL_PROGRESS_KEY = "observation/goal_progress"
 RESET_KEY = "reset"
 ACTIONS_KEY = "actions"
 TIMING_KEY = "server_timing"
@@ -151,11 +153,12 @@ def encode_observation(
     image_size: tuple[int, int] | None,
     extensions: bool = False,
     environment_state: bool = False,
+    goal_progress: bool = False,
 ) -> dict:
     """The request dict for ``obs``: the ``cameras`` views resized to ``image_size`` (None: as rendered).
 
-    ``extensions`` adds ``observation/step``; ``environment_state`` adds the privileged scene state
-    (a :class:`RequestError` if ``obs`` has none).
+    ``extensions`` adds ``observation/step``; ``environment_state`` adds the privileged scene state and
+    ``goal_progress`` the goal conjuncts' progress (a :class:`RequestError` if ``obs`` has none).
     """
     msg: dict[str, Any] = {}
     for cam in cameras:
@@ -177,6 +180,13 @@ def encode_observation(
             )
         msg[ENV_STATE_KEY] = np.asarray(obs.environment_state, dtype=np.float32)
         msg[ENV_OBJECTS_KEY] = [str(name) for name in obs.environment_objects]
+    if goal_progress:
+        if obs.goal_progress is None:
+            raise RequestError(
+                f"the served policy reads {GOAL_PROGRESS_KEY}, but the observation carries none (the runner "
+                "fills it for policies with goal_progress = True)"
+            )
+        msg[GOAL_PROGRESS_KEY] = np.asarray(obs.goal_progress, dtype=np.float32)
     return msg
 
 
@@ -188,11 +198,14 @@ def _array(msg: dict, key: str) -> np.ndarray:
     return value
 
 
-def decode_observation(msg: Any, cameras: tuple[str, ...], environment_state: bool = False) -> Observation:
+def decode_observation(
+    msg: Any, cameras: tuple[str, ...], environment_state: bool = False, goal_progress: bool = False
+) -> Observation:
     """The :class:`Observation` in request ``msg`` (only the ``cameras`` a policy reads are required).
 
     Images must be ``(H, W, 3) uint8``; the state ``(8,)`` of any real dtype (cast to float32); the prompt a
-    string. ``environment_state`` requires the privileged keys. Without ``observation/step`` the step is 0.
+    string. ``environment_state`` requires the privileged keys, ``goal_progress`` a ``(J,)`` float array in
+    [0, 1]. Without ``observation/step`` the step is 0.
     Every array of the result is a writable copy.
     """
     if not isinstance(msg, dict):
@@ -234,6 +247,15 @@ def decode_observation(msg: Any, cameras: tuple[str, ...], environment_state: bo
                 f"{env_state.shape[0]} rows"
             )
         env_state, objects = env_state.astype(np.float32), tuple(names)
+    progress = None
+    if goal_progress:
+        progress = _array(msg, GOAL_PROGRESS_KEY)
+        if progress.ndim != 1 or progress.dtype.kind != "f" or not np.all((progress >= 0) & (progress <= 1)):
+            raise RequestError(
+                f"{GOAL_PROGRESS_KEY!r} must be a (J,) float array in [0, 1], got {progress.dtype} "
+                f"{progress.shape}"
+            )
+        progress = progress.astype(np.float32)
     return Observation(
         images=images,
         state=state.astype(np.float32),
@@ -241,4 +263,5 @@ def decode_observation(msg: Any, cameras: tuple[str, ...], environment_state: bo
         step=step,
         environment_state=env_state,
         environment_objects=objects,
+        goal_progress=progress,
     )
