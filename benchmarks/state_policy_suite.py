@@ -189,46 +189,35 @@ def main(argv: list[str] | None = None) -> int:
         if str(s) not in trained:
             trained[str(s)] = train(args.suite, data, root / f"seed{s}", s, args.overrides)
             save()
-    val = summary.setdefault("validate", {})
+    val, test = summary.setdefault("validate", {}), summary.setdefault("test", {})
+    splits = {  # split -> (its results, init, first trial, trials)
+        "val": (val, "sampled", args.val_first_trial, args.val_trials),
+        "test": (test, "fixed", 0, args.trials),
+    }
+
+    def scored(split: str, ex: str, seed: int) -> None:
+        """Evaluate seed ``seed``'s checkpoint under ``ex`` on ``split``'s scenes unless recorded already
+        for the same scenes."""
+        results, init, first, trials = splits[split]
+        key, scenes = f"{ex}/seed{seed}", [init, first, trials]
+        if results.get(key, {}).get("scenes") == scenes:
+            return
+        out = root / "eval" / f"{split}_{ex.replace(':', '-')}_seed{seed}"
+        checkpoint = trained[str(seed)]["checkpoint"]
+        r = evaluate(args.suite, args.tasks, checkpoint, out, ex, trials, first, init, args.workers)
+        results[key] = {**r, "scenes": scenes}
+        save()
+
     for ex in args.executions:
         for s in args.seeds:
-            key = f"{ex}/seed{s}"
-            if key not in val:
-                out = root / "eval" / f"val_{ex.replace(':', '-')}_seed{s}"
-                val[key] = evaluate(
-                    args.suite,
-                    args.tasks,
-                    trained[str(s)]["checkpoint"],
-                    out,
-                    ex,
-                    args.val_trials,
-                    args.val_first_trial,
-                    "sampled",
-                    args.workers,
-                )
-                save()
+            scored("val", ex, s)
     scores = {ex: mean_sd([val[f"{ex}/seed{s}"]["success"] for s in args.seeds])[0] for ex in args.executions}
     chosen = max(args.executions, key=lambda ex: (scores[ex], -args.executions.index(ex)))
     summary["choice"] = {"execution": chosen, "validation_success": scores}
     save()
-    test = summary.setdefault("test", {})
     if not args.skip_test:
         for s in args.seeds:
-            key = f"{chosen}/seed{s}"
-            if key not in test:
-                out = root / "eval" / f"test_{chosen.replace(':', '-')}_seed{s}"
-                test[key] = evaluate(
-                    args.suite,
-                    args.tasks,
-                    trained[str(s)]["checkpoint"],
-                    out,
-                    chosen,
-                    args.trials,
-                    0,
-                    "fixed",
-                    args.workers,
-                )
-                save()
+            scored("test", chosen, s)
     val_table = table([val[f"{chosen}/seed{s}"] for s in args.seeds])
     summary["validation_table"] = val_table
     test_runs = [test[f"{chosen}/seed{s}"] for s in args.seeds if f"{chosen}/seed{s}" in test]

@@ -11,13 +11,11 @@ from __future__ import annotations
 import json
 import re
 import shutil
-import subprocess
-import sys
-import textwrap
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _lock_helpers import hold
 
 from data.cli import main as wam_data
 from eval.cli import main as wam_eval
@@ -35,20 +33,6 @@ def eval_args(policy, out, *extra):
     return ["--policy", str(policy), "--suites", "libero_spatial", "--tasks", "0", "--trials", "1",
             "--max-steps", "2", "--out", str(out), "--quiet", *extra]
 
-
-def holder(folder: Path):
-    """Another process that takes ``folder``'s writer lock and keeps it until its stdin closes."""
-    code = textwrap.dedent(f"""
-        import sys
-        from wam.core.writer_lock import WriterLock
-        lock = WriterLock({str(folder)!r}, "wam-eval").acquire()
-        print("locked", flush=True)
-        sys.stdin.read()
-    """)
-    proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                            text=True)
-    assert proc.stdout.readline().strip() == "locked"
-    return proc
 
 
 # ---------------------------------------------------------------------------------------- broken
@@ -76,14 +60,14 @@ def test_evaluation_resumes_on_the_policys_content_not_its_path(tmp_path, capsys
 
 def test_a_second_writer_of_a_run_folder_or_a_dataset_is_refused_naming_the_first(tmp_path, capsys):
     out = tmp_path / "eval"
-    proc = holder(out)
+    proc = hold(out, "wam-eval")
     try:
         assert wam_eval(eval_args("zero", out)) == 2
         err = capsys.readouterr().err
         assert "is being written by another process" in err and f"pid {proc.pid}" in err
         assert not (out / "metrics.json").exists()
         data = tmp_path / "data"
-        proc2 = holder(data)
+        proc2 = hold(data, "wam-eval")
         try:
             rc = wam_data(["collect", "--suites", "libero_spatial", "--tasks", "0", "--episodes", "1",
                            "--cameras", "none", "--out", str(data)])
@@ -237,7 +221,7 @@ def test_watch_does_not_take_another_policys_evaluation_as_done(tmp_path):
 
 def test_a_second_training_into_one_output_dir_is_refused(tmp_path, capsys):
     out = tmp_path / "toy"
-    proc = holder(out)
+    proc = hold(out, "wam-eval")
     try:
         assert wam_train([str(ROOT / "recipes/tiny/toy.yaml"), f"output_dir={out}", "max_steps=2"]) == 2
         assert f"pid {proc.pid}" in capsys.readouterr().err

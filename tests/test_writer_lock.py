@@ -4,27 +4,11 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
-import sys
-import textwrap
 
 import pytest
+from _lock_helpers import hold
 
 from wam.core.writer_lock import LOCK_NAME, FolderLocked, WriterLock
-
-
-def hold(folder, what="holder"):
-    code = textwrap.dedent(f"""
-        import sys
-        from wam.core.writer_lock import WriterLock
-        lock = WriterLock({str(folder)!r}, {what!r}).acquire()
-        print("locked", flush=True)
-        sys.stdin.read()
-    """)
-    proc = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-                            text=True)
-    assert proc.stdout.readline().strip() == "locked"
-    return proc
 
 
 def test_a_second_process_is_refused_naming_the_holder_until_it_ends(tmp_path):
