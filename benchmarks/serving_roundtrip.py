@@ -100,8 +100,8 @@ def _stats(dim: int) -> FeatureStats:
 
 
 def make_state_checkpoint(folder: Path) -> str:
+    from wam.policies.privileged_state import SCENE_JOINTS, SCENE_POSITION
     from wam.policies.state_flow_policy.config import StateFlowConfig
-    from wam.policies.state_flow_policy.features import SCENE_JOINTS, SCENE_POSITION
     from wam.policies.state_flow_policy.model import StateFlowModel
 
     torch.manual_seed(0)

@@ -317,8 +317,8 @@ def state_policy_checkpoint(folder: Path, objects, instruction: str, suite: str,
     import torch
 
     from data.normalize import FeatureStats, save_stats
+    from wam.policies.privileged_state import SCENE_JOINTS, SCENE_POSITION
     from wam.policies.state_flow_policy.config import StateFlowConfig
-    from wam.policies.state_flow_policy.features import SCENE_JOINTS, SCENE_POSITION
     from wam.policies.state_flow_policy.model import StateFlowModel
 
     def stats(dim, lo=-1.0, hi=1.0):

@@ -10,12 +10,13 @@ from _state_flow_helpers import OBJECTS, TASK, feature_stats, observation, small
 from data.features import STATE, pack_environment_state, unpack_environment_state
 from wam.core.policy_interface import ENV_STATE_FIELDS, FlowPolicy, sample_flow
 from wam.core.rotation import axis_angle_to_matrix
-from wam.policies.state_flow_policy.config import StateFlowConfig, instruction_words
-from wam.policies.state_flow_policy.features import (
+from wam.policies.privileged_state import (
     Featurizer,
+    instruction_words,
     object_rotations,
     rotation_6d,
 )
+from wam.policies.state_flow_policy.config import StateFlowConfig
 from wam.policies.state_flow_policy.model import StateFlowModel
 from wam.policies.state_flow_policy.policy import StateFlowPolicy
 

@@ -138,7 +138,7 @@ def test_overfit_two_demos_and_replay_the_closed_loop(demos, tmp_path):
 
 
 def test_a_dataset_without_the_privileged_column_is_refused(tmp_path):
-    from wam.policies.state_flow_policy.data import open_dataset
+    from wam.policies.privileged_state_data import open_dataset
 
     root = tmp_path / "plain"
     with DatasetWriter(root, Schema(libero_features((32, 32)))) as w:
@@ -184,7 +184,7 @@ def test_goal_progress_in_training_is_what_the_runner_gives_at_each_step(demos):
     runner hands a policy at step t, on a replay of the same episode (same trial, seed, actions)."""
     from eval.episode import run_episode
     from wam.core.execution import Sync
-    from wam.policies.state_flow_policy.data import goal_progress
+    from wam.policies.privileged_state_data import goal_progress
 
     ds = LeRobotDataset(demos, names=None)
     e = ds.episode_ids[0]

@@ -8,12 +8,14 @@ sampling as an option). It exposes its velocity function (:class:`wam.core.polic
 so latency-aware samplers (real-time chunking, [RTC]) can guide it.
 
 * :mod:`.config`: the architecture and the vocabularies (``model_config.json``);
-* :mod:`.features`: observation -> model inputs (numpy, shared by training and inference);
 * :mod:`.model`: :class:`StateFlowModel`, its loss and its velocity;
-* :mod:`.data`: per-frame ``(observation, action chunk)`` samples of a LeRobot dataset;
 * :mod:`.task`: the trainer task (``task: state_flow_policy`` in a recipe);
 * :mod:`.policy`: :class:`StateFlowPolicy` for ``wam-eval --policy CHECKPOINT``;
 * :mod:`.tiny`: a tiny random checkpoint and an observation it accepts (tests).
+
+The features, vocabularies, observation tokens, per-frame samples and the data side of the task are those of
+every privileged-state type: :mod:`wam.policies.privileged_state`, :mod:`~wam.policies.privileged_state_data`
+and :mod:`~wam.policies.privileged_state_task`.
 """
 
 from wam.core.policy_types import PolicyType

@@ -1,6 +1,7 @@
 """The privileged-state flow policy's config: architecture (from the recipe), vocabularies (from data).
 
-A recipe's ``model`` section sets the architecture fields; :meth:`StateFlowConfig.with_vocabulary` fills in
+A recipe's ``model`` section sets the architecture fields; ``with_vocabulary``
+(:class:`~wam.policies.privileged_state.PrivilegedVocabulary`) fills in
 what the training data decides — the scene object names, the instruction words and the tasks trained on — so
 that one ``model_config.json`` says everything a checkpoint can be run on. Bad input at inference (an object,
 an instruction or a suite the checkpoint never saw) is a named error, not a silent guess.
@@ -8,26 +9,18 @@ an instruction or a suite the checkpoint never saw) is a named error, not a sile
 
 from __future__ import annotations
 
-import dataclasses
-import re
 from dataclasses import dataclass
 from typing import Literal
 
 from wam.core.policy_interface import ACTION_DIM, MAX_ENV_OBJECTS
+from wam.policies.privileged_state import PrivilegedVocabulary
 from wam.policies.state_flow_policy import POLICY_TYPE
 
 MODEL_TYPE = POLICY_TYPE.name  # the one home of the name: the registration
-UNKNOWN_WORD = "<unk>"
-_WORD = re.compile(r"[a-z0-9]+")
-
-
-def instruction_words(text: str) -> list[str]:
-    """The lower-case alphanumeric words of an instruction (the tokenisation of the word vocabulary)."""
-    return _WORD.findall(text.lower())
 
 
 @dataclass(frozen=True)
-class StateFlowConfig:
+class StateFlowConfig(PrivilegedVocabulary):
     """Architecture and vocabularies of :class:`~.model.StateFlowModel`.
 
     horizon: H, actions per chunk; action_patch: actions per action-expert token (H must divide by it);
@@ -105,41 +98,3 @@ class StateFlowConfig:
     @property
     def n_action_tokens(self) -> int:
         return self.horizon // self.action_patch
-
-    def with_vocabulary(
-        self, objects: list[str], instructions: list[str], tasks: list[tuple[str, int, str]]
-    ) -> StateFlowConfig:
-        """This config with the training data's vocabularies (sorted, so independent of data order)."""
-        words = sorted({w for text in instructions for w in instruction_words(text)})
-        return dataclasses.replace(
-            self,
-            objects=tuple(sorted(set(objects))),
-            words=(UNKNOWN_WORD, *words),
-            tasks=tuple(sorted(set(tasks))),
-        )
-
-    # ------------------------------------------------------------------ lookups with named errors
-    def object_ids(self, names: tuple[str, ...] | list[str], where: str = "observation") -> list[int]:
-        """Vocabulary ids of scene objects; an object the checkpoint never saw is a ``ValueError``."""
-        index = {n: i for i, n in enumerate(self.objects)}
-        unknown = [n for n in names if n not in index]
-        if unknown:
-            raise ValueError(
-                f"{where}: scene objects {unknown} differ from the checkpoint's "
-                f"(trained on {list(self.objects)})"
-            )
-        return [index[n] for n in names]
-
-    def word_ids(self, instruction: str) -> list[int]:
-        """Word ids of an instruction (unknown words -> ``<unk>``), at most ``max_words``."""
-        index = {w: i for i, w in enumerate(self.words)}
-        return [index.get(w, 0) for w in instruction_words(instruction)][: self.max_words]
-
-    def check_instruction(self, instruction: str) -> None:
-        """``ValueError`` unless the checkpoint was trained on this instruction."""
-        known = {t[2] for t in self.tasks}
-        if instruction not in known:
-            raise ValueError(
-                f"instruction {instruction!r} is not one this checkpoint was trained on "
-                f"({len(known)} tasks of suites {sorted({t[0] for t in self.tasks})})"
-            )

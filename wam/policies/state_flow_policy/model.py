@@ -2,7 +2,7 @@
 
 Encoder tokens (``dim`` wide, a type embedding each): one instruction token (word embeddings plus word
 positions, mean-pooled over the words), one robot token, one token per scene object (its name embedding plus
-a projection of its 15 features, :mod:`~.features`); absent objects are masked as keys.
+a projection of its 15 features, :mod:`wam.policies.privileged_state`); absent objects are masked as keys.
 Action expert tokens: the noisy chunk ``x_tau (H, 7)`` cut into ``H / action_patch`` tokens; each expert block
 is self-attention over the action tokens, cross-attention to the encoder tokens and an MLP, each modulated by
 the flow time through adaLN-Zero ([DiT]: shift, scale and a zero-initialised gate). The velocity head is
@@ -26,11 +26,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from data.features import MAX_CONJUNCTS
 from wam.core.flow_matching import interpolate, sample_noise, sample_time, velocity_target
 from wam.core.pretrained import PretrainedModel
+from wam.policies.privileged_state import add_observation_embeddings, mlp, observation_tokens
 from wam.policies.state_flow_policy.config import MODEL_TYPE, StateFlowConfig
-from wam.policies.state_flow_policy.features import OBJECT_FEATURES, ROBOT_FEATURES
 
 
 @dataclass
@@ -79,10 +78,6 @@ class CrossAttention(nn.Module):
     def forward(self, x: torch.Tensor, ctx: torch.Tensor, ctx_mask: torch.Tensor) -> torch.Tensor:
         k, v = self.kv(ctx).chunk(2, dim=-1)
         return self.out(_attention(self.q(x), k, v, self.heads, ctx_mask))
-
-
-def mlp(dim: int, hidden: int, out: int | None = None) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(dim, hidden), nn.GELU(approximate="tanh"), nn.Linear(hidden, out or dim))
 
 
 class EncoderBlock(nn.Module):
@@ -152,15 +147,7 @@ class StateFlowModel(PretrainedModel, nn.Module):
             )
         self.config = c = config
         d = c.dim
-        self.word_embed = nn.Embedding(len(c.words), d)
-        self.word_pos = nn.Parameter(torch.zeros(c.max_words, d))
-        self.instruction_proj = mlp(d, 2 * d)
-        self.robot_proj = mlp(ROBOT_FEATURES, 2 * d, d)
-        self.object_embed = nn.Embedding(len(c.objects), d)
-        self.object_proj = mlp(OBJECT_FEATURES, 2 * d, d)
-        self.type_embed = nn.Parameter(torch.zeros(3, d))
-        if c.goal_progress:  # (progress, present) of each of MAX_CONJUNCTS goal conjuncts -> one token
-            self.goal_proj = mlp(2 * MAX_CONJUNCTS, 2 * d, d)
+        add_observation_embeddings(self, len(c.words), len(c.objects), c.max_words, d, c.goal_progress)
         self.encoder = nn.ModuleList(
             EncoderBlock(d, c.heads, c.mlp_ratio, c.dropout) for _ in range(c.encoder_layers)
         )
@@ -183,22 +170,7 @@ class StateFlowModel(PretrainedModel, nn.Module):
     def encode(self, batch: dict[str, torch.Tensor]) -> Context:
         """Observation tokens ``(B, 2 + K, dim)`` (``3 + K`` with ``goal_progress``: ``batch["goal"]`` and
         ``batch["goal_mask"]``, ``(B, MAX_CONJUNCTS)``) and their mask (module docstring for the batch)."""
-        words, word_mask = batch["words"], batch["word_mask"]
-        w = self.word_embed(words) + self.word_pos[: words.shape[1]]
-        wm = word_mask.to(w.dtype)[..., None]
-        pooled = (w * wm).sum(1) / wm.sum(1).clamp(min=1.0)
-        instruction = self.instruction_proj(pooled)[:, None] + self.type_embed[0]
-        robot = self.robot_proj(batch["robot"])[:, None] + self.type_embed[1]
-        objects = (
-            self.object_embed(batch["object_ids"]) + self.object_proj(batch["objects"]) + self.type_embed[2]
-        )
-        fixed = [instruction, robot]
-        if self.config.goal_progress:
-            goal = torch.cat([batch["goal"], batch["goal_mask"].to(batch["goal"].dtype)], dim=-1)
-            fixed.append(self.goal_proj(goal)[:, None])
-        tokens = torch.cat([*fixed, objects], dim=1)
-        ones = torch.ones(tokens.shape[0], len(fixed), dtype=torch.bool, device=tokens.device)
-        mask = torch.cat([ones, batch["object_mask"].bool()], dim=1)
+        tokens, mask = observation_tokens(self, batch)
         for block in self.encoder:
             tokens = block(tokens, mask)
         return Context(self.encoder_norm(tokens), mask)

@@ -27,8 +27,8 @@ from data.normalize import FeatureStats, load_stats, normalize, unnormalize
 from wam.core import checkpoint_folder as ckpt
 from wam.core.flow_matching import sample_noise, time_grid
 from wam.core.policy_interface import Observation, sample_flow
-from wam.policies.state_flow_policy.data import pad_goal_progress
-from wam.policies.state_flow_policy.features import STATS_KEYS, Featurizer
+from wam.policies.privileged_state import STATS_KEYS, Featurizer
+from wam.policies.privileged_state_data import pad_goal_progress
 from wam.policies.state_flow_policy.model import Context, StateFlowModel
 
 

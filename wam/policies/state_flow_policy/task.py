@@ -1,124 +1,22 @@
 """The privileged-state flow policy as a trainer task (``task: state_flow_policy`` in a recipe).
 
-``model``: a :class:`~.config.StateFlowConfig` (architecture; the vocabularies of objects,
-instruction words and tasks come from the data). ``data``: a LeRobot dataset with the privileged
-``observation.environment_state`` column (``wam-data collect`` writes it; ``--cameras none`` collects at
-simulator speed); one task or many, one model. The last ``val_episodes`` episodes of every task are held out
-for the validation loss. The statistics of the state, the action and the scene features go into every
-checkpoint's ``norm_stats.json``.
+``model``: a :class:`~.config.StateFlowConfig`; ``data``, the held-out episodes and the statistics: those of
+every privileged-state type (:mod:`wam.policies.privileged_state_task`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any
-
-import torch
 from torch import nn
 
-from wam.core.schema import input_path
+from wam.policies.privileged_state_task import PrivilegedStateTask
 from wam.policies.state_flow_policy.config import MODEL_TYPE, StateFlowConfig
-from wam.training.task import Datasets, Task
 
 
-@dataclass(frozen=True)
-class StateFlowDataConfig:
-    path: str = input_path("", "dir")  # LeRobot dataset root with observation.environment_state
-    val_episodes: int = 0  # held out per task: the last N episodes of each task (0: no validation)
-    only_success: bool = True  # train on the episodes whose meta says success (demonstrations that worked)
-
-    def __post_init__(self):
-        if not self.path:
-            raise ValueError("path is required: the LeRobot dataset to train on (data.path=DIR)")
-        if self.val_episodes < 0:
-            raise ValueError("val_episodes must be >= 0")
-
-
-def split_episodes(ds, val_per_task: int, only_success: bool) -> tuple[list[int], list[int]]:
-    """``(train, val)`` episode indices: per ``(suite, task)``, the last ``val_per_task`` episodes are val."""
-    from wam.policies.state_flow_policy.data import episode_task
-
-    by_task: dict[tuple[str, int, str], list[int]] = {}
-    for e in ds.episode_ids:
-        if only_success and not bool(ds.row(e).get("success", True)):
-            continue
-        by_task.setdefault(episode_task(ds, e), []).append(e)
-    if not by_task:
-        raise ValueError(f"{ds.root}: no episodes to train on (only_success={only_success})")
-    train, val = [], []
-    for task, eps in sorted(by_task.items()):
-        if val_per_task >= len(eps):
-            raise ValueError(
-                f"data.val_episodes={val_per_task}: task {task[:2]} of {ds.root} has only {len(eps)} episodes"
-            )
-        cut = len(eps) - val_per_task
-        train += eps[:cut]
-        val += eps[cut:]
-    return train, val
-
-
-class StateFlowTask(Task):
+class StateFlowTask(PrivilegedStateTask):
     name = MODEL_TYPE
     ModelConfig = StateFlowConfig
-    DataConfig = StateFlowDataConfig
-
-    def __init__(self, recipe):
-        super().__init__(recipe)
-        self._ds = None
-        self._config: StateFlowConfig | None = None
-        self._stats: dict | None = None
-
-    def _dataset(self):
-        if self._ds is None:
-            from wam.policies.state_flow_policy.data import open_dataset
-
-            d: StateFlowDataConfig = self.recipe.data
-            self._ds = open_dataset(d.path)
-            self._split = split_episodes(self._ds, d.val_episodes, d.only_success)
-            self.record_provenance(self._ds, self._split[0] + self._split[1])
-        return self._ds
-
-    def model_config(self) -> StateFlowConfig:
-        """The recipe's architecture with the vocabularies of the training data."""
-        if self._config is None:
-            from wam.policies.state_flow_policy.data import episode_objects, episode_task
-
-            ds = self._dataset()
-            episodes = self._split[0] + self._split[1]
-            objects = sorted({o for e in episodes for o in episode_objects(ds, e)})
-            tasks = [episode_task(ds, e) for e in episodes]
-            self._config = self.recipe.model.with_vocabulary(objects, [t[2] for t in tasks], tasks)
-        return self._config
 
     def build_model(self) -> nn.Module:
         from wam.policies.state_flow_policy.model import StateFlowModel
 
         return StateFlowModel(self.model_config())
-
-    def build_datasets(self) -> Datasets:
-        from data.features import ACTION, STATE
-        from wam.policies.state_flow_policy.data import (
-            StateChunkDataset,
-            StateChunkSource,
-            collate,
-            scene_stats,
-        )
-
-        ds = self._dataset()
-        train, val = self._split
-        missing = [k for k in (STATE, ACTION) if k not in ds.stats]
-        if missing:
-            raise KeyError(f"data: {ds.root} has no statistics for {missing} in meta/stats.json")
-        stats = {STATE: ds.stats[STATE], ACTION: ds.stats[ACTION], **scene_stats(ds, train)}
-        self._stats = stats
-        cfg = self.model_config()
-        train_set = StateChunkDataset(StateChunkSource(ds, train, cfg, stats))
-        val_set = StateChunkDataset(StateChunkSource(ds, val, cfg, stats)) if val else None
-        return Datasets(train=train_set, val=val_set, collate_fn=collate)
-
-    def compute_losses(self, model: nn.Module, batch: Mapping[str, Any]) -> Mapping[str, torch.Tensor]:
-        return model.compute_loss(dict(batch))
-
-    def norm_stats(self):
-        return self._stats

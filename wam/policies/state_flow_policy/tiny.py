@@ -15,8 +15,8 @@ from data.features import ACTION, STATE
 from data.normalize import FeatureStats, save_stats
 from wam.core.checkpoint_folder import NORM_STATS
 from wam.core.policy_interface import ENV_STATE_FIELDS, Observation
+from wam.policies.privileged_state import SCENE_JOINTS, SCENE_POSITION
 from wam.policies.state_flow_policy.config import StateFlowConfig
-from wam.policies.state_flow_policy.features import SCENE_JOINTS, SCENE_POSITION
 
 OBJECTS = ("bowl_1", "plate_1", "cabinet_1")
 TASK = "put the bowl on the plate"

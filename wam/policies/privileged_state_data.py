@@ -1,13 +1,15 @@
-"""Per-frame samples of the privileged-state policy: the observation at t -> the chunk ``a[t : t + H]``.
+"""Per-frame samples of the privileged-state policies: the observation at t -> actions ``a[t + lo : t + hi]``.
 
 :class:`StateChunkSource` reads a LeRobot dataset written by ``wam-data collect`` (any cameras, or none):
 the state, the action, ``observation.environment_state`` and the episodes' ``environment_objects``, and turns
-every frame into model inputs once (:class:`~.features.Featurizer`), in memory; no video
-is decoded.
-A chunk that runs past its episode's end repeats the last action and is masked out of the loss.
+every frame into model inputs once (:class:`~wam.policies.privileged_state.Featurizer`), in memory; no video
+is decoded. The action window ``(lo, hi)`` is the flow policy's chunk ``(0, H)``, or ACTSmooth's past prefix,
+future prefix and chunk ``(-k, D + C)``. Window steps before the episode's start or past its end repeat the
+first / last action and are marked False in ``action_mask`` (out of the loss, padding as inputs).
 
 :class:`StateChunkDataset` indexes the frames of some episodes; :func:`collate` stacks samples into the
-batch of :mod:`~.model`. A dataset without the privileged column is a named error.
+batch the models read. :func:`split_episodes` holds out the last episodes of every task. A dataset without the
+privileged column is a named error.
 """
 
 from __future__ import annotations
@@ -31,8 +33,7 @@ from data.features import (
 from data.lerobot_layout import DatasetError
 from data.normalize import FeatureStats, compute_stats, normalize
 from data.reader import LeRobotDataset
-from wam.policies.state_flow_policy.config import StateFlowConfig
-from wam.policies.state_flow_policy.features import OBJECT_FEATURES, SCENE_JOINTS, SCENE_POSITION, Featurizer
+from wam.policies.privileged_state import OBJECT_FEATURES, SCENE_JOINTS, SCENE_POSITION, Featurizer
 
 STATE_ONLY = FeatureNames(views=())  # no camera is needed: the loaders read columns only
 
@@ -121,13 +122,20 @@ class StateChunkSource:
         self,
         ds: LeRobotDataset,
         episodes: list[int],
-        config: StateFlowConfig,
+        config,
         stats: Mapping[str, FeatureStats],
+        window: tuple[int, int] | None = None,
     ):
+        """``config``: a privileged-state config (``max_objects``, ``max_words``, ``goal_progress`` and the
+        vocabulary lookups); ``window``: the action steps ``(lo, hi)`` relative to the frame (default
+        ``(0, config.horizon)``)."""
         if not episodes:
             raise ValueError(f"{ds.root}: no episodes selected")
         feat = Featurizer(stats)
-        h, k_max, l_max = config.horizon, config.max_objects, config.max_words
+        lo, hi = window if window is not None else (0, config.horizon)
+        if hi <= lo:
+            raise ValueError(f"action window {(lo, hi)}: need lo < hi")
+        k_max, l_max = config.max_objects, config.max_words
         robot, objects, object_ids, object_mask, words, word_mask, actions, action_mask = (
             [] for _ in range(8)
         )
@@ -155,9 +163,9 @@ class StateChunkSource:
             wm = np.zeros((t, l_max), bool)
             wm[:, : len(wid)] = True
             word_mask.append(wm)
-            idx = np.arange(t)[:, None] + np.arange(h)[None]
-            actions.append(act[np.minimum(idx, t - 1)])
-            action_mask.append(idx < t)
+            idx = np.arange(t)[:, None] + np.arange(lo, hi)[None]
+            actions.append(act[np.clip(idx, 0, t - 1)])
+            action_mask.append((idx >= 0) & (idx < t))
             if config.goal_progress:
                 g, gm = goal_progress(ds, e)
                 goals.append(g)
@@ -192,6 +200,27 @@ class StateChunkDataset(Dataset):
 
     def __getitem__(self, i: int) -> dict[str, np.ndarray]:
         return {k: v[i] for k, v in self.source.arrays.items()}
+
+
+def split_episodes(ds: LeRobotDataset, val_per_task: int, only_success: bool) -> tuple[list[int], list[int]]:
+    """``(train, val)`` episode indices: per ``(suite, task)``, the last ``val_per_task`` episodes are val."""
+    by_task: dict[tuple[str, int, str], list[int]] = {}
+    for e in ds.episode_ids:
+        if only_success and not bool(ds.row(e).get("success", True)):
+            continue
+        by_task.setdefault(episode_task(ds, e), []).append(e)
+    if not by_task:
+        raise ValueError(f"{ds.root}: no episodes to train on (only_success={only_success})")
+    train, val = [], []
+    for task, eps in sorted(by_task.items()):
+        if val_per_task >= len(eps):
+            raise ValueError(
+                f"data.val_episodes={val_per_task}: task {task[:2]} of {ds.root} has only {len(eps)} episodes"
+            )
+        cut = len(eps) - val_per_task
+        train += eps[:cut]
+        val += eps[cut:]
+    return train, val
 
 
 def collate(items: list[dict[str, np.ndarray]]) -> dict[str, torch.Tensor]:
