@@ -8,7 +8,8 @@ The privileged-state policies (the flow policy :mod:`wam.policies.state_flow_pol
 * the vocabularies a checkpoint carries (object names, instruction words, tasks trained on):
   :class:`PrivilegedVocabulary`, a mixin of the types' configs, with named errors for what a checkpoint
   never saw;
-* the observation tokens (torch): :func:`add_observation_embeddings` / :func:`observation_tokens`.
+* the observation tokens (torch): :func:`add_observation_embeddings` / :func:`observation_tokens`;
+* one observation as a model batch at inference: :class:`ObservationBatcher`.
 
 The dataset side (columns, per-frame samples) is :mod:`wam.policies.privileged_state_data`.
 
@@ -222,3 +223,55 @@ def observation_tokens(
     tokens = torch.cat([*fixed, objects], dim=1)
     ones = torch.ones(tokens.shape[0], len(fixed), dtype=torch.bool, device=tokens.device)
     return tokens, torch.cat([ones, batch["object_mask"].bool()], dim=1)
+
+
+# ---------------------------------------------------------------------------------------------- inference
+class ObservationBatcher:
+    """One :class:`~wam.core.policy_interface.Observation` -> the batch (B = 1) :func:`observation_tokens`
+    reads, for a checkpoint's ``config`` (a :class:`PrivilegedVocabulary` with ``goal_progress``) and
+    statistics. :meth:`reset` checks the instruction; bad input (an unknown instruction or scene object, an
+    observation without ``environment_state``) is a named ``ValueError``."""
+
+    def __init__(self, config, stats: Mapping[str, FeatureStats], who: str):
+        missing = [k for k in STATS_KEYS if k not in stats]
+        if missing:
+            raise KeyError(f"normalisation statistics lack {missing}; have {sorted(stats)}")
+        self.config = config
+        self.featurizer = Featurizer(stats)
+        self.who = who
+        self._words: list[int] | None = None
+        self._objects: tuple[tuple[str, ...], list[int]] | None = None
+
+    def reset(self, task: str) -> None:
+        self.config.check_instruction(task)
+        self._words = self.config.word_ids(task)
+        self._objects = None
+
+    def _object_ids(self, names: tuple[str, ...]) -> list[int]:
+        if self._objects is None or self._objects[0] != names:
+            self._objects = (names, self.config.object_ids(list(names), where="scene"))
+        return self._objects[1]
+
+    def __call__(self, obs) -> dict[str, torch.Tensor]:
+        from wam.policies.privileged_state_data import pad_goal_progress
+
+        if self._words is None:
+            raise RuntimeError(f"{self.who}: call reset(task) before infer()")
+        if obs.environment_state is None:
+            raise ValueError(f"{self.who} needs obs.environment_state (the runner fills it for this policy)")
+        rows = np.asarray(obs.environment_state, dtype=np.float32)
+        ids = self._object_ids(tuple(obs.environment_objects))
+        state = np.asarray(obs.state, dtype=np.float32)
+        words = self._words or [0]
+        batch = {
+            "robot": torch.from_numpy(self.featurizer.robot(state))[None],
+            "objects": torch.from_numpy(self.featurizer.objects(rows, state))[None],
+            "object_ids": torch.tensor([ids], dtype=torch.int64),
+            "object_mask": torch.ones(1, len(ids), dtype=torch.bool),
+            "words": torch.tensor([words], dtype=torch.int64),
+            "word_mask": torch.tensor([[bool(self._words)] * len(words)]),
+        }
+        if self.config.goal_progress:
+            goal, mask = pad_goal_progress(obs.goal_progress)
+            batch["goal"], batch["goal_mask"] = torch.from_numpy(goal)[None], torch.from_numpy(mask)[None]
+        return batch

@@ -27,8 +27,7 @@ from data.normalize import FeatureStats, load_stats, normalize, unnormalize
 from wam.core import checkpoint_folder as ckpt
 from wam.core.flow_matching import sample_noise, time_grid
 from wam.core.policy_interface import Observation, sample_flow
-from wam.policies.privileged_state import STATS_KEYS, Featurizer
-from wam.policies.privileged_state_data import pad_goal_progress
+from wam.policies.privileged_state import ObservationBatcher
 from wam.policies.state_flow_policy.model import Context, StateFlowModel
 
 
@@ -76,20 +75,15 @@ class StateFlowPolicy:
     def __init__(
         self, model: StateFlowModel, stats: dict[str, FeatureStats], seed: int = 0, steps: int | None = None
     ):
-        missing = [k for k in STATS_KEYS if k not in stats]
-        if missing:
-            raise KeyError(f"normalisation statistics lack {missing}; have {sorted(stats)}")
         self.model = model.eval()
         self.config = model.config
-        self.featurizer = Featurizer(stats)
+        self.batch = ObservationBatcher(self.config, stats, type(self).__name__)  # obs -> model batch (B = 1)
         self.action_stats = stats[ACTION]
         self.seed = int(seed)
         self.steps = int(steps or self.config.inference_steps)
         self.horizon = self.config.horizon
         self.goal_progress = self.config.goal_progress  # asks the runner for Observation.goal_progress
         self.generator = torch.Generator().manual_seed(self.seed)
-        self._words: list[int] | None = None
-        self._objects: tuple[tuple[str, ...], list[int]] | None = None
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, seed: int = 0, steps: int | None = None) -> StateFlowPolicy:
@@ -99,40 +93,8 @@ class StateFlowPolicy:
         )
 
     def reset(self, task: str) -> None:
-        self.config.check_instruction(task)
-        self._words = self.config.word_ids(task)
-        self._objects = None
+        self.batch.reset(task)
         self.generator.manual_seed(self.seed)
-
-    def _object_ids(self, names: tuple[str, ...]) -> list[int]:
-        if self._objects is None or self._objects[0] != names:
-            self._objects = (names, self.config.object_ids(list(names), where="scene"))
-        return self._objects[1]
-
-    def batch(self, obs: Observation) -> dict[str, torch.Tensor]:
-        """The model batch (B = 1) of one observation."""
-        if self._words is None:
-            raise RuntimeError("StateFlowPolicy: call reset(task) before infer()")
-        if obs.environment_state is None:
-            raise ValueError(
-                "StateFlowPolicy needs obs.environment_state (the runner fills it for this policy)"
-            )
-        rows = np.asarray(obs.environment_state, dtype=np.float32)
-        ids = self._object_ids(tuple(obs.environment_objects))
-        state = np.asarray(obs.state, dtype=np.float32)
-        words = self._words or [0]
-        batch = {
-            "robot": torch.from_numpy(self.featurizer.robot(state))[None],
-            "objects": torch.from_numpy(self.featurizer.objects(rows, state))[None],
-            "object_ids": torch.tensor([ids], dtype=torch.int64),
-            "object_mask": torch.ones(1, len(ids), dtype=torch.bool),
-            "words": torch.tensor([words], dtype=torch.int64),
-            "word_mask": torch.tensor([[bool(self._words)] * len(words)]),
-        }
-        if self.goal_progress:
-            goal, mask = pad_goal_progress(obs.goal_progress)
-            batch["goal"], batch["goal_mask"] = torch.from_numpy(goal)[None], torch.from_numpy(mask)[None]
-        return batch
 
     def flow_sampler(self, obs: Observation) -> StateFlowSampler:
         with torch.no_grad():
