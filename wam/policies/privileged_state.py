@@ -175,8 +175,9 @@ def mlp(dim: int, hidden: int, out: int | None = None) -> nn.Sequential:
     return nn.Sequential(nn.Linear(dim, hidden), nn.GELU(approximate="tanh"), nn.Linear(hidden, out or dim))
 
 
-def add_observation_embeddings(module: nn.Module, n_words: int, n_objects: int, max_words: int, dim: int,
-                               goal_progress: bool = False) -> None:
+def add_observation_embeddings(
+    module: nn.Module, n_words: int, n_objects: int, max_words: int, dim: int, goal_progress: bool = False
+) -> None:
     """Give ``module`` the embeddings :func:`observation_tokens` reads (attributes ``word_embed``,
     ``word_pos``, ``instruction_proj``, ``robot_proj``, ``object_embed``, ``object_proj``, ``type_embed`` and,
     with ``goal_progress``, ``goal_proj``): attributes of the model itself, so checkpoints keep their keys.

@@ -66,7 +66,9 @@ def goal_progress(ds: LeRobotDataset, episode: int) -> tuple[np.ndarray, np.ndar
     if STAGE_MAX not in ds.schema.features or not counts:
         raise DatasetError(
             f"{ds.root}: episode {episode} has no {STAGE_MAX!r} column or 'stage_counts' (needed by "
-            "model.goal_progress; `wam-data collect` records both)", episode=episode, path=ds.root
+            "model.goal_progress; `wam-data collect` records both)",
+            episode=episode,
+            path=ds.root,
         )
     latched = ds.column(STAGE_MAX, episode).astype(np.float32)  # (T, MAX_CONJUNCTS), -1 past the conjuncts
     j = len(counts)
@@ -80,8 +82,10 @@ def goal_progress(ds: LeRobotDataset, episode: int) -> tuple[np.ndarray, np.ndar
 def pad_goal_progress(progress: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """An observation's ``(J,)`` goal progress -> ``(MAX_CONJUNCTS,)`` values and mask."""
     if progress is None:
-        raise ValueError("the policy reads goal progress (model.goal_progress) and the observation has none: "
-                         "run it through the episode runner, which fills Observation.goal_progress")
+        raise ValueError(
+            "the policy reads goal progress (model.goal_progress) and the observation has none: "
+            "run it through the episode runner, which fills Observation.goal_progress"
+        )
     p = np.asarray(progress, np.float32).reshape(-1)
     if len(p) > MAX_CONJUNCTS:
         raise ValueError(f"goal_progress has {len(p)} conjuncts > MAX_CONJUNCTS={MAX_CONJUNCTS}")
