@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from wam.policies.state_flow_policy.tiny import OBJECTS, TASK, feature_stats, tiny_observation, tiny_stats
+from wam.policies.privileged_state_tiny import OBJECTS, TASK, feature_stats, tiny_observation, tiny_stats
 from wam.policies.state_flow_policy.tiny import tiny_config as small_config
 
 observation, stats = tiny_observation, tiny_stats

@@ -7,6 +7,7 @@ hold (zero motion, gripper kept).
 
 import numpy as np
 import pytest
+from _execution_helpers import H, Scripted, obs_at, value
 
 from eval.latency import Latency, LatencyLoop
 from wam.core.execution import (
@@ -22,37 +23,6 @@ from wam.core.execution import (
     check_execution,
     make_execution,
 )
-from wam.core.policy_interface import Observation
-
-H = None  # a hold in the expected sequences
-
-
-def value(q: int, i: int) -> float:
-    return (100 * q + i) / 1e4
-
-
-class Scripted:
-    """Chunks of length ``horizon``; declares it unless ``declare=False``."""
-
-    def __init__(self, horizon: int, declare: bool = True):
-        self._h = horizon
-        if declare:
-            self.horizon = horizon
-        self.n = 0
-
-    def reset(self, task):
-        self.n = 0
-
-    def infer(self, obs):
-        c = np.zeros((self._h, 7), dtype=np.float32)
-        c[:, 0] = [value(self.n, i) for i in range(self._h)]
-        c[:, 6] = 1.0 if self.n % 2 else -1.0
-        self.n += 1
-        return c
-
-
-def obs_at(t: int) -> Observation:
-    return Observation(images={}, state=np.zeros(8, np.float32), task="t", step=t)
 
 
 def drive(spec: str, horizon: int, delay: int, steps: int, policy=None):
@@ -209,6 +179,7 @@ def test_specs_parse_to_canonical_spellings():
         "temporal_ensemble",
         "chunk_smoothing",
         "decoupled",
+        "prefix_async",
     }
     assert isinstance(make_execution("sync"), Sync)
     assert isinstance(make_execution("sync_discard"), SyncDiscard)
@@ -314,6 +285,16 @@ class FlowScripted(Scripted):
         return sample_flow(self.flow_sampler(obs))
 
 
+class PrefixScripted(FlowScripted):
+    """:class:`FlowScripted` that also continues a committed prefix (D = 2, k = 2), as ACTSmooth does."""
+
+    max_delay, past_prefix = 2, 2
+
+    def infer_continuation(self, obs, past, future):
+        assert len(past) <= 2 and 1 <= len(future) <= 2
+        return Scripted.infer(self, obs)
+
+
 @pytest.mark.parametrize("name", sorted(EXECUTION_POLICIES))
 @pytest.mark.parametrize("d", [0, 2])
 def test_every_registered_scheme_keeps_the_contract(name, d):
@@ -325,12 +306,13 @@ def test_every_registered_scheme_keeps_the_contract(name, d):
     cls = EXECUTION_POLICIES[name]
     assert make_execution(canonical_spec(name)).spec() == canonical_spec(name) and cls.summary()
     assert name in execution_help()
+    make = PrefixScripted if cls.needs_prefix else FlowScripted
     for label, template in cls.latency_rows().items():
         assert latency_study_rows()[label] == template
-        check_execution(make_execution(template.format(s=4)), FlowScripted(8), 2)
+        check_execution(make_execution(template.format(s=4)), make(8), 2)
     runs = []
     for _ in range(2):
-        ex, policy = make_execution(name), FlowScripted(8)
+        ex, policy = make_execution(name), make(8)
         check_execution(ex, policy, d)
         loop = LatencyLoop(ex, policy, Latency(delay=d))
         steps = []

@@ -7,16 +7,18 @@ protocol, the hold action and the alignment conventions are in :mod:`wam.core.ex
 per scheme, and ``registry.EXECUTION_POLICIES`` lists them (``wam-eval run --help`` prints each with its
 keys and summary, generated from the classes): ``sync`` / ``sync_discard`` (:mod:`.sync`), ``naive_async``
 ([LIBERO-LQ]), ``rtc`` (real-time chunking, [RTC]), ``temporal_ensemble`` ([ACT]), ``chunk_smoothing``
-(χ0 [Chi0]) and ``decoupled`` (offset / count, [Staleness]).
+(χ0 [Chi0]), ``decoupled`` (offset / count, [Staleness]) and ``prefix_async`` ([ACTSmooth]).
 
-Execution policies know nothing about the model that produced the chunk; ``rtc`` alone reaches into
-it, through the :class:`wam.core.policy_interface.FlowSampler` velocity function.
+Execution policies know nothing about the model that produced the chunk; ``rtc`` reaches into it through
+the :class:`wam.core.policy_interface.FlowSampler` velocity function, ``prefix_async`` through a prefix
+policy's ``infer_continuation``.
 """
 
 from wam.core.execution.base import ExecutionConfigError, ExecutionPolicy
 from wam.core.execution.chunk_smoothing import ChunkSmoothing
 from wam.core.execution.decoupled import Decoupled
 from wam.core.execution.naive_async import NaiveAsync
+from wam.core.execution.prefix_async import PrefixAsync
 from wam.core.execution.registry import (
     EXECUTION_POLICIES,
     canonical_spec,
@@ -38,6 +40,7 @@ __all__ = [
     "ExecutionConfigError",
     "ExecutionPolicy",
     "NaiveAsync",
+    "PrefixAsync",
     "Sync",
     "SyncDiscard",
     "TemporalEnsemble",

@@ -64,6 +64,9 @@ class ExecutionPolicy(ABC):
     params: ClassVar[dict[str, Any]] = {}
     #: True when the scheme needs the policy's velocity function (``FlowPolicy.flow_sampler``).
     needs_velocity: ClassVar[bool] = False
+    #: True when the scheme gives the policy a committed prefix (``infer_continuation``, ``max_delay``,
+    #: ``past_prefix``: an ACTSmooth checkpoint); :meth:`bind` then reads what the policy was trained for.
+    needs_prefix: ClassVar[bool] = False
     #: The scheme's rows of the latency study (``wam-eval study latency``): label -> spec template, ``{s}``
     #: the actions run per query. None: one row named after the scheme (``execute={s}`` when it takes
     #: ``execute``); ``{}`` keeps the scheme out of the study (the docstring of its module says why).
@@ -133,6 +136,9 @@ class ExecutionPolicy(ABC):
                 )
         self.delay, self.horizon, self.measured = int(delay), horizon, bool(measured)
         self._check(horizon)
+
+    def bind(self, policy) -> None:  # noqa: B027 (optional hook, default: nothing to read)
+        """Read what the scheme needs to know about ``policy`` (called before :meth:`configure`)."""
 
     def _check(self, horizon: int | None) -> None:  # noqa: B027 (optional hook, default: no rules)
         """Parameter rules (``self.delay`` is set); raise :class:`ExecutionConfigError`."""
