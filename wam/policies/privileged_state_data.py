@@ -4,8 +4,12 @@
 the state, the action, ``observation.environment_state`` and the episodes' ``environment_objects``, and turns
 every frame into model inputs once (:class:`~wam.policies.privileged_state.Featurizer`), in memory; no video
 is decoded. The action window ``(lo, hi)`` is the flow policy's chunk ``(0, H)``, or ACTSmooth's past prefix,
-future prefix and chunk ``(-k, D + C)``. Window steps before the episode's start or past its end repeat the
-first / last action and are marked False in ``action_mask`` (out of the loss, padding as inputs).
+future prefix and chunk ``(-k, D + C)``. Window steps past the episode's end repeat the last action and are
+marked False in ``action_mask`` (out of the loss, padding as inputs); steps before its start are padding the
+same way, or, with ``settle=True``, what the runner really commands there: the settle steps' hold (zero
+motion, gripper open), marked real. ``lead_in = n`` adds ``n`` frames before step 0 (the observation of step
+0, the actions of the window shifted back): an episode as if the robot had held ``n`` steps more, which is
+what a policy bootstrapped with holds sees at the start (ACTSmooth, :mod:`wam.policies.act`).
 
 :class:`StateChunkDataset` indexes the frames of some episodes; :func:`collate` stacks samples into the
 batch the models read. :func:`split_episodes` holds out the last episodes of every task. A dataset without the
@@ -33,6 +37,7 @@ from data.features import (
 from data.lerobot_layout import DatasetError
 from data.normalize import FeatureStats, compute_stats, normalize
 from data.reader import LeRobotDataset
+from wam.core.execution.base import OPEN_GRIPPER
 from wam.policies.privileged_state import OBJECT_FEATURES, SCENE_JOINTS, SCENE_POSITION, Featurizer
 
 STATE_ONLY = FeatureNames(views=())  # no camera is needed: the loaders read columns only
@@ -129,25 +134,30 @@ class StateChunkSource:
         config,
         stats: Mapping[str, FeatureStats],
         window: tuple[int, int] | None = None,
+        settle: bool = False,
+        lead_in: int = 0,
     ):
         """``config``: a privileged-state config (``max_objects``, ``max_words``, ``goal_progress`` and the
         vocabulary lookups); ``window``: the action steps ``(lo, hi)`` relative to the frame (default
-        ``(0, config.horizon)``)."""
+        ``(0, config.horizon)``); ``settle`` / ``lead_in``: the module docstring."""
         if not episodes:
             raise ValueError(f"{ds.root}: no episodes selected")
         feat = Featurizer(stats)
         lo, hi = window if window is not None else (0, config.horizon)
-        if hi <= lo:
-            raise ValueError(f"action window {(lo, hi)}: need lo < hi")
+        if hi <= lo or lead_in < 0 or (lead_in and not settle):
+            raise ValueError(f"window {(lo, hi)}, lead_in={lead_in}: need lo < hi, lead_in >= 0 (with settle)")
+        hold = normalize(np.array([0, 0, 0, 0, 0, 0, OPEN_GRIPPER], np.float32), stats[ACTION])
         k_max, l_max = config.max_objects, config.max_words
         robot, objects, object_ids, object_mask, words, word_mask, actions, action_mask = (
             [] for _ in range(8)
         )
         goals, goal_masks = [], []
         for e in episodes:
-            state = ds.column(STATE, e).astype(np.float32)
+            n_steps = len(ds.column(STATE, e))
+            frame = np.concatenate([np.zeros(lead_in, np.int64), np.arange(n_steps)])  # frame -> its obs step
+            state = ds.column(STATE, e).astype(np.float32)[frame]
             act = normalize(ds.column(ACTION, e).astype(np.float32), stats[ACTION])
-            rows = _rows(ds, e)
+            rows = _rows(ds, e)[frame]
             t, k = len(state), rows.shape[1]
             ids = config.object_ids(episode_objects(ds, e), where=f"{ds.root} episode {e}")
             robot.append(feat.robot(state))
@@ -167,13 +177,16 @@ class StateChunkSource:
             wm = np.zeros((t, l_max), bool)
             wm[:, : len(wid)] = True
             word_mask.append(wm)
-            idx = np.arange(t)[:, None] + np.arange(lo, hi)[None]
-            actions.append(act[np.clip(idx, 0, t - 1)])
-            action_mask.append((idx >= 0) & (idx < t))
+            idx = np.arange(-lead_in, n_steps)[:, None] + np.arange(lo, hi)[None]  # the step of each entry
+            chunk = act[np.clip(idx, 0, n_steps - 1)]
+            if settle:
+                chunk[idx < 0] = hold
+            actions.append(chunk)
+            action_mask.append(((idx >= 0) | settle) & (idx < n_steps))
             if config.goal_progress:
                 g, gm = goal_progress(ds, e)
-                goals.append(g)
-                goal_masks.append(gm)
+                goals.append(g[frame])
+                goal_masks.append(gm[frame])
         self.arrays = {
             "robot": np.concatenate(robot),
             "objects": np.concatenate(objects),

@@ -8,7 +8,7 @@ words and tasks come from the data. The statistics of the state, the action and 
 every checkpoint's ``norm_stats.json``.
 
 A type subclasses :class:`PrivilegedStateTask` with ``name``, ``ModelConfig``, :meth:`build_model` and, when
-its samples need more than the chunk ``a[t : t + H]``, :meth:`action_window`.
+its samples need more than the chunk ``a[t : t + H]``, :meth:`sample_options`.
 """
 
 from __future__ import annotations
@@ -70,9 +70,10 @@ class PrivilegedStateTask(Task):
             self._config = self.recipe.model.with_vocabulary(objects, [t[2] for t in tasks], tasks)
         return self._config
 
-    def action_window(self) -> tuple[int, int]:
-        """The action steps ``(lo, hi)`` of a sample, relative to its frame (default: the chunk ``(0, H)``)"""
-        return 0, int(self.model_config().horizon)
+    def sample_options(self) -> dict[str, Any]:
+        """Keyword arguments of :class:`~wam.policies.privileged_state_data.StateChunkSource` (``window``,
+        ``settle``, ``lead_in``); default: the chunk ``a[t : t + H]``."""
+        return {"window": (0, int(self.model_config().horizon))}
 
     def build_datasets(self) -> Datasets:
         from data.features import ACTION, STATE
@@ -90,9 +91,9 @@ class PrivilegedStateTask(Task):
             raise KeyError(f"data: {ds.root} has no statistics for {missing} in meta/stats.json")
         stats = {STATE: ds.stats[STATE], ACTION: ds.stats[ACTION], **scene_stats(ds, train)}
         self._stats = stats
-        cfg, window = self.model_config(), self.action_window()
-        train_set = StateChunkDataset(StateChunkSource(ds, train, cfg, stats, window))
-        val_set = StateChunkDataset(StateChunkSource(ds, val, cfg, stats, window)) if val else None
+        cfg, options = self.model_config(), self.sample_options()
+        train_set = StateChunkDataset(StateChunkSource(ds, train, cfg, stats, **options))
+        val_set = StateChunkDataset(StateChunkSource(ds, val, cfg, stats, **options)) if val else None
         return Datasets(train=train_set, val=val_set, collate_fn=collate)
 
     def compute_losses(self, model: nn.Module, batch: Mapping[str, Any]) -> Mapping[str, torch.Tensor]:

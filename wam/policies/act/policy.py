@@ -8,7 +8,8 @@ It renders nothing (``cameras = ()``) and asks the runner for the privileged sce
   open after ``reset``), and the chunk is that hold followed by the first ``C - 1`` predicted actions.
 * :meth:`ActPolicy.infer_continuation` ``(obs, past, future) -> (C, 7)``, the chunk that follows a committed
   future prefix ``future (d, 7)`` (``1 <= d <= D``; for the steps ``t + d ..``), given the ``past (n, 7)``
-  actions commanded before ``t`` (the last ``k`` are read): what ``--execution prefix_async`` calls
+  actions commanded before ``t`` (the last ``k`` are read; fewer than ``k`` are preceded by the settle
+  steps' holds, zero motion with the gripper open, as in training): what ``--execution prefix_async`` calls
   (:mod:`wam.core.execution.prefix_async`).
 
 Actions come back unnormalised with the checkpoint's ``norm_stats.json`` and clipped to [-1, 1]. Bad input is
@@ -58,12 +59,14 @@ class ActPolicy:
 
     def _chunk(self, obs: Observation, past: np.ndarray, future: np.ndarray) -> np.ndarray:
         k, big_d = self.past_prefix, self.max_delay
-        past = np.asarray(past, np.float32).reshape(-1, ACTION_DIM)[-k:] if k else np.zeros((0, ACTION_DIM))
+        past = np.asarray(past, np.float32).reshape(-1, ACTION_DIM)[len(past) - k :] if k else past[:0]
+        if len(past) < k:  # before the episode's first actions: the settle steps' holds (as in training)
+            past = np.concatenate([np.repeat(self._hold(-1.0), k - len(past), axis=0), past])
         future = np.asarray(future, np.float32).reshape(-1, ACTION_DIM)
         window = np.zeros((k + big_d, ACTION_DIM), np.float32)
         real = np.zeros(k + big_d, bool)
-        if len(past):
-            window[k - len(past) : k], real[k - len(past) : k] = normalize(past, self.action_stats), True
+        if k:
+            window[:k], real[:k] = normalize(past, self.action_stats), True
         if len(future):
             window[k : k + len(future)], real[k : k + len(future)] = (
                 normalize(future, self.action_stats),
@@ -82,13 +85,19 @@ class ActPolicy:
         self._gripper = float(chunk[-1, -1])
         return chunk
 
-    def infer(self, obs: Observation) -> np.ndarray:
-        if not self.max_delay:
-            return self._chunk(obs, np.zeros((0, ACTION_DIM)), np.zeros((0, ACTION_DIM)))
+    @staticmethod
+    def _hold(gripper: float) -> np.ndarray:
+        """``(1, 7)``: zero motion with the gripper command ``gripper``."""
         hold = np.zeros((1, ACTION_DIM), np.float32)
-        hold[0, -1] = self._gripper
-        chunk = self._chunk(obs, np.zeros((0, ACTION_DIM)), hold)
-        return np.concatenate([hold, chunk[:-1]])
+        hold[0, -1] = gripper
+        return hold
+
+    def infer(self, obs: Observation) -> np.ndarray:
+        none = np.zeros((0, ACTION_DIM), np.float32)
+        if not self.max_delay:
+            return self._chunk(obs, none, none)
+        hold = self._hold(self._gripper)
+        return np.concatenate([hold, self._chunk(obs, none, hold)[:-1]])
 
     def infer_continuation(self, obs: Observation, past: np.ndarray, future: np.ndarray) -> np.ndarray:
         d = len(np.asarray(future).reshape(-1, ACTION_DIM))
