@@ -4,8 +4,8 @@
 #   wam-train recipes/act/libero_spatial.yaml data.path=datasets/state/libero_spatial
 #   wam-eval --policy runs/act/libero_spatial/checkpoint-N --suites libero_spatial --workers 2 --out runs/eval/act
 task: act
-max_steps: 6000
-batch_size: 128
+max_steps: 4000  # 4000 x 64 samples: ACTSmooth trains in about 30 min on one core (benchmarks/results/act.md)
+batch_size: 64
 mixed_precision: fp32
 seed: 0
 cpu_threads: 1
