@@ -332,3 +332,21 @@ def _closed_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def test_an_act_checkpoint_serves_what_it_infers_in_process(tmp_path):
+    """ACTSmooth over the wire: the privileged state goes out, the bootstrap chunk comes back (a hold, then the
+    model's actions), equal to the same checkpoint in process."""
+    from wam.policies.act.tiny import write_tiny_checkpoint
+    from wam.policies.privileged_state_tiny import TASK
+
+    obs = write_tiny_checkpoint(tmp_path / "act")
+    with serve(str(tmp_path / "act")) as srv:
+        client = RemotePolicy(srv.url, connect_timeout=5)
+        assert client.environment_state is True and client.cameras == () and client.horizon == 8
+        client.reset(TASK)
+        remote = client.infer(obs)
+    local = load_checkpoint_policy(tmp_path / "act")
+    local.reset(TASK)
+    np.testing.assert_allclose(remote, local.infer(obs), rtol=1e-5, atol=1e-6)
+    assert not remote[0, :6].any()
