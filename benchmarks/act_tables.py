@@ -71,6 +71,7 @@ def main() -> None:
     p.add_argument("--execute", type=int, default=None, help="naive_async's s (default: C - D of the smooth)")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--root", default="runs/act_tables")
+    p.add_argument("--only", nargs="+", default=None, help="only the cells of these execution specs")
     args = p.parse_args()
     smooth_config = json.loads((Path(args.smooth) / "model_config.json").read_text())
     execute = args.execute or smooth_config["chunk"] - smooth_config["max_delay"]
@@ -80,6 +81,8 @@ def main() -> None:
         "|---|---|---|---|---|---|---|",
     ]
     for label, (policy, execution) in cells(args.act, args.smooth, execute).items():
+        if args.only and execution not in args.only:
+            continue
         doc = run_cell(policy, execution, args, root / execution.replace(":", "_").replace("=", "-"))
         suite = doc["suites"][args.suite]
         q = suite["quality"]
