@@ -28,11 +28,13 @@ CONTROL_HZ = 20.0
 UA_POST_UNITS = (180.0 / math.pi) ** 2 * CONTROL_HZ**4 / 1e3  # rad^2/step^4 -> 10^3 deg^2/s^4
 
 
-def cells(act: str, smooth: str, execute: int) -> dict[str, tuple[str, str]]:
-    """label -> (checkpoint, execution spec)."""
+def cells(act: str, smooth: str, execute: int, delay: int) -> dict[str, tuple[str, str]]:
+    """label -> (checkpoint, execution spec); at ``d = 0`` latency matching skips nothing, so ``sync_discard``
+    is ``sync`` exactly (the same episodes) and is not run twice."""
+    discard = {} if delay == 0 else {"ACT, sync discard": (act, "sync_discard")}
     return {
         "ACT, sync": (act, "sync"),
-        "ACT, sync discard": (act, "sync_discard"),
+        **discard,
         "ACT, async discard": (act, f"naive_async:execute={execute}"),
         "ACT, temporal ensembling": (act, "temporal_ensemble"),
         "ACTSmooth, async prefix": (smooth, "prefix_async"),
@@ -80,7 +82,7 @@ def main() -> None:
         "| method | success % | progress % | U_a (10³ deg²/s⁴) | U_a (1e-6 rad²/step⁴) | jerk (m/s³) | N |",
         "|---|---|---|---|---|---|---|",
     ]
-    for label, (policy, execution) in cells(args.act, args.smooth, execute).items():
+    for label, (policy, execution) in cells(args.act, args.smooth, execute, args.delay).items():
         if args.only and execution not in args.only:
             continue
         doc = run_cell(policy, execution, args, root / execution.replace(":", "_").replace("=", "-"))
