@@ -335,8 +335,8 @@ def _closed_port() -> int:
 
 
 def test_an_act_checkpoint_serves_what_it_infers_in_process(tmp_path):
-    """ACTSmooth over the wire: the privileged state goes out, the bootstrap chunk comes back (a hold, then the
-    model's actions), equal to the same checkpoint in process."""
+    """ACTSmooth over the wire: the privileged state goes out, the bootstrap chunk comes back (a hold, then
+    the model's actions), equal to the same checkpoint in process."""
     from wam.policies.act.tiny import write_tiny_checkpoint
     from wam.policies.privileged_state_tiny import TASK
 

@@ -145,7 +145,7 @@ class StateChunkSource:
         feat = Featurizer(stats)
         lo, hi = window if window is not None else (0, config.horizon)
         if hi <= lo or lead_in < 0 or (lead_in and not settle):
-            raise ValueError(f"window {(lo, hi)}, lead_in={lead_in}: need lo < hi, lead_in >= 0 (with settle)")
+            raise ValueError(f"window {(lo, hi)}, lead_in={lead_in}: need lo < hi, lead_in >= 0, with settle")
         hold = normalize(np.array([0, 0, 0, 0, 0, 0, OPEN_GRIPPER], np.float32), stats[ACTION])
         k_max, l_max = config.max_objects, config.max_words
         robot, objects, object_ids, object_mask, words, word_mask, actions, action_mask = (
