@@ -34,6 +34,7 @@ from collections.abc import Mapping
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from data.features import ACTION, MAX_CONJUNCTS, STATE
@@ -133,6 +134,15 @@ class PrivilegedVocabulary:
     tasks: tuple[tuple[str, int, str], ...]
     max_words: int
 
+    def _check_vocabulary(self) -> None:
+        """Normalise the vocabulary fields to tuples of str (as read from JSON) and refuse duplicate objects;
+        the configs' ``__post_init__`` calls it."""
+        object.__setattr__(self, "objects", tuple(str(o) for o in self.objects))
+        object.__setattr__(self, "words", tuple(str(w) for w in self.words))
+        object.__setattr__(self, "tasks", tuple((str(s), int(t), str(i)) for s, t, i in self.tasks))
+        if len(set(self.objects)) != len(self.objects):
+            raise ValueError("objects: names must be unique")
+
     def with_vocabulary(self, objects: list[str], instructions: list[str], tasks: list[tuple[str, int, str]]):
         """This config with the training data's vocabularies (sorted, so independent of data order)."""
         words = sorted({w for text in instructions for w in instruction_words(text)})
@@ -173,6 +183,17 @@ class PrivilegedVocabulary:
 def mlp(dim: int, hidden: int, out: int | None = None) -> nn.Sequential:
     """``Linear -> GELU(tanh) -> Linear``."""
     return nn.Sequential(nn.Linear(dim, hidden), nn.GELU(approximate="tanh"), nn.Linear(hidden, out or dim))
+
+
+def attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, heads: int, mask: torch.Tensor | None):
+    """Multi-head SDPA on ``(B, S, D)`` inputs; ``mask`` bool, True = attend: ``(B, Sq, Sk)``, ``(B, 1, Sk)``
+    (a key mask) or ``(Sq, Sk)``; None attends everywhere."""
+    b, sq, d = q.shape
+    q, k, v = (t.reshape(b, -1, heads, d // heads).transpose(1, 2) for t in (q, k, v))
+    if mask is not None and mask.ndim == 3:
+        mask = mask[:, None]
+    out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
+    return out.transpose(1, 2).reshape(b, sq, d)
 
 
 def add_observation_embeddings(

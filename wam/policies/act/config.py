@@ -47,9 +47,7 @@ class ActConfig(PrivilegedVocabulary):
     tasks: tuple[tuple[str, int, str], ...] = ()
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "objects", tuple(str(o) for o in self.objects))
-        object.__setattr__(self, "words", tuple(str(w) for w in self.words))
-        object.__setattr__(self, "tasks", tuple((str(s), int(t), str(i)) for s, t, i in self.tasks))
+        self._check_vocabulary()
         positive = ("chunk", "dim", "heads", "decoder_layers", "mlp_ratio", "max_words", "latent_dim")
         bad = [k for k in positive if int(getattr(self, k)) < 1]
         counts = ("encoder_layers", "vae_layers", "past_prefix", "max_delay")
@@ -71,8 +69,6 @@ class ActConfig(PrivilegedVocabulary):
             raise ValueError(f"dropout={self.dropout} must lie in [0, 1)")
         if self.kl_weight < 0:
             raise ValueError(f"kl_weight={self.kl_weight} must be >= 0")
-        if len(set(self.objects)) != len(self.objects):
-            raise ValueError("objects: names must be unique")
 
     @property
     def horizon(self) -> int:

@@ -23,12 +23,17 @@ Batch (``B`` samples): the state-token keys (:func:`~wam.policies.privileged_sta
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from wam.core.pretrained import PretrainedModel
 from wam.policies.act.config import MODEL_TYPE, ActConfig
-from wam.policies.privileged_state import ROBOT_FEATURES, add_observation_embeddings, mlp, observation_tokens
+from wam.policies.privileged_state import (
+    ROBOT_FEATURES,
+    add_observation_embeddings,
+    attend,
+    mlp,
+    observation_tokens,
+)
 
 
 def packed_masks(
@@ -59,16 +64,6 @@ def packed_masks(
     return enc, dec_self, dec_cross
 
 
-def _attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, heads: int, mask: torch.Tensor | None):
-    """Multi-head SDPA on ``(B, S, D)`` inputs; ``mask (B, Sq, Sk)`` or ``(Sq, Sk)`` bool, True = attend."""
-    b, sq, d = q.shape
-    q, k, v = (t.reshape(b, -1, heads, d // heads).transpose(1, 2) for t in (q, k, v))
-    if mask is not None:
-        mask = mask[:, None] if mask.ndim == 3 else mask
-    out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
-    return out.transpose(1, 2).reshape(b, sq, d)
-
-
 class Attention(nn.Module):
     def __init__(self, dim: int, heads: int):
         super().__init__()
@@ -77,7 +72,7 @@ class Attention(nn.Module):
 
     def forward(self, x: torch.Tensor, ctx: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         k, v = self.kv(ctx).chunk(2, dim=-1)
-        return self.out(_attend(self.q(x), k, v, self.heads, mask))
+        return self.out(attend(self.q(x), k, v, self.heads, mask))
 
 
 class Block(nn.Module):

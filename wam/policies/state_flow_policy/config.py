@@ -54,9 +54,7 @@ class StateFlowConfig(PrivilegedVocabulary):
     tasks: tuple[tuple[str, int, str], ...] = ()
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "objects", tuple(str(o) for o in self.objects))
-        object.__setattr__(self, "words", tuple(str(w) for w in self.words))
-        object.__setattr__(self, "tasks", tuple((str(s), int(t), str(i)) for s, t, i in self.tasks))
+        self._check_vocabulary()
         positive = {
             k: getattr(self, k)
             for k in (
@@ -84,8 +82,6 @@ class StateFlowConfig(PrivilegedVocabulary):
             raise ValueError(f"time_sampling={self.time_sampling!r}: expected 'uniform' or 'beta'")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout={self.dropout} must lie in [0, 1)")
-        if len(set(self.objects)) != len(self.objects):
-            raise ValueError("objects: names must be unique")
 
     @property
     def action_dim(self) -> int:

@@ -28,7 +28,7 @@ from torch import nn
 
 from wam.core.flow_matching import interpolate, sample_noise, sample_time, velocity_target
 from wam.core.pretrained import PretrainedModel
-from wam.policies.privileged_state import add_observation_embeddings, mlp, observation_tokens
+from wam.policies.privileged_state import add_observation_embeddings, attend, mlp, observation_tokens
 from wam.policies.state_flow_policy.config import MODEL_TYPE, StateFlowConfig
 
 
@@ -46,15 +46,6 @@ class Context:
         return Context(self.tokens.repeat_interleave(n, 0), self.mask.repeat_interleave(n, 0))
 
 
-def _attention(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, heads: int, key_mask: torch.Tensor | None):
-    """Multi-head SDPA on ``(B, S, D)`` inputs; ``key_mask (B, Sk) bool`` True = attend."""
-    b, sq, d = q.shape
-    q, k, v = (t.reshape(b, -1, heads, d // heads).transpose(1, 2) for t in (q, k, v))
-    mask = None if key_mask is None else key_mask[:, None, None, :]
-    out = F.scaled_dot_product_attention(q, k, v, attn_mask=mask)
-    return out.transpose(1, 2).reshape(b, sq, d)
-
-
 class SelfAttention(nn.Module):
     def __init__(self, dim: int, heads: int):
         super().__init__()
@@ -64,7 +55,7 @@ class SelfAttention(nn.Module):
 
     def forward(self, x: torch.Tensor, key_mask: torch.Tensor | None = None) -> torch.Tensor:
         q, k, v = self.qkv(x).chunk(3, dim=-1)
-        return self.out(_attention(q, k, v, self.heads, key_mask))
+        return self.out(attend(q, k, v, self.heads, None if key_mask is None else key_mask[:, None, :]))
 
 
 class CrossAttention(nn.Module):
@@ -77,7 +68,7 @@ class CrossAttention(nn.Module):
 
     def forward(self, x: torch.Tensor, ctx: torch.Tensor, ctx_mask: torch.Tensor) -> torch.Tensor:
         k, v = self.kv(ctx).chunk(2, dim=-1)
-        return self.out(_attention(self.q(x), k, v, self.heads, ctx_mask))
+        return self.out(attend(self.q(x), k, v, self.heads, ctx_mask[:, None, :]))
 
 
 class EncoderBlock(nn.Module):
