@@ -176,6 +176,7 @@ def test_specs_parse_to_canonical_spellings():
         "sync_discard",
         "naive_async",
         "rtc",
+        "rtc_trained",
         "temporal_ensemble",
         "chunk_smoothing",
         "decoupled",
@@ -286,13 +287,20 @@ class FlowScripted(Scripted):
 
 
 class PrefixScripted(FlowScripted):
-    """:class:`FlowScripted` that also continues a committed prefix (D = 2, k = 2), as ACTSmooth does."""
+    """:class:`FlowScripted` that also continues a committed prefix: D = 2, k = 2 as ACTSmooth does, and
+    D = 2 as a flow policy trained for real-time chunking (its chunk starts with the committed actions)."""
 
-    max_delay, past_prefix = 2, 2
+    max_delay, past_prefix, trained_max_delay = 2, 2, 2
 
     def infer_continuation(self, obs, past, future):
         assert len(past) <= 2 and 1 <= len(future) <= 2
         return Scripted.infer(self, obs)
+
+    def infer_prefixed(self, obs, committed):
+        assert len(committed) <= 2
+        chunk = Scripted.infer(self, obs)
+        chunk[: len(committed)] = committed
+        return chunk
 
 
 @pytest.mark.parametrize("name", sorted(EXECUTION_POLICIES))
@@ -306,7 +314,7 @@ def test_every_registered_scheme_keeps_the_contract(name, d):
     cls = EXECUTION_POLICIES[name]
     assert make_execution(canonical_spec(name)).spec() == canonical_spec(name) and cls.summary()
     assert name in execution_help()
-    make = PrefixScripted if cls.needs_prefix else FlowScripted
+    make = PrefixScripted if cls.requires else FlowScripted
     for label, template in cls.latency_rows().items():
         assert latency_study_rows()[label] == template
         check_execution(make_execution(template.format(s=4)), make(8), 2)

@@ -64,9 +64,11 @@ class ExecutionPolicy(ABC):
     params: ClassVar[dict[str, Any]] = {}
     #: True when the scheme needs the policy's velocity function (``FlowPolicy.flow_sampler``).
     needs_velocity: ClassVar[bool] = False
-    #: True when the scheme gives the policy a committed prefix (``infer_continuation``, ``max_delay``,
-    #: ``past_prefix``: an ACTSmooth checkpoint); :meth:`bind` then reads what the policy was trained for.
-    needs_prefix: ClassVar[bool] = False
+    #: Attributes the scheme needs the policy to have (e.g. a trained prefix policy's ``infer_continuation``,
+    #: ``max_delay``, ``past_prefix``), and what kind of policy has them (for the error); when non-empty,
+    #: :meth:`bind` then reads what the policy was trained for.
+    requires: ClassVar[tuple[str, ...]] = ()
+    requires_what: ClassVar[str] = ""
     #: The scheme's rows of the latency study (``wam-eval study latency``): label -> spec template, ``{s}``
     #: the actions run per query. None: one row named after the scheme (``execute={s}`` when it takes
     #: ``execute``); ``{}`` keeps the scheme out of the study (the docstring of its module says why).

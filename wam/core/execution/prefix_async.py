@@ -33,7 +33,8 @@ class PrefixAsync(ExecutionPolicy):
 
     name = "prefix_async"
     params = {"threshold": None}
-    needs_prefix = True
+    requires = ("infer_continuation", "max_delay", "past_prefix")
+    requires_what = "an ACTSmooth checkpoint of wam.policies.act"
     latency_study = {}  # needs a prefix policy, which the latency study's checkpoints are not
 
     def bind(self, policy) -> None:

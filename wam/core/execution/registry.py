@@ -13,8 +13,10 @@ keys and bad values are :class:`~wam.core.execution.base.ExecutionConfigError` s
   has none, the runner checks again on the first chunk with its real length);
 * a scheme that guides sampling (``rtc``) needs a policy with a velocity function
   (:class:`wam.core.policy_interface.FlowPolicy`: a callable ``flow_sampler``);
-* a scheme that hands the policy a committed prefix (``prefix_async``) needs a prefix policy
-  (``infer_continuation``, ``max_delay``, ``past_prefix``: an ACTSmooth checkpoint), checked against them;
+* a scheme that hands the policy a committed prefix needs a policy trained for it (the scheme's
+  ``requires``): ``prefix_async`` an ACTSmooth checkpoint (``infer_continuation``, ``max_delay``,
+  ``past_prefix``), ``rtc_trained`` a flow policy trained with prefixes (``infer_prefixed``,
+  ``trained_max_delay``); the scheme then reads and checks what it was trained for;
 * a policy with ``requires_whole_chunks = True`` (the self-feedback world-action model, whose fed-back
   video block is aligned only when exactly one whole chunk runs between two queries) accepts only an
   execution that runs every chunk whole, positions ``0 .. H-1`` in order, with the next query right after
@@ -32,12 +34,23 @@ from wam.core.execution.decoupled import Decoupled
 from wam.core.execution.naive_async import NaiveAsync
 from wam.core.execution.prefix_async import PrefixAsync
 from wam.core.execution.rtc import RTC
+from wam.core.execution.rtc_trained import RTCTrained
 from wam.core.execution.sync import Sync, SyncDiscard
 from wam.core.execution.temporal_ensemble import TemporalEnsemble
 
 EXECUTION_POLICIES: dict[str, type[ExecutionPolicy]] = {
     cls.name: cls
-    for cls in (Sync, SyncDiscard, NaiveAsync, RTC, TemporalEnsemble, ChunkSmoothing, Decoupled, PrefixAsync)
+    for cls in (
+        Sync,
+        SyncDiscard,
+        NaiveAsync,
+        RTC,
+        RTCTrained,
+        TemporalEnsemble,
+        ChunkSmoothing,
+        Decoupled,
+        PrefixAsync,
+    )
 }
 
 
@@ -119,12 +132,12 @@ def check_execution(
         )
     h = int(horizon) if horizon is not None else (int(declared) if declared is not None else None)
     who = f"{execution.name} on {type(policy).__name__}"
-    if execution.needs_prefix:
-        missing = [a for a in ("infer_continuation", "max_delay", "past_prefix") if not hasattr(policy, a)]
+    if execution.requires:
+        missing = [a for a in execution.requires if not hasattr(policy, a)]
         if missing:
             raise ExecutionConfigError(
                 f"{who}: {execution.name} gives the policy a committed prefix, and this policy reads none "
-                f"(it has no {', '.join(missing)}; an ACTSmooth checkpoint of wam.policies.act does)"
+                f"(it has no {', '.join(missing)}; {execution.requires_what} does)"
             )
         execution.bind(policy)
     execution.configure(delay, h, measured)

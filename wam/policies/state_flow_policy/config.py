@@ -32,6 +32,10 @@ class StateFlowConfig(PrivilegedVocabulary):
     more observation token, the progress of each goal conjunct (``Observation.goal_progress``; in training,
     the dataset's latched ``stage_max`` over the episode's ``stage_counts``), so a policy of a task of several
     sub-goals reads which are done.
+    rtc_max_delay: D of training-time real-time chunking (:mod:`wam.core.training_time_rtc`): each sample's
+    first ``d ~ {0 .. D}`` actions are a clean, committed prefix left out of the loss, and the checkpoint can
+    continue a committed prefix (``--execution rtc_trained``); 0 (default) trains ordinary flow matching.
+    rtc_delay_decay: ``p(d) ∝ exp(-decay d)`` (0: uniform).
     objects / words / tasks: filled from the training data (:meth:`with_vocabulary`): the scene object names,
     the instruction words, and ``[suite, task_id, instruction]`` of every task trained on.
     """
@@ -49,6 +53,8 @@ class StateFlowConfig(PrivilegedVocabulary):
     inference_steps: int = 10
     dropout: float = 0.0
     goal_progress: bool = False
+    rtc_max_delay: int = 0
+    rtc_delay_decay: float = 0.0
     objects: tuple[str, ...] = ()
     words: tuple[str, ...] = ()
     tasks: tuple[tuple[str, int, str], ...] = ()
@@ -80,6 +86,13 @@ class StateFlowConfig(PrivilegedVocabulary):
             raise ValueError(f"dim={self.dim} must be a multiple of heads={self.heads}")
         if self.time_sampling not in ("uniform", "beta"):
             raise ValueError(f"time_sampling={self.time_sampling!r}: expected 'uniform' or 'beta'")
+        if not 0 <= self.rtc_max_delay < self.horizon:
+            raise ValueError(
+                f"rtc_max_delay={self.rtc_max_delay} must lie in [0, horizon={self.horizon}): a prefix of D "
+                "actions must leave some of the chunk to predict"
+            )
+        if not self.rtc_delay_decay >= 0.0:
+            raise ValueError(f"rtc_delay_decay={self.rtc_delay_decay} must be >= 0")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"dropout={self.dropout} must lie in [0, 1)")
 

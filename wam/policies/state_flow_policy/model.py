@@ -9,7 +9,9 @@ the flow time through adaLN-Zero ([DiT]: shift, scale and a zero-initialised gat
 zero-initialised, so training starts from ``v = 0``.
 
 Flow matching in the project's convention (:mod:`wam.core.flow_matching`): ``x_tau = (1 - tau) x0 + tau x1``,
-target ``x1 - x0``, tau = 0 noise, 1 data; the loss is the MSE over the real (unpadded) chunk steps.
+target ``x1 - x0``, tau = 0 noise, 1 data; the loss is the MSE over the real (unpadded) chunk steps. With
+``rtc_max_delay`` D > 0 it trains for real-time chunking ([LIBERO-LQ]'s training-time RTC,
+:mod:`wam.core.training_time_rtc`): a random committed prefix per sample enters clean, with per-token times.
 
 Batch (all tensors, ``B`` samples; ``K`` object slots; ``L`` words):
     ``words (B, L) int64``, ``word_mask (B, L) bool``, ``robot (B, 11) float32``, ``objects (B, K, 15)``,
@@ -28,6 +30,7 @@ from torch import nn
 
 from wam.core.flow_matching import interpolate, sample_noise, sample_time, velocity_target
 from wam.core.pretrained import PretrainedModel
+from wam.core.training_time_rtc import inpaint, prefix_mask, sample_delays, token_times
 from wam.policies.privileged_state import add_observation_embeddings, attend, mlp, observation_tokens
 from wam.policies.state_flow_policy.config import MODEL_TYPE, StateFlowConfig
 
@@ -100,7 +103,8 @@ class ExpertBlock(nn.Module):
         nn.init.zeros_(self.modulation.bias)
 
     def forward(self, x: torch.Tensor, c: torch.Tensor, ctx: Context) -> torch.Tensor:
-        mods = self.modulation(F.silu(c))[:, None].chunk(9, dim=-1)
+        """``x (B, N, dim)``; ``c (B, dim)`` one time condition per sample, or ``(B, N, dim)`` per token."""
+        mods = self.modulation(F.silu(c if c.ndim == 3 else c[:, None])).chunk(9, dim=-1)
         for i, layer in enumerate((self.self_attn, self.cross_attn, self.mlp)):
             shift, scale, gate = mods[3 * i : 3 * i + 3]
             h = self.norms[i](x) * (1 + scale) + shift
@@ -127,8 +131,8 @@ class StateFlowModel(PretrainedModel, nn.Module):
 
     model_type = MODEL_TYPE
     config_class = StateFlowConfig
-    config_version = 2  # 2: goal_progress
-    legacy_defaults = {"goal_progress": False}
+    config_version = 3  # 2: goal_progress; 3: training-time RTC
+    legacy_defaults = {"goal_progress": False, "rtc_max_delay": 0, "rtc_delay_decay": 0.0}
 
     def __init__(self, config: StateFlowConfig):
         super().__init__()
@@ -168,27 +172,42 @@ class StateFlowModel(PretrainedModel, nn.Module):
 
     # ------------------------------------------------------------------ action expert
     def velocity(self, x: torch.Tensor, tau: torch.Tensor, ctx: Context) -> torch.Tensor:
-        """``v(x_tau, tau | obs)``: ``x (B, H, 7)``, ``tau (B,)`` or a scalar, ``ctx`` from :meth:`encode`."""
+        """``v(x_tau, tau | obs)``: ``x (B, H, 7)``; ``tau`` a scalar, ``(B,)``, or ``(B, N)`` one time per
+        action token (training-time RTC's clean prefix tokens); ``ctx`` from :meth:`encode`."""
         c = self.config
-        b = x.shape[0]
-        tau = torch.as_tensor(tau, dtype=torch.float32, device=x.device).reshape(-1).expand(b)
-        h = self.action_in(x.reshape(b, c.n_action_tokens, c.action_patch * c.action_dim)) + self.action_pos
-        cond = self.time_mlp(time_features(tau, c.dim))
+        b, n = x.shape[0], c.n_action_tokens
+        tau = torch.as_tensor(tau, dtype=torch.float32, device=x.device)
+        h = self.action_in(x.reshape(b, n, c.action_patch * c.action_dim)) + self.action_pos
+        if tau.ndim == 2:  # per token: the adaLN modulation differs per token
+            cond = self.time_mlp(time_features(tau.reshape(-1), c.dim)).reshape(b, n, c.dim)
+        else:
+            cond = self.time_mlp(time_features(tau.reshape(-1).expand(b), c.dim))
         for block in self.expert:
             h = block(h, cond, ctx)
-        shift, scale = self.final_modulation(F.silu(cond))[:, None].chunk(2, dim=-1)
+        per_token = cond if cond.ndim == 3 else cond[:, None]
+        shift, scale = self.final_modulation(F.silu(per_token)).chunk(2, dim=-1)
         h = self.final_norm(h) * (1 + scale) + shift
         return self.head(h).reshape(b, c.horizon, c.action_dim)
 
     def compute_loss(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """``{"loss"}``: the flow-matching MSE over real chunk steps (``flow_samples`` draws per sample)."""
-        n = self.config.flow_samples
+        """``{"loss"}``: the flow-matching MSE over real chunk steps (``flow_samples`` draws per sample);
+        with ``rtc_max_delay`` D > 0, each draw's first ``d ~ {0 .. D}`` steps are a clean prefix (clean
+        values, tau = 1 on the tokens they fill) left out of the loss (:mod:`wam.core.training_time_rtc`)."""
+        c = self.config
+        n = c.flow_samples
         ctx = self.encode(batch).repeat(n)
         x1 = batch["actions"].float().repeat_interleave(n, 0)
         step_mask = batch["action_mask"].bool().repeat_interleave(n, 0)
         x0 = sample_noise(tuple(x1.shape), device=x1.device)
-        tau = sample_time((x1.shape[0],), self.config.time_sampling, device=x1.device)
-        pred = self.velocity(interpolate(x0, x1, tau), tau, ctx)
+        tau = sample_time((x1.shape[0],), c.time_sampling, device=x1.device)
+        x_tau = interpolate(x0, x1, tau)
+        if c.rtc_max_delay:
+            delays = sample_delays(x1.shape[0], c.rtc_max_delay, c.rtc_delay_decay).to(x1.device)
+            prefix = prefix_mask(delays, c.horizon)
+            x_tau = inpaint(x_tau, x1, prefix)
+            tau = token_times(tau, prefix, c.action_patch)
+            step_mask = step_mask & ~prefix
+        pred = self.velocity(x_tau, tau, ctx)
         err = (pred - velocity_target(x0, x1)).pow(2).mean(-1)
         m = step_mask.to(err.dtype)
         return {"loss": (err * m).sum() / m.sum().clamp(min=1.0)}

@@ -8,7 +8,10 @@ checkpoint's ``norm_stats.json`` and clips it to the controller's bounds [-1, 1]
 
 Sampling is deterministic for a seed: the noise generator is re-seeded with ``seed`` at every ``reset``, so an
 episode's chunks depend on the seed and the observations only (not on what ran before in the process).
-``flow_sampler(obs)`` exposes the velocity function for guided samplers (real-time chunking).
+``flow_sampler(obs)`` exposes the velocity function for guided samplers (real-time chunking). A checkpoint
+trained with ``rtc_max_delay`` D > 0 also continues a committed prefix: ``infer_prefixed(obs, committed)``
+(``committed (d, 7)`` raw actions, ``d <= D``) samples the chunk with them hard-inpainted, so its first ``d``
+actions are exactly ``committed`` (``--execution rtc_trained``, :mod:`wam.core.training_time_rtc`).
 
 Bad input is a named ``ValueError``: an instruction the checkpoint was not trained on (at ``reset``), scene
 objects that differ from the checkpoint's, or an observation without ``environment_state``.
@@ -27,6 +30,7 @@ from data.normalize import FeatureStats, load_stats, normalize, unnormalize
 from wam.core import checkpoint_folder as ckpt
 from wam.core.flow_matching import sample_noise, time_grid
 from wam.core.policy_interface import Observation, sample_flow
+from wam.core.training_time_rtc import prefixed_euler
 from wam.policies.privileged_state import ObservationBatcher
 from wam.policies.state_flow_policy.model import Context, StateFlowModel
 
@@ -54,6 +58,10 @@ class StateFlowSampler:
 
     def velocity(self, x: torch.Tensor, tau: float) -> torch.Tensor:
         return self.model.velocity(x[None], torch.tensor([float(tau)]), self.context)[0]
+
+    def token_velocity(self, x: torch.Tensor, token_tau: torch.Tensor) -> torch.Tensor:
+        """``v`` for ``x (H, 7)`` with one flow time per action token, ``token_tau (N,)``."""
+        return self.model.velocity(x[None], token_tau[None], self.context)[0]
 
     def time_grid(self) -> torch.Tensor:
         return time_grid(self.steps)
@@ -83,6 +91,7 @@ class StateFlowPolicy:
         self.steps = int(steps or self.config.inference_steps)
         self.horizon = self.config.horizon
         self.goal_progress = self.config.goal_progress  # asks the runner for Observation.goal_progress
+        self.trained_max_delay = self.config.rtc_max_delay  # D of training-time RTC (0: not trained for it)
         self.generator = torch.Generator().manual_seed(self.seed)
 
     @classmethod
@@ -103,3 +112,26 @@ class StateFlowPolicy:
 
     def infer(self, obs: Observation) -> np.ndarray:
         return sample_flow(self.flow_sampler(obs))
+
+    def infer_prefixed(self, obs: Observation, committed: np.ndarray) -> np.ndarray:
+        """The ``(H, 7)`` chunk that continues ``committed (d, 7)`` (raw actions meant for the chunk's
+        first ``d`` steps); its first ``d`` rows are ``committed``. Needs a checkpoint trained for it
+        (``d <= D``)."""
+        committed = np.asarray(committed, dtype=np.float32).reshape(-1, self.config.action_dim)
+        d = len(committed)
+        if d > self.trained_max_delay:
+            raise ValueError(
+                f"{type(self).__name__}: a committed prefix of {d} actions, but the checkpoint was trained "
+                f"with prefixes of at most rtc_max_delay={self.trained_max_delay}"
+            )
+        sampler = self.flow_sampler(obs)
+        if d == 0:
+            return sample_flow(sampler)
+        with torch.no_grad():
+            x = prefixed_euler(
+                sampler.token_velocity, sampler.noise(), sampler.time_grid(), sampler.normalize(committed),
+                self.config.action_patch,
+            )
+        chunk = sampler.unnormalize(x)
+        chunk[:d] = np.clip(committed, -1.0, 1.0)  # exactly what runs, not its normalise round trip
+        return chunk
