@@ -177,6 +177,7 @@ def test_specs_parse_to_canonical_spellings():
         "naive_async",
         "rtc",
         "rtc_trained",
+        "vlash",
         "temporal_ensemble",
         "chunk_smoothing",
         "decoupled",
@@ -288,12 +289,17 @@ class FlowScripted(Scripted):
 
 class PrefixScripted(FlowScripted):
     """:class:`FlowScripted` that also continues a committed prefix: D = 2, k = 2 as ACTSmooth does, and
-    D = 2 as a flow policy trained for real-time chunking (its chunk starts with the committed actions)."""
+    D = 2 as a flow policy trained for real-time chunking (its chunk starts with the committed actions) and
+    D = 2 as one trained for VLASH."""
 
-    max_delay, past_prefix, trained_max_delay = 2, 2, 2
+    max_delay, past_prefix, trained_max_delay, vlash_max_offset = 2, 2, 2, 2
 
     def infer_continuation(self, obs, past, future):
         assert len(past) <= 2 and 1 <= len(future) <= 2
+        return Scripted.infer(self, obs)
+
+    def infer_ahead(self, obs, committed):
+        assert len(committed) <= 2
         return Scripted.infer(self, obs)
 
     def infer_prefixed(self, obs, committed):

@@ -214,3 +214,56 @@ def test_goal_progress_in_training_is_what_the_runner_gives_at_each_step(demos):
         result = run_episode(env, policy, Sync(), trial, seed, max_steps=len(recorded))
     assert result.success and len(policy.seen) == len(recorded), result.error
     np.testing.assert_allclose(np.stack(policy.seen)[:, :j], expected[:, :j])
+
+
+def test_the_samples_carry_the_robot_ahead_for_vlash(demos):
+    from data.features import STATE
+    from wam.policies.privileged_state import Featurizer
+    from wam.policies.privileged_state_data import StateChunkSource, open_dataset, scene_stats
+    from wam.policies.state_flow_policy.tiny import tiny_config
+
+    ds = open_dataset(str(demos))
+    e = ds.episode_ids[0]
+    stats = {STATE: ds.stats[STATE], **scene_stats(ds, [e])}
+    from data.features import ACTION
+
+    stats[ACTION] = ds.stats[ACTION]
+    cfg = tiny_config().with_vocabulary(
+        sorted(ds.row(e)[ENVIRONMENT_OBJECTS]), [ds.task(e)], [("libero_spatial", 0, ds.task(e))]
+    )
+    source = StateChunkSource(ds, [e], cfg, stats, window=(0, 8 + 3), robot_ahead=3)
+    state = ds.column(STATE, e)
+    ahead = source.arrays["robot_ahead"]
+    n = len(state)
+    assert ahead.shape == (n, 4, 11) and source.arrays["actions"].shape == (n, 11, 7)
+    robot = Featurizer(stats).robot
+    np.testing.assert_allclose(ahead[5, 3], robot(state[8]), atol=1e-6)  # the state 3 steps later
+    np.testing.assert_allclose(ahead[n - 2, 3], robot(state[n - 1]), atol=1e-6)  # the last, past the end
+    np.testing.assert_array_equal(ahead[:, 0], source.arrays["robot"])
+
+
+@pytest.mark.parametrize(
+    ("option", "execution"),
+    [("model.rtc_max_delay=4", "rtc_trained:execute=4"), ("model.vlash_max_offset=4", "vlash:execute=4")],
+)
+def test_latency_trained_checkpoints_run_through_the_trainer_and_the_runner(
+    demos, tmp_path, option, execution
+):
+    """Training-time RTC and VLASH through the common trainer (a few steps) and the runner under a delay."""
+    from eval.runner import EvalConfig, evaluate
+    from wam.training.cli import main as wam_train
+
+    run = tmp_path / "run"
+    args = ["recipes/state/libero_spatial.yaml", f"data.path={demos}", f"output_dir={run}", option]
+    args += ["max_steps=20", "save_every=20", "eval_every=0", "batch_size=16", "data.val_episodes=0"]
+    assert wam_train(args) == 0
+    ckpt = run / "checkpoint-20"
+    config = EvalConfig(policy=str(ckpt), suites=("libero_spatial",), tasks=(0,), trials=1, first_trial=5,
+                        out=str(tmp_path / "ev"), execution=execution, delay=2, max_steps=24)
+    doc = evaluate(config, show_progress=False)
+    episode = doc["suites"]["libero_spatial"]["tasks"]["0"]["episodes"][0]
+    assert episode["error"] is None and episode["steps"] == 24 and episode["n_queries"] >= 5
+    with pytest.raises(ValueError, match="beyond the trained max"):
+        wider = execution.replace("=4", "=6")
+        later = dataclasses.replace(config, delay=5, execution=wider, out=str(tmp_path / "e5"))
+        evaluate(later, show_progress=False)

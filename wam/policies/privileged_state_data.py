@@ -10,6 +10,8 @@ same way, or, with ``settle=True``, what the runner really commands there: the s
 motion, gripper open), marked real. ``lead_in = n`` adds ``n`` frames before step 0 (the observation of step
 0, the actions of the window shifted back): an episode as if the robot had held ``n`` steps more, which is
 what a policy bootstrapped with holds sees at the start (ACTSmooth, :mod:`wam.policies.act`).
+``robot_ahead = D`` adds ``robot_ahead (T, D + 1, 11)``: the robot features of the recorded state at
+``t + Δ`` for ``Δ = 0 .. D`` (the last state past the episode's end), what VLASH trains on.
 
 :class:`StateChunkDataset` indexes the frames of some episodes; :func:`collate` stacks samples into the
 batch the models read. :func:`split_episodes` holds out the last episodes of every task. A dataset without the
@@ -136,10 +138,11 @@ class StateChunkSource:
         window: tuple[int, int] | None = None,
         settle: bool = False,
         lead_in: int = 0,
+        robot_ahead: int = 0,
     ):
         """``config``: a privileged-state config (``max_objects``, ``max_words``, ``goal_progress`` and the
         vocabulary lookups); ``window``: the action steps ``(lo, hi)`` relative to the frame (default
-        ``(0, config.horizon)``); ``settle`` / ``lead_in``: the module docstring."""
+        ``(0, config.horizon)``); ``settle`` / ``lead_in`` / ``robot_ahead``: the module docstring."""
         if not episodes:
             raise ValueError(f"{ds.root}: no episodes selected")
         feat = Featurizer(stats)
@@ -151,7 +154,7 @@ class StateChunkSource:
         robot, objects, object_ids, object_mask, words, word_mask, actions, action_mask = (
             [] for _ in range(8)
         )
-        goals, goal_masks = [], []
+        goals, goal_masks, ahead = [], [], []
         for e in episodes:
             n_steps = len(ds.column(STATE, e))
             frame = np.concatenate([np.zeros(lead_in, np.int64), np.arange(n_steps)])  # frame -> its obs step
@@ -161,6 +164,9 @@ class StateChunkSource:
             t, k = len(state), rows.shape[1]
             ids = config.object_ids(episode_objects(ds, e), where=f"{ds.root} episode {e}")
             robot.append(feat.robot(state))
+            if robot_ahead:
+                later = np.minimum(frame[:, None] + np.arange(robot_ahead + 1)[None], n_steps - 1)
+                ahead.append(feat.robot(ds.column(STATE, e).astype(np.float32)[later]))
             obj = np.zeros((t, k_max, OBJECT_FEATURES), np.float32)
             obj[:, :k] = feat.objects(rows, state)
             objects.append(obj)
@@ -197,6 +203,8 @@ class StateChunkSource:
             "actions": np.concatenate(actions).astype(np.float32),
             "action_mask": np.concatenate(action_mask),
         }
+        if robot_ahead:
+            self.arrays["robot_ahead"] = np.concatenate(ahead)
         if config.goal_progress:
             self.arrays["goal"] = np.concatenate(goals)
             self.arrays["goal_mask"] = np.concatenate(goal_masks)

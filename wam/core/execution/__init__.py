@@ -6,13 +6,14 @@ usable from ``t + d``); the execution policy decides what runs meanwhile and how
 protocol, the hold action and the alignment conventions are in :mod:`wam.core.execution.base`; one module
 per scheme, and ``registry.EXECUTION_POLICIES`` lists them (``wam-eval run --help`` prints each with its
 keys and summary, generated from the classes): ``sync`` / ``sync_discard`` (:mod:`.sync`), ``naive_async``
-([LIBERO-LQ]), ``rtc`` (real-time chunking, [RTC]), ``rtc_trained`` (training-time RTC),
+([LIBERO-LQ]), ``rtc`` (real-time chunking, [RTC]), ``rtc_trained`` (training-time RTC), ``vlash``,
 ``temporal_ensemble`` ([ACT]), ``chunk_smoothing``
 (χ0 [Chi0]), ``decoupled`` (offset / count, [Staleness]) and ``prefix_async`` ([ACTSmooth]).
 
 Execution policies know nothing about the model that produced the chunk; ``rtc`` reaches into it through
 the :class:`wam.core.policy_interface.FlowSampler` velocity function, ``prefix_async`` through a prefix
-policy's ``infer_continuation``, ``rtc_trained`` through ``infer_prefixed``.
+policy's ``infer_continuation``, ``rtc_trained`` through ``infer_prefixed``, ``vlash`` through
+``infer_ahead``.
 """
 
 from wam.core.execution.base import ExecutionConfigError, ExecutionPolicy
@@ -33,6 +34,7 @@ from wam.core.execution.rtc import RTC, guidance_weight, guided_velocity, prefix
 from wam.core.execution.rtc_trained import RTCTrained
 from wam.core.execution.sync import Sync, SyncDiscard
 from wam.core.execution.temporal_ensemble import TemporalEnsemble
+from wam.core.execution.vlash import Vlash
 
 __all__ = [
     "EXECUTION_POLICIES",
@@ -47,6 +49,7 @@ __all__ = [
     "Sync",
     "SyncDiscard",
     "TemporalEnsemble",
+    "Vlash",
     "canonical_spec",
     "check_execution",
     "execution_help",

@@ -16,7 +16,8 @@ keys and bad values are :class:`~wam.core.execution.base.ExecutionConfigError` s
 * a scheme that hands the policy a committed prefix needs a policy trained for it (the scheme's
   ``requires``): ``prefix_async`` an ACTSmooth checkpoint (``infer_continuation``, ``max_delay``,
   ``past_prefix``), ``rtc_trained`` a flow policy trained with prefixes (``infer_prefixed``,
-  ``trained_max_delay``); the scheme then reads and checks what it was trained for;
+  ``trained_max_delay``), ``vlash`` one trained with future robot states (``infer_ahead``,
+  ``vlash_max_offset``); the scheme then reads and checks what it was trained for;
 * a policy with ``requires_whole_chunks = True`` (the self-feedback world-action model, whose fed-back
   video block is aligned only when exactly one whole chunk runs between two queries) accepts only an
   execution that runs every chunk whole, positions ``0 .. H-1`` in order, with the next query right after
@@ -37,6 +38,7 @@ from wam.core.execution.rtc import RTC
 from wam.core.execution.rtc_trained import RTCTrained
 from wam.core.execution.sync import Sync, SyncDiscard
 from wam.core.execution.temporal_ensemble import TemporalEnsemble
+from wam.core.execution.vlash import Vlash
 
 EXECUTION_POLICIES: dict[str, type[ExecutionPolicy]] = {
     cls.name: cls
@@ -46,6 +48,7 @@ EXECUTION_POLICIES: dict[str, type[ExecutionPolicy]] = {
         NaiveAsync,
         RTC,
         RTCTrained,
+        Vlash,
         TemporalEnsemble,
         ChunkSmoothing,
         Decoupled,

@@ -36,6 +36,11 @@ class StateFlowConfig(PrivilegedVocabulary):
     first ``d ~ {0 .. D}`` actions are a clean, committed prefix left out of the loss, and the checkpoint can
     continue a committed prefix (``--execution rtc_trained``); 0 (default) trains ordinary flow matching.
     rtc_delay_decay: ``p(d) ∝ exp(-decay d)`` (0: uniform).
+    vlash_max_offset: D of VLASH (:mod:`wam.core.osc_rollforward`): the model learns to predict from the robot
+    state ``Δ ~ {0 .. D}`` steps ahead (the scene as observed at t, the targets ``a[t + Δ : t + Δ + H]``), its
+    robot token isolated (the other observation tokens never read it), ``vlash_offsets`` offsets per sample
+    packed into one forward over the shared observation; at inference (``--execution vlash``) the state is
+    rolled forward through the committed actions. 0 (default): off.
     objects / words / tasks: filled from the training data (:meth:`with_vocabulary`): the scene object names,
     the instruction words, and ``[suite, task_id, instruction]`` of every task trained on.
     """
@@ -55,6 +60,8 @@ class StateFlowConfig(PrivilegedVocabulary):
     goal_progress: bool = False
     rtc_max_delay: int = 0
     rtc_delay_decay: float = 0.0
+    vlash_max_offset: int = 0
+    vlash_offsets: int = 2
     objects: tuple[str, ...] = ()
     words: tuple[str, ...] = ()
     tasks: tuple[tuple[str, int, str], ...] = ()
@@ -90,6 +97,15 @@ class StateFlowConfig(PrivilegedVocabulary):
             raise ValueError(
                 f"rtc_max_delay={self.rtc_max_delay} must lie in [0, horizon={self.horizon}): a prefix of D "
                 "actions must leave some of the chunk to predict"
+            )
+        if self.vlash_max_offset < 0 or not 1 <= self.vlash_offsets <= max(self.vlash_max_offset, 1) + 1:
+            raise ValueError(
+                f"vlash_max_offset={self.vlash_max_offset} must be >= 0 and "
+                f"vlash_offsets={self.vlash_offsets} in [1, vlash_max_offset + 1]"
+            )
+        if self.vlash_max_offset and self.rtc_max_delay:
+            raise ValueError(
+                "rtc_max_delay and vlash_max_offset cannot both be set: train one scheme per model"
             )
         if not self.rtc_delay_decay >= 0.0:
             raise ValueError(f"rtc_delay_decay={self.rtc_delay_decay} must be >= 0")

@@ -12,6 +12,9 @@ Flow matching in the project's convention (:mod:`wam.core.flow_matching`): ``x_t
 target ``x1 - x0``, tau = 0 noise, 1 data; the loss is the MSE over the real (unpadded) chunk steps. With
 ``rtc_max_delay`` D > 0 it trains for real-time chunking ([LIBERO-LQ]'s training-time RTC,
 :mod:`wam.core.training_time_rtc`): a random committed prefix per sample enters clean, with per-token times.
+With ``vlash_max_offset`` D > 0 it trains VLASH's future-state-aware prediction ([LIBERO-LQ] Table 1): the
+targets start ``Δ ~ {0 .. D}`` steps ahead and the robot token holds the recorded state there, packed over
+the shared observation (:meth:`StateFlowModel.encode_offsets`).
 
 Batch (all tensors, ``B`` samples; ``K`` object slots; ``L`` words):
     ``words (B, L) int64``, ``word_mask (B, L) bool``, ``robot (B, 11) float32``, ``objects (B, K, 15)``,
@@ -57,8 +60,10 @@ class SelfAttention(nn.Module):
         self.out = nn.Linear(dim, dim)
 
     def forward(self, x: torch.Tensor, key_mask: torch.Tensor | None = None) -> torch.Tensor:
+        """``key_mask (B, S)`` (True = a real key), or a full ``(B, S, S)`` query-by-key mask."""
         q, k, v = self.qkv(x).chunk(3, dim=-1)
-        return self.out(attend(q, k, v, self.heads, None if key_mask is None else key_mask[:, None, :]))
+        mask = key_mask if key_mask is None or key_mask.ndim == 3 else key_mask[:, None, :]
+        return self.out(attend(q, k, v, self.heads, mask))
 
 
 class CrossAttention(nn.Module):
@@ -131,8 +136,14 @@ class StateFlowModel(PretrainedModel, nn.Module):
 
     model_type = MODEL_TYPE
     config_class = StateFlowConfig
-    config_version = 3  # 2: goal_progress; 3: training-time RTC
-    legacy_defaults = {"goal_progress": False, "rtc_max_delay": 0, "rtc_delay_decay": 0.0}
+    config_version = 4  # 2: goal_progress; 3: training-time RTC; 4: VLASH
+    legacy_defaults = {
+        "goal_progress": False,
+        "rtc_max_delay": 0,
+        "rtc_delay_decay": 0.0,
+        "vlash_max_offset": 0,
+        "vlash_offsets": 2,
+    }
 
     def __init__(self, config: StateFlowConfig):
         super().__init__()
@@ -164,11 +175,44 @@ class StateFlowModel(PretrainedModel, nn.Module):
     # ------------------------------------------------------------------ encoder
     def encode(self, batch: dict[str, torch.Tensor]) -> Context:
         """Observation tokens ``(B, 2 + K, dim)`` (``3 + K`` with ``goal_progress``: ``batch["goal"]`` and
-        ``batch["goal_mask"]``, ``(B, MAX_CONJUNCTS)``) and their mask (module docstring for the batch)."""
+        ``batch["goal_mask"]``, ``(B, MAX_CONJUNCTS)``) and their mask (module docstring for the batch).
+        A VLASH model (``vlash_max_offset > 0``) encodes through :meth:`encode_offsets`."""
+        if self.config.vlash_max_offset:
+            return self.encode_offsets(batch)
         tokens, mask = observation_tokens(self, batch)
         for block in self.encoder:
             tokens = block(tokens, mask)
         return Context(self.encoder_norm(tokens), mask)
+
+    def encode_offsets(self, batch: dict[str, torch.Tensor]) -> Context:
+        """VLASH's packed encoding: one observation, ``R`` robot states (``batch["robot_ahead"] (B, R, 11)``,
+        default ``batch["robot"]`` alone) -> ``R`` contexts, ``(B * R, S, dim)`` in sample-major order.
+
+        The shared tokens (instruction, goal, objects) attend to the shared tokens only; robot token ``r``
+        to the shared tokens and itself (a block-sparse mask), so context ``r`` equals a forward with robot
+        state ``r`` alone, and the shared tokens are computed once for all ``R``."""
+        robots = batch.get("robot_ahead")
+        robots = batch["robot"][:, None] if robots is None else robots
+        tokens, mask = observation_tokens(self, batch)
+        shared = torch.cat([tokens[:, :1], tokens[:, 2:]], dim=1)  # without the robot token (index 1)
+        shared_mask = torch.cat([mask[:, :1], mask[:, 2:]], dim=1)
+        b, s, r = shared.shape[0], shared.shape[1], robots.shape[1]
+        robot = self.robot_proj(robots) + self.type_embed[1]  # (B, R, dim)
+        x = torch.cat([shared, robot], dim=1)
+        allowed = torch.zeros(s + r, s + r, dtype=torch.bool, device=x.device)
+        allowed[:, :s] = True
+        allowed[s:, s:] = torch.eye(r, dtype=torch.bool, device=x.device)
+        keys = torch.cat([shared_mask, torch.ones(b, r, dtype=torch.bool, device=x.device)], dim=1)
+        full = allowed[None] & keys[:, None, :]
+        for block in self.encoder:
+            x = block(x, full)
+        x = self.encoder_norm(x)
+        per_offset = torch.cat(
+            [x[:, None, :s].expand(b, r, s, x.shape[-1]), x[:, s:, None]], dim=2
+        ).reshape(b * r, s + 1, x.shape[-1])
+        own = torch.ones(b, r, 1, dtype=torch.bool, device=x.device)
+        offset_mask = torch.cat([shared_mask[:, None].expand(b, r, s), own], dim=2).reshape(b * r, s + 1)
+        return Context(per_offset, offset_mask)
 
     # ------------------------------------------------------------------ action expert
     def velocity(self, x: torch.Tensor, tau: torch.Tensor, ctx: Context) -> torch.Tensor:
@@ -189,15 +233,45 @@ class StateFlowModel(PretrainedModel, nn.Module):
         h = self.final_norm(h) * (1 + scale) + shift
         return self.head(h).reshape(b, c.horizon, c.action_dim)
 
+    def offset_samples(
+        self, batch: dict[str, torch.Tensor], offsets: torch.Tensor | None = None
+    ) -> tuple[Context, torch.Tensor, torch.Tensor]:
+        """VLASH training: ``vlash_offsets`` offsets ``Δ ~ U{0 .. D}`` per sample (or ``offsets (B, m)``),
+        packed over the shared observation; the targets ``actions[:, Δ : Δ + H]`` of the ``(B, D + H, 7)``
+        window and their mask. Returns the ``(B * m)`` contexts, targets ``(B * m, H, 7)`` and step mask
+        ``(B * m, H)``."""
+        c = self.config
+        b, m, h = batch["actions"].shape[0], c.vlash_offsets, c.horizon
+        if "robot_ahead" not in batch or batch["actions"].shape[1] < c.vlash_max_offset + h:
+            raise ValueError(
+                f"a VLASH batch needs robot_ahead (B, D + 1, 11) and actions (B, D + H, 7) with D="
+                f"{c.vlash_max_offset}, H={h} (the task's samples give them)"
+            )
+        device = batch["actions"].device
+        if offsets is None:
+            offsets = torch.randint(0, c.vlash_max_offset + 1, (b, m), device=device)
+        m = offsets.shape[1]
+        ahead = batch["robot_ahead"]
+        robots = ahead.gather(1, offsets[..., None].expand(b, m, ahead.shape[-1]))
+        ctx = self.encode_offsets({**batch, "robot_ahead": robots})
+        steps = (offsets[..., None] + torch.arange(h, device=device)).reshape(b, m * h)  # (B, m H)
+        x1 = batch["actions"].float().gather(1, steps[..., None].expand(b, m * h, c.action_dim))
+        step_mask = batch["action_mask"].bool().gather(1, steps)
+        return ctx, x1.reshape(b * m, h, c.action_dim), step_mask.reshape(b * m, h)
+
     def compute_loss(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """``{"loss"}``: the flow-matching MSE over real chunk steps (``flow_samples`` draws per sample);
         with ``rtc_max_delay`` D > 0, each draw's first ``d ~ {0 .. D}`` steps are a clean prefix (clean
         values, tau = 1 on the tokens they fill) left out of the loss (:mod:`wam.core.training_time_rtc`)."""
         c = self.config
         n = c.flow_samples
-        ctx = self.encode(batch).repeat(n)
-        x1 = batch["actions"].float().repeat_interleave(n, 0)
-        step_mask = batch["action_mask"].bool().repeat_interleave(n, 0)
+        if c.vlash_max_offset:
+            ctx, x1, step_mask = self.offset_samples(batch)
+            ctx, x1, step_mask = ctx.repeat(n), x1.repeat_interleave(n, 0), step_mask.repeat_interleave(n, 0)
+        else:
+            ctx = self.encode(batch).repeat(n)
+            x1 = batch["actions"].float().repeat_interleave(n, 0)
+            step_mask = batch["action_mask"].bool().repeat_interleave(n, 0)
         x0 = sample_noise(tuple(x1.shape), device=x1.device)
         tau = sample_time((x1.shape[0],), c.time_sampling, device=x1.device)
         x_tau = interpolate(x0, x1, tau)

@@ -11,7 +11,11 @@ episode's chunks depend on the seed and the observations only (not on what ran b
 ``flow_sampler(obs)`` exposes the velocity function for guided samplers (real-time chunking). A checkpoint
 trained with ``rtc_max_delay`` D > 0 also continues a committed prefix: ``infer_prefixed(obs, committed)``
 (``committed (d, 7)`` raw actions, ``d <= D``) samples the chunk with them hard-inpainted, so its first ``d``
-actions are exactly ``committed`` (``--execution rtc_trained``, :mod:`wam.core.training_time_rtc`).
+actions are exactly ``committed`` (``--execution rtc_trained``, :mod:`wam.core.training_time_rtc`). A
+checkpoint trained with ``vlash_max_offset`` D > 0 predicts from the state the robot will be in when the chunk
+takes over: ``infer_ahead(obs, committed)`` rolls ``obs.state`` forward through ``committed (d, 7)``
+(:func:`wam.core.osc_rollforward.roll_forward`) and returns the chunk meant for step ``t + d`` on
+(``--execution vlash``).
 
 Bad input is a named ``ValueError``: an instruction the checkpoint was not trained on (at ``reset``), scene
 objects that differ from the checkpoint's, or an observation without ``environment_state``.
@@ -29,6 +33,7 @@ from data.features import ACTION
 from data.normalize import FeatureStats, load_stats, normalize, unnormalize
 from wam.core import checkpoint_folder as ckpt
 from wam.core.flow_matching import sample_noise, time_grid
+from wam.core.osc_rollforward import roll_forward
 from wam.core.policy_interface import Observation, sample_flow
 from wam.core.training_time_rtc import prefixed_euler
 from wam.policies.privileged_state import ObservationBatcher
@@ -92,6 +97,7 @@ class StateFlowPolicy:
         self.horizon = self.config.horizon
         self.goal_progress = self.config.goal_progress  # asks the runner for Observation.goal_progress
         self.trained_max_delay = self.config.rtc_max_delay  # D of training-time RTC (0: not trained for it)
+        self.vlash_max_offset = self.config.vlash_max_offset  # D of VLASH (0: not trained for it)
         self.generator = torch.Generator().manual_seed(self.seed)
 
     @classmethod
@@ -106,9 +112,26 @@ class StateFlowPolicy:
         self.generator.manual_seed(self.seed)
 
     def flow_sampler(self, obs: Observation) -> StateFlowSampler:
+        return self._sampler(self.batch(obs))
+
+    def _sampler(self, batch: dict[str, torch.Tensor]) -> StateFlowSampler:
         with torch.no_grad():
-            context = self.model.encode(self.batch(obs))
+            context = self.model.encode(batch)
         return StateFlowSampler(self.model, context, self.generator, self.action_stats, self.steps)
+
+    def infer_ahead(self, obs: Observation, committed: np.ndarray) -> np.ndarray:
+        """The ``(H, 7)`` chunk meant to start after ``committed (d, 7)`` has run: predicted from the robot
+        state rolled forward through it (the scene as observed). Needs a VLASH checkpoint with ``d <= D``."""
+        committed = np.asarray(committed, dtype=np.float32).reshape(-1, self.config.action_dim)
+        if len(committed) > self.vlash_max_offset:
+            raise ValueError(
+                f"{type(self).__name__}: {len(committed)} committed actions, but the checkpoint was trained "
+                f"with offsets of at most vlash_max_offset={self.vlash_max_offset}"
+            )
+        batch = self.batch(obs)
+        ahead = roll_forward(np.asarray(obs.state, np.float32), committed)
+        batch["robot"] = torch.from_numpy(self.batch.featurizer.robot(ahead))[None]
+        return sample_flow(self._sampler(batch))
 
     def infer(self, obs: Observation) -> np.ndarray:
         return sample_flow(self.flow_sampler(obs))

@@ -16,6 +16,13 @@ class StateFlowTask(PrivilegedStateTask):
     name = MODEL_TYPE
     ModelConfig = StateFlowConfig
 
+    def sample_options(self) -> dict:
+        """The chunk ``a[t : t + H]``; for VLASH (``vlash_max_offset`` D) ``a[t : t + D + H]`` and the robot
+        state at ``t .. t + D``."""
+        cfg = self.model_config()
+        d = int(cfg.vlash_max_offset)
+        return {"window": (0, cfg.horizon + d), "robot_ahead": d} if d else {"window": (0, cfg.horizon)}
+
     def build_model(self) -> nn.Module:
         from wam.policies.state_flow_policy.model import StateFlowModel
 
