@@ -177,6 +177,7 @@ def test_specs_parse_to_canonical_spellings():
         "naive_async",
         "rtc",
         "rtc_trained",
+        "legato",
         "vlash",
         "temporal_ensemble",
         "chunk_smoothing",
@@ -292,7 +293,7 @@ class PrefixScripted(FlowScripted):
     D = 2 as a flow policy trained for real-time chunking (its chunk starts with the committed actions) and
     D = 2 as one trained for VLASH."""
 
-    max_delay, past_prefix, trained_max_delay, vlash_max_offset = 2, 2, 2, 2
+    max_delay, past_prefix, trained_max_delay, trained_max_ramp, vlash_max_offset = 2, 2, 2, 2, 2
 
     def infer_continuation(self, obs, past, future):
         assert len(past) <= 2 and 1 <= len(future) <= 2
@@ -302,8 +303,8 @@ class PrefixScripted(FlowScripted):
         assert len(committed) <= 2
         return Scripted.infer(self, obs)
 
-    def infer_prefixed(self, obs, committed):
-        assert len(committed) <= 2
+    def infer_prefixed(self, obs, committed, known=None, ramp=0):
+        assert len(committed) <= 2 and ramp <= 2
         chunk = Scripted.infer(self, obs)
         chunk[: len(committed)] = committed
         return chunk

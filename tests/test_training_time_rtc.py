@@ -206,3 +206,133 @@ def test_rtc_trained_is_validated_against_what_the_policy_was_trained_for():
         check_execution(make_execution("rtc_trained:execute=7"), CommittedScripted(), 2)
     with pytest.raises(ValueError, match=r"rtc_max_delay=8 must lie in \[0, horizon=8\)"):
         small_config(rtc_max_delay=8)
+
+
+# ---------------------------------------------------------------- Legato-style continuation
+def test_start_times_ramp_down_after_the_committed_tokens():
+    from wam.core.training_time_rtc import start_times
+
+    tau0 = start_times(torch.tensor([3, 0, 4, 2]), torch.tensor([2, 1, 0, 5]), horizon=8, patch=2)
+    expected = [
+        [1.0, 2 / 3, 1 / 3, 0.0],  # d = 3: token 0 full, token 1 (committed step 2 inside it) starts the ramp
+        [0.5, 0.0, 0.0, 0.0],  # nothing committed, a ramp of one token
+        [1.0, 1.0, 0.0, 0.0],  # r = 0: training-time RTC's times
+        [1.0, 5 / 6, 4 / 6, 3 / 6],  # a ramp longer than the chunk is cut by it
+    ]
+    assert torch.allclose(tau0, torch.tensor(expected))
+
+
+def test_continuation_euler_starts_from_the_schedule_and_follows_each_tokens_clock():
+    from wam.core.training_time_rtc import continuation_euler
+
+    noise, known = torch.randn(8, 7), torch.randn(8, 7)
+    committed = known[:3]
+    # zero velocity: the output is the start mixture itself (prefix clean, ramp tokens mixed, noise after)
+    out = continuation_euler(
+        lambda x, t: torch.zeros_like(x), noise, time_grid(4), committed, 2, known, ramp=2
+    )
+    w = torch.tensor([1, 1, 2 / 3, 2 / 3, 1 / 3, 1 / 3, 0, 0])[:, None]  # per-step start times (d = 3, r = 2)
+    assert torch.allclose(out[3:], ((1 - w) * noise + w * known)[3:]) and torch.equal(out[:3], committed)
+    # the straight-path velocity y - noise: every position reaches y exactly, whatever its start time
+    out = continuation_euler(lambda x, t: known - noise, noise, time_grid(5), committed, 2, known, ramp=2)
+    assert torch.allclose(out, known, atol=1e-6)
+
+    # no ramp: training-time RTC's sampler, exactly
+    def v(x, t):
+        return 0.3 * x + t.repeat_interleave(2)[:, None]
+
+    assert torch.equal(
+        continuation_euler(v, noise, time_grid(4), committed, 2),
+        prefixed_euler(v, noise, time_grid(4), committed, 2),
+    )
+    with pytest.raises(ValueError, match="needs the known continuation"):
+        continuation_euler(v, noise, time_grid(4), committed, 2, None, ramp=1)
+
+
+def test_legato_training_gives_every_token_its_schedules_time():
+    from wam.core.training_time_rtc import start_times
+
+    torch.manual_seed(0)
+    cfg = small_config(rtc_max_delay=3, rtc_max_ramp=2)
+    model = StateFlowModel(cfg)
+    seen = {}
+    velocity = model.velocity
+
+    def record(x, tau, ctx):
+        seen.update(x=x.detach(), tau=tau.detach())
+        return velocity(x, tau, ctx)
+
+    model.velocity = record
+    batch = _batch(cfg, 128, np.random.default_rng(3))
+    model.compute_loss(batch)["loss"].backward()
+    tau, x = seen["tau"], seen["x"]
+    assert tau.shape == (128, 4)
+    ramps_seen = set()
+    for b in range(128):
+        d = int((x[b] == batch["actions"][b]).all(-1).int().cumprod(0).sum())  # leading clean steps
+        s = tau[b, -1] if d // 2 + 2 < 4 else None
+        matches = []
+        for r in range(3):
+            tau0 = start_times(torch.tensor([d]), torch.tensor([r]), 8, 2)[0]
+            # s from a token with tau0 = 0 when there is one, else from the row itself
+            s_b = s if s is not None else (tau[b, -1] - tau0[-1]) / (1 - tau0[-1])
+            if torch.allclose(tau0 + s_b * (1 - tau0), tau[b], atol=1e-6):
+                matches.append(r)
+        assert matches, (b, d, tau[b])
+        ramps_seen.update(matches)
+    assert ramps_seen == {0, 1, 2}  # every ramp length drawn
+
+
+def test_legato_hands_over_the_committed_actions_and_the_previous_plan_after_them():
+    class Recording(CommittedScripted):
+        trained_max_ramp = 2
+
+        def infer_prefixed(self, obs, committed, known=None, ramp=0):
+            self.calls = getattr(self, "calls", [])
+            self.calls.append(
+                (np.asarray(committed)[:, 0].copy(), None if known is None else known[:, 0], ramp)
+            )
+            return super().infer_prefixed(obs, committed)
+
+    ex, policy = make_execution("legato:execute=4,ramp=2"), Recording()
+    check_execution(ex, policy, 2)
+    loop = LatencyLoop(ex, policy, Latency(delay=2))
+    ran = [loop.step(t, obs_at(t))[0] for t in range(20)]
+    assert policy.calls[0][2] == 0  # the first chunk continues nothing
+    for q, (committed, known, ramp) in enumerate(policy.calls[1:], start=1):
+        issued = loop.query_steps[q]
+        np.testing.assert_array_equal(committed, ran[issued : issued + 2])
+        # the previous chunk (q - 1) from the position after the committed ones: its plan for those steps
+        np.testing.assert_array_equal(known, np.float32([value(q - 1, i) for i in range(4 + 2, 8)]))
+        assert ramp == 2
+    with pytest.raises(ExecutionConfigError, match="beyond the trained max ramp R=2"):
+        check_execution(make_execution("legato:ramp=3"), Recording(), 1)
+    with pytest.raises(ExecutionConfigError, match="ramp=-1 must be >= 0"):
+        make_execution("legato:ramp=-1")
+    with pytest.raises(ExecutionConfigError, match="no trained_max_ramp"):
+        check_execution(make_execution("legato"), CommittedScripted(), 1)
+
+
+def test_a_legato_checkpoint_keeps_the_prefix_and_refuses_a_longer_ramp(tmp_path):
+    torch.manual_seed(0)
+    model = StateFlowModel(small_config(rtc_max_delay=3, rtc_max_ramp=2))
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    model.save_pretrained(tmp_path)
+    policy = StateFlowPolicy(StateFlowModel.from_pretrained(tmp_path), stats(), seed=0)
+    assert policy.trained_max_ramp == 2
+    policy.reset(TASK)
+    obs = observation(np.random.default_rng(5))
+    committed, known = np.full((3, 7), 0.2, np.float32), np.full((5, 7), -0.4, np.float32)
+    chunk = policy.infer_prefixed(obs, committed, known, ramp=2)
+    np.testing.assert_array_equal(chunk[:3], committed)
+    policy.reset(TASK)
+    released = policy.infer_prefixed(obs, committed, known, ramp=0)
+    assert not np.allclose(chunk[3:], released[3:])  # the ramp starts from the known plan: another chunk
+    policy.reset(TASK)
+    np.testing.assert_array_equal(policy.infer_prefixed(obs, committed), released)  # ramp 0 = RTC
+    with pytest.raises(ValueError, match="ramps of at most rtc_max_ramp=2"):
+        policy.infer_prefixed(obs, committed, known, ramp=3)
+    with pytest.raises(ValueError, match="a ramp needs rtc_max_delay > 0"):
+        small_config(rtc_max_ramp=1)

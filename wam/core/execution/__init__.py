@@ -6,8 +6,8 @@ usable from ``t + d``); the execution policy decides what runs meanwhile and how
 protocol, the hold action and the alignment conventions are in :mod:`wam.core.execution.base`; one module
 per scheme, and ``registry.EXECUTION_POLICIES`` lists them (``wam-eval run --help`` prints each with its
 keys and summary, generated from the classes): ``sync`` / ``sync_discard`` (:mod:`.sync`), ``naive_async``
-([LIBERO-LQ]), ``rtc`` (real-time chunking, [RTC]), ``rtc_trained`` (training-time RTC), ``vlash``,
-``temporal_ensemble`` ([ACT]), ``chunk_smoothing``
+([LIBERO-LQ]), ``rtc`` (real-time chunking, [RTC]), ``rtc_trained`` (training-time RTC), ``legato``,
+``vlash``, ``temporal_ensemble`` ([ACT]), ``chunk_smoothing``
 (χ0 [Chi0]), ``decoupled`` (offset / count, [Staleness]) and ``prefix_async`` ([ACTSmooth]).
 
 Execution policies know nothing about the model that produced the chunk; ``rtc`` reaches into it through
@@ -19,6 +19,7 @@ policy's ``infer_continuation``, ``rtc_trained`` through ``infer_prefixed``, ``v
 from wam.core.execution.base import ExecutionConfigError, ExecutionPolicy
 from wam.core.execution.chunk_smoothing import ChunkSmoothing
 from wam.core.execution.decoupled import Decoupled
+from wam.core.execution.legato import Legato
 from wam.core.execution.naive_async import NaiveAsync
 from wam.core.execution.prefix_async import PrefixAsync
 from wam.core.execution.registry import (
@@ -44,6 +45,7 @@ __all__ = [
     "Decoupled",
     "ExecutionConfigError",
     "ExecutionPolicy",
+    "Legato",
     "NaiveAsync",
     "PrefixAsync",
     "Sync",

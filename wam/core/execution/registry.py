@@ -16,8 +16,8 @@ keys and bad values are :class:`~wam.core.execution.base.ExecutionConfigError` s
 * a scheme that hands the policy a committed prefix needs a policy trained for it (the scheme's
   ``requires``): ``prefix_async`` an ACTSmooth checkpoint (``infer_continuation``, ``max_delay``,
   ``past_prefix``), ``rtc_trained`` a flow policy trained with prefixes (``infer_prefixed``,
-  ``trained_max_delay``), ``vlash`` one trained with future robot states (``infer_ahead``,
-  ``vlash_max_offset``); the scheme then reads and checks what it was trained for;
+  ``trained_max_delay``; ``legato`` also ``trained_max_ramp``), ``vlash`` one trained with future robot
+  states (``infer_ahead``, ``vlash_max_offset``); the scheme then reads and checks what it was trained for;
 * a policy with ``requires_whole_chunks = True`` (the self-feedback world-action model, whose fed-back
   video block is aligned only when exactly one whole chunk runs between two queries) accepts only an
   execution that runs every chunk whole, positions ``0 .. H-1`` in order, with the next query right after
@@ -32,6 +32,7 @@ from __future__ import annotations
 from wam.core.execution.base import ExecutionConfigError, ExecutionPolicy
 from wam.core.execution.chunk_smoothing import ChunkSmoothing
 from wam.core.execution.decoupled import Decoupled
+from wam.core.execution.legato import Legato
 from wam.core.execution.naive_async import NaiveAsync
 from wam.core.execution.prefix_async import PrefixAsync
 from wam.core.execution.rtc import RTC
@@ -48,6 +49,7 @@ EXECUTION_POLICIES: dict[str, type[ExecutionPolicy]] = {
         NaiveAsync,
         RTC,
         RTCTrained,
+        Legato,
         Vlash,
         TemporalEnsemble,
         ChunkSmoothing,

@@ -36,6 +36,10 @@ class StateFlowConfig(PrivilegedVocabulary):
     first ``d ~ {0 .. D}`` actions are a clean, committed prefix left out of the loss, and the checkpoint can
     continue a committed prefix (``--execution rtc_trained``); 0 (default) trains ordinary flow matching.
     rtc_delay_decay: ``p(d) ∝ exp(-decay d)`` (0: uniform).
+    rtc_max_ramp: R, Legato-style continuation on top of training-time RTC (in action tokens): each sample
+    also draws a ramp of ``r ~ {0 .. R}`` tokens after its prefix, which starts denoising from a mixture of
+    the demonstration and noise (:func:`wam.core.training_time_rtc.start_times`); the checkpoint then also
+    runs ``--execution legato``. 0 (default): plain training-time RTC.
     vlash_max_offset: D of VLASH (:mod:`wam.core.osc_rollforward`): the model learns to predict from the robot
     state ``Δ ~ {0 .. D}`` steps ahead (the scene as observed at t, the targets ``a[t + Δ : t + Δ + H]``), its
     robot token isolated (the other observation tokens never read it), ``vlash_offsets`` offsets per sample
@@ -60,6 +64,7 @@ class StateFlowConfig(PrivilegedVocabulary):
     goal_progress: bool = False
     rtc_max_delay: int = 0
     rtc_delay_decay: float = 0.0
+    rtc_max_ramp: int = 0
     vlash_max_offset: int = 0
     vlash_offsets: int = 2
     objects: tuple[str, ...] = ()
@@ -106,6 +111,11 @@ class StateFlowConfig(PrivilegedVocabulary):
         if self.vlash_max_offset and self.rtc_max_delay:
             raise ValueError(
                 "rtc_max_delay and vlash_max_offset cannot both be set: train one scheme per model"
+            )
+        if self.rtc_max_ramp < 0 or (self.rtc_max_ramp and not self.rtc_max_delay):
+            raise ValueError(
+                f"rtc_max_ramp={self.rtc_max_ramp} must be >= 0, and a ramp needs rtc_max_delay > 0 (the "
+                "Legato-style schedule continues a committed prefix)"
             )
         if not self.rtc_delay_decay >= 0.0:
             raise ValueError(f"rtc_delay_decay={self.rtc_delay_decay} must be >= 0")

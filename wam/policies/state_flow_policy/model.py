@@ -33,7 +33,14 @@ from torch import nn
 
 from wam.core.flow_matching import interpolate, sample_noise, sample_time, velocity_target
 from wam.core.pretrained import PretrainedModel
-from wam.core.training_time_rtc import inpaint, prefix_mask, sample_delays, token_times
+from wam.core.training_time_rtc import (
+    inpaint,
+    prefix_mask,
+    sample_delays,
+    schedule_times,
+    start_times,
+    token_times,
+)
 from wam.policies.privileged_state import add_observation_embeddings, attend, mlp, observation_tokens
 from wam.policies.state_flow_policy.config import MODEL_TYPE, StateFlowConfig
 
@@ -136,11 +143,12 @@ class StateFlowModel(PretrainedModel, nn.Module):
 
     model_type = MODEL_TYPE
     config_class = StateFlowConfig
-    config_version = 4  # 2: goal_progress; 3: training-time RTC; 4: VLASH
+    config_version = 5  # 2: goal_progress; 3: training-time RTC; 4: VLASH; 5: Legato-style ramp
     legacy_defaults = {
         "goal_progress": False,
         "rtc_max_delay": 0,
         "rtc_delay_decay": 0.0,
+        "rtc_max_ramp": 0,
         "vlash_max_offset": 0,
         "vlash_offsets": 2,
     }
@@ -278,8 +286,13 @@ class StateFlowModel(PretrainedModel, nn.Module):
         if c.rtc_max_delay:
             delays = sample_delays(x1.shape[0], c.rtc_max_delay, c.rtc_delay_decay).to(x1.device)
             prefix = prefix_mask(delays, c.horizon)
+            if c.rtc_max_ramp:  # Legato-style: each token on its own clock from its start time
+                ramps = torch.randint(0, c.rtc_max_ramp + 1, (x1.shape[0],), device=x1.device)
+                tau = schedule_times(start_times(delays, ramps, c.horizon, c.action_patch), tau)
+                x_tau = interpolate(x0, x1, tau.repeat_interleave(c.action_patch, dim=1))
+            else:
+                tau = token_times(tau, prefix, c.action_patch)
             x_tau = inpaint(x_tau, x1, prefix)
-            tau = token_times(tau, prefix, c.action_patch)
             step_mask = step_mask & ~prefix
         pred = self.velocity(x_tau, tau, ctx)
         err = (pred - velocity_target(x0, x1)).pow(2).mean(-1)

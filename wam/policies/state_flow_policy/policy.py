@@ -35,7 +35,7 @@ from wam.core import checkpoint_folder as ckpt
 from wam.core.flow_matching import sample_noise, time_grid
 from wam.core.osc_rollforward import roll_forward
 from wam.core.policy_interface import Observation, sample_flow
-from wam.core.training_time_rtc import prefixed_euler
+from wam.core.training_time_rtc import continuation_euler
 from wam.policies.privileged_state import ObservationBatcher
 from wam.policies.state_flow_policy.model import Context, StateFlowModel
 
@@ -97,6 +97,7 @@ class StateFlowPolicy:
         self.horizon = self.config.horizon
         self.goal_progress = self.config.goal_progress  # asks the runner for Observation.goal_progress
         self.trained_max_delay = self.config.rtc_max_delay  # D of training-time RTC (0: not trained for it)
+        self.trained_max_ramp = self.config.rtc_max_ramp  # R of the Legato-style ramp (tokens)
         self.vlash_max_offset = self.config.vlash_max_offset  # D of VLASH (0: not trained for it)
         self.generator = torch.Generator().manual_seed(self.seed)
 
@@ -136,10 +137,15 @@ class StateFlowPolicy:
     def infer(self, obs: Observation) -> np.ndarray:
         return sample_flow(self.flow_sampler(obs))
 
-    def infer_prefixed(self, obs: Observation, committed: np.ndarray) -> np.ndarray:
+    def infer_prefixed(
+        self, obs: Observation, committed: np.ndarray, known: np.ndarray | None = None, ramp: int = 0
+    ) -> np.ndarray:
         """The ``(H, 7)`` chunk that continues ``committed (d, 7)`` (raw actions meant for the chunk's
         first ``d`` steps); its first ``d`` rows are ``committed``. Needs a checkpoint trained for it
-        (``d <= D``)."""
+        (``d <= D``). With ``ramp`` r > 0 (Legato-style, ``r <= rtc_max_ramp``) the ``r`` action tokens after
+        the prefix start from ``known (n, 7)`` (the previous chunk's actions for positions ``d ..``, raw; the
+        ramp is cut to the tokens they cover) mixed with noise by the schedule of
+        :mod:`wam.core.training_time_rtc`."""
         committed = np.asarray(committed, dtype=np.float32).reshape(-1, self.config.action_dim)
         d = len(committed)
         if d > self.trained_max_delay:
@@ -147,13 +153,27 @@ class StateFlowPolicy:
                 f"{type(self).__name__}: a committed prefix of {d} actions, but the checkpoint was trained "
                 f"with prefixes of at most rtc_max_delay={self.trained_max_delay}"
             )
+        if ramp > self.trained_max_ramp:
+            raise ValueError(
+                f"{type(self).__name__}: a ramp of {ramp} tokens, but the checkpoint was trained with ramps "
+                f"of at most rtc_max_ramp={self.trained_max_ramp}"
+            )
         sampler = self.flow_sampler(obs)
-        if d == 0:
+        if d == 0 and ramp == 0:
             return sample_flow(sampler)
+        full = None
+        if ramp:
+            patch = self.config.action_patch
+            known = np.asarray(known if known is not None else np.zeros((0, 7)), np.float32).reshape(-1, 7)
+            known = known[: self.config.horizon - d]
+            ramp = min(ramp, (d + len(known)) // patch - d // patch)  # the tokens the known actions cover
+            need = (d // patch + ramp) * patch - d  # steps from d to the ramp's last token's end
+            full = torch.zeros(self.config.horizon, self.config.action_dim)
+            full[d : d + need] = sampler.normalize(known[:need])
         with torch.no_grad():
-            x = prefixed_euler(
+            x = continuation_euler(
                 sampler.token_velocity, sampler.noise(), sampler.time_grid(), sampler.normalize(committed),
-                self.config.action_patch,
+                self.config.action_patch, full, ramp,
             )
         chunk = sampler.unnormalize(x)
         chunk[:d] = np.clip(committed, -1.0, 1.0)  # exactly what runs, not its normalise round trip
