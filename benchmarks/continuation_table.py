@@ -2,8 +2,9 @@
 
 Cells are ``LABEL=CHECKPOINT@EXECUTION`` (one ``wam-eval`` run each, in ``ROOT/<suite>/d<d>/<label>/``,
 resumable: a rerun skips finished episodes), every one run at each ``--delays`` value on the same tasks and
-LIBERO init states; a cell whose execution does not fit a delay (e.g. ``rtc_trained`` beyond its trained D,
-``s < d``) is reported as left out with the validation error. Reported per cell and delay: success, mean
+LIBERO init states (the table goes to ``ROOT/<suite>/table_d<delays>.md``); a cell whose execution does not
+fit a delay (e.g. ``rtc_trained`` beyond its trained D, ``s < d``) is reported as left out with the
+validation error. Reported per cell and delay: success, mean
 episode progress, jerk (m/s^3), U_a in [ACTSmooth]'s 10^3 deg^2/s^4, trajectory efficiency against the
 oracle's path (:mod:`eval.efficiency_reference`) and the median inference time per call.
 
@@ -101,8 +102,9 @@ def main() -> None:
     table = "\n".join(rows + ([""] + left_out if left_out else []))
     root = Path(args.root) / args.suite
     root.mkdir(parents=True, exist_ok=True)
-    (root / "table.md").write_text(table + "\n")
-    (root / "cells.json").write_text(json.dumps({"cells": cells, "delays": args.delays}, indent=1))
+    name = "d" + "-".join(str(d) for d in args.delays)
+    (root / f"table_{name}.md").write_text(table + "\n")
+    (root / f"cells_{name}.json").write_text(json.dumps({"cells": cells, "delays": args.delays}, indent=1))
     print(table)
 
 
