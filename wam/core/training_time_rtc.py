@@ -43,7 +43,8 @@ def sample_delays(
     """
     if max_delay < 0:
         raise ValueError(f"max_delay must be >= 0, got {max_delay}")
-    weights = torch.exp(-float(decay) * torch.arange(max_delay + 1, dtype=torch.float64))
+    device = generator.device if generator is not None else "cpu"  # drawn on the generator's device
+    weights = torch.exp(-float(decay) * torch.arange(max_delay + 1, dtype=torch.float64, device=device))
     return torch.multinomial(weights, batch, replacement=True, generator=generator)
 
 

@@ -173,6 +173,11 @@ class WAMConfig:
     shared_time: bool = False  # True: an action block uses its video block's tau
     inference_steps: int = 10
     inference_shift: float = 1.0
+    # --- training-time real-time chunking (wam.core.training_time_rtc): per sample, the first d ~ {0..D}
+    # actions of each clip's first block enter clean (tau = 1 per action token) and out of the loss, so the
+    # checkpoint continues a committed prefix (--execution rtc_trained); 0 = off
+    rtc_max_delay: int = 0
+    rtc_delay_decay: float = 0.0
     # --- stage-advantage conditioning (wam.policies.advantage_conditioning); off by default
     advantage_condition: bool = False  # learned embedding of batch["advantage"] added to every state token
     advantage_dropout: float = 0.1  # training: P(indicator -> "unknown"), so both branches are learned
@@ -199,6 +204,13 @@ class WAMConfig:
                 fail(f"{name}={value}: expected a number in [0, 1]")
             if value and not self.self_feedback:
                 fail(f"{name}={value} is set but self_feedback=False: only self-feedback feeds a block back")
+        if not 0 <= self.rtc_max_delay < self.action_horizon or not self.rtc_delay_decay >= 0:
+            fail(
+                f"rtc_max_delay={self.rtc_max_delay} must lie in [0, action_horizon={self.action_horizon}) "
+                f"and rtc_delay_decay={self.rtc_delay_decay} be >= 0"
+            )
+        if self.rtc_max_delay and self.self_feedback:
+            fail("rtc_max_delay with self_feedback: a self-feedback model runs whole chunks only")
         if isinstance(self.window, bool) or not isinstance(self.window, int) or self.window < 1:
             fail(f"window={self.window!r}: expected an integer >= 1 (context frames a block reads)")
         if self.window > self.n_blocks:

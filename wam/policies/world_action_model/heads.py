@@ -24,9 +24,10 @@ class StateEncoder(nn.Module):
 
 
 class ActionEncoder(nn.Module):
-    """Noisy actions ``(B, n, H, action_dim)`` and their times ``tau (B, n)`` -> ``(B, n * H, D)``.
+    """Noisy actions ``(B, n, H, action_dim)`` and their times ``tau (B, n)`` (or ``(B, n, H)``, one per
+    step: training-time RTC's clean prefix) -> ``(B, n * H, D)``.
 
-    Each step's action and a sinusoidal code of its block's tau go through an MLP; a learned embedding
+    Each step's action and a sinusoidal code of its tau go through an MLP; a learned embedding
     of the step index (0..H-1) orders the chunk (action tokens share a RoPE position within a block).
     """
 
@@ -43,7 +44,8 @@ class ActionEncoder(nn.Module):
         code = get_timestep_embedding(
             tau.reshape(-1).float() * 1000.0, self.time_dim, flip_sin_to_cos=True, downscale_freq_shift=0
         )
-        t = self.time_in(code.to(self.time_in.weight.dtype)).view(b, n, 1, -1).expand(b, n, h, -1)
+        t = self.time_in(code.to(self.time_in.weight.dtype))
+        t = t.view(b, n, h, -1) if tau.ndim == 3 else t.view(b, n, 1, -1).expand(b, n, h, -1)
         a = self.action_in(actions)
         x = self.mix(torch.cat([a, t.to(a.dtype)], dim=-1)) + self.step.to(a.dtype)
         return x.reshape(b, n * h, -1)

@@ -30,6 +30,7 @@ from torch import nn
 
 from wam.core import flow_matching as fm
 from wam.core.pretrained import PretrainedModel
+from wam.core.training_time_rtc import prefix_mask, sample_delays
 from wam.policies.world_action_model import backbone as bb
 from wam.policies.world_action_model.batch import (
     check_batch,
@@ -84,8 +85,15 @@ class WorldActionModel(PretrainedModel, nn.Module):
 
     model_type = MODEL_TYPE
     config_class = WAMConfig
-    #: checkpoints written before config_version 1 predate self-feedback's training options
-    legacy_defaults = {"feedback_dropout": 0.0, "feedback_noise": 0.0}
+    #: checkpoints written before config_version 1 predate self-feedback's training options, before 2
+    #: training-time RTC
+    config_version = 2
+    legacy_defaults = {
+        "feedback_dropout": 0.0,
+        "feedback_noise": 0.0,
+        "rtc_max_delay": 0,
+        "rtc_delay_decay": 0.0,
+    }
 
     def __init__(self, config: WAMConfig, backbone: WanTransformer3DModel | None = None):
         super().__init__()
@@ -271,12 +279,19 @@ class WorldActionModel(PretrainedModel, nn.Module):
         if not bool(valid.all()):  # padded frames / steps: no real token may attend them
             context.mask = mask_padded_keys(context.mask, valid)
         x_a = fm.interpolate(noise_a, actions, tau_a)
+        m = batch["action_mask"].to(dev)[..., None].float()
+        if cfg.rtc_max_delay:  # the first block's committed prefix: clean, tau = 1, out of the loss
+            delays = sample_delays(b, cfg.rtc_max_delay, cfg.rtc_delay_decay, generator).to(dev)
+            first = torch.zeros(b, n, cfg.action_horizon, dtype=torch.bool, device=dev)
+            first[:, 0] = prefix_mask(delays, cfg.action_horizon)
+            x_a = torch.where(first[..., None], actions, x_a)
+            tau_a = torch.where(first, torch.ones_like(first, dtype=tau_a.dtype), tau_a[..., None])
+            m = m * (~first)[..., None].float()
         x_v = None
         if cfg.has_video:
             x_v = _per_frame_interpolate(noise_v, target, tau_v, cfg.latent_frames_per_block)
         v_v, v_a = self.velocity(context, x_v, x_a, tau_v, tau_a)
 
-        m = batch["action_mask"].to(dev)[..., None].float()
         err_a = (v_a.float() - fm.velocity_target(noise_a, actions).float()).pow(2)
         loss_action = (err_a * m).sum() / (m.sum() * cfg.action_dim).clamp(min=1.0)
         if cfg.has_video:
@@ -501,7 +516,8 @@ class WorldActionModel(PretrainedModel, nn.Module):
     ) -> tuple[torch.Tensor | None, torch.Tensor]:
         """Predicted velocities of the noisy video ``(B, C, n L, h, w)`` and actions ``(B, n, H, 7)``.
 
-        tau_v, tau_a: ``(B, n)`` per-block times (0 = noise, 1 = data).
+        tau_v, tau_a: ``(B, n)`` per-block times (0 = noise, 1 = data); ``tau_a`` may be ``(B, n, H)``, one
+        time per action step (training-time RTC's clean prefix, :mod:`wam.core.training_time_rtc`).
         """
         lay, wan, cfg = context.layout, self.backbone, self.config
         if lay.has_video != (x_v is not None):
@@ -519,7 +535,10 @@ class WorldActionModel(PretrainedModel, nn.Module):
             tokens.append(bb.patchify(wan, x_v))
             times.append(fm.to_wan_timestep(tau_v).repeat_interleave(lp, dim=1))
         tokens.append(self.action_encoder(x_a, tau_a))
-        times.append(fm.to_wan_timestep(tau_a).repeat_interleave(cfg.action_horizon, dim=1))
+        if tau_a.ndim == 3:  # one time per action step (training-time RTC)
+            times.append(fm.to_wan_timestep(tau_a).reshape(b, -1))
+        else:
+            times.append(fm.to_wan_timestep(tau_a).repeat_interleave(cfg.action_horizon, dim=1))
         noisy, t_noisy = torch.cat(tokens, dim=1), torch.cat(times, dim=1).float()
         n_c = lay.n_clean
         if context.prefix_kv is not None:

@@ -38,6 +38,7 @@ from data.features import STATE as STATE_KEY
 from data.normalize import FeatureStats, load_stats, normalize, unnormalize
 from wam.core.checkpoint_folder import MODEL_CONFIG, NORM_STATS, RECIPE
 from wam.core.policy_interface import Observation
+from wam.core.training_time_rtc import continuation_euler
 from wam.policies.world_action_model.model import WorldActionModel
 from wam.policies.world_action_model.sampling import BlockSampler, ChunkSample, ClosedLoopSession
 
@@ -76,6 +77,7 @@ class WAMPolicy:
         self.image_size: tuple[int, int] = (h, w // 2)  # per camera; the runner renders at this size
         self.horizon: int = cfg.action_horizon
         self.requires_whole_chunks: bool = cfg.self_feedback
+        self.trained_max_delay: int = cfg.rtc_max_delay  # D of training-time RTC (0: not trained for it)
         self.action_bounds = action_bounds
         self.last_sample: ChunkSample | None = None
 
@@ -172,6 +174,27 @@ class WAMPolicy:
         self.last_sample = self.session.step(frame, state, obs.step)
         return self.unnormalize(self.last_sample.actions[0])
 
+    def infer_prefixed(self, obs: Observation, committed: np.ndarray) -> np.ndarray:
+        """The ``(horizon, 7)`` chunk that continues ``committed (d, 7)`` (raw actions meant for its first
+        ``d`` steps; its first ``d`` rows are them): sampled with them hard-inpainted at flow time 1, as the
+        checkpoint was trained (``rtc_max_delay`` D >= d; :mod:`wam.core.training_time_rtc`)."""
+        committed = np.asarray(committed, dtype=np.float32).reshape(-1, self.model.config.action_dim)
+        d = len(committed)
+        if d > self.trained_max_delay:
+            raise ValueError(
+                f"WAMPolicy: a committed prefix of {d} actions, but the checkpoint was trained with prefixes "
+                f"of at most rtc_max_delay={self.trained_max_delay}"
+            )
+        sampler = self.flow_sampler(obs)
+        with torch.no_grad():
+            x = continuation_euler(
+                sampler.token_velocity, sampler.noise(), sampler.time_grid(), sampler.normalize(committed), 1
+            )
+        self.last_sample = ChunkSample(actions=x[None].float(), video=sampler.block.final_video())
+        chunk = self.unnormalize(x)
+        chunk[:d] = committed if self.action_bounds is None else np.clip(committed, *self.action_bounds)
+        return chunk
+
     def flow_sampler(self, obs: Observation) -> WAMFlowSampler:
         """Prepare the query at ``obs`` (context cache, fed-back block) and return its action flow."""
         frame, state = self._inputs(obs)
@@ -205,6 +228,11 @@ class WAMFlowSampler:
 
     def velocity(self, x: torch.Tensor, tau: float) -> torch.Tensor:
         return self.block.velocity(x[None], tau)[0]
+
+    def token_velocity(self, x: torch.Tensor, step_tau: torch.Tensor) -> torch.Tensor:
+        """``v`` for ``x (H, 7)`` with one time per action step ``step_tau (H,)``; the video block moves at
+        the sampler's global time, the smallest of them (the steps outside the committed prefix)."""
+        return self.block.velocity(x[None], float(step_tau.min()), step_tau[None])[0]
 
     def time_grid(self) -> torch.Tensor:
         return self.block.time_grid()

@@ -106,8 +106,10 @@ class BlockSampler:
             self._noise = fm.sample_noise(shape, self.generator, m.device, m.compute_dtype)
         return self._noise.clone()
 
-    def velocity(self, x: torch.Tensor, tau: float) -> torch.Tensor:
-        """Action velocity ``(B, H, D)`` at ``x`` and time ``tau`` (differentiable in ``x``)."""
+    def velocity(self, x: torch.Tensor, tau: float, step_tau: torch.Tensor | None = None) -> torch.Tensor:
+        """Action velocity ``(B, H, D)`` at ``x`` and time ``tau`` (differentiable in ``x``); ``step_tau``
+        ``(B, H)``: one time per action step instead (training-time RTC's clean prefix at 1), the video
+        block at ``tau``."""
         if x.shape != (self.batch, self.horizon, self.action_dim):
             raise ValueError(
                 f"noisy actions have shape {tuple(x.shape)}; expected ({self.batch}, {self.horizon}, "
@@ -117,12 +119,13 @@ class BlockSampler:
         if self._x_v is not None:
             self._advance_video(tau)
         t = torch.full((self.batch, 1), tau, device=self.model.device)
+        t_a = t if step_tau is None else step_tau.to(self.model.device, torch.float32)[:, None]
         v_v, v_a = self.model.velocity(
             self.context,
             self._x_v,
             x[:, None].to(self.model.compute_dtype),
             t if self._x_v is not None else None,
-            t,
+            t_a,
         )
         if v_v is not None:
             self._v_v = v_v.detach()
