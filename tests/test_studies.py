@@ -24,7 +24,28 @@ def toy():
 
 def test_the_cells_of_each_study():
     cells, dropped = build_cells("latency", ("libero_spatial", "libero_10"), 16)
-    assert len(cells) == 2 * 7 * 5 and not dropped
+    # the rows of schemes that need a policy trained for them (rtc_trained, legato x 2, vlash) are left out
+    assert len(cells) == 2 * 7 * 5 and len(dropped) == 2 * 4 * 5
+    assert all("gives the policy a committed prefix" in d for d in dropped)
+
+    class Trained:  # a flow policy trained for every continuation scheme, D = 8
+        horizon, trained_max_delay, trained_max_ramp, vlash_max_offset = 16, 8, 2, 8
+
+        def flow_sampler(self, obs):  # pragma: no cover - never called
+            raise NotImplementedError
+
+        def infer_prefixed(self, obs, committed, known=None, ramp=0):  # pragma: no cover
+            raise NotImplementedError
+
+        def infer_ahead(self, obs, committed):  # pragma: no cover
+            raise NotImplementedError
+
+    trained, dropped = build_cells("latency", ("libero_spatial",), 16, policy=Trained())
+    assert len(trained) == 11 * 5 and not dropped
+    by = {c.key: c.execution for c in trained}
+    assert by["libero_spatial__legato__d4"] == "legato:execute=4"  # ramp 2 (retain), the default
+    assert by["libero_spatial__legato_release__d8"] == "legato:execute=8,ramp=0"
+    assert by["libero_spatial__vlash__d2"] == "vlash:execute=4"
     by = {c.key: c for c in cells}
     assert by["libero_10__rtc__d8"].execution == "rtc:execute=8"  # s = min(max(d, 4), H - d); canonical
     assert by["libero_spatial__rtc_zero__d1"].execution == "rtc:execute=4,schedule=zeros"
@@ -32,7 +53,8 @@ def test_the_cells_of_each_study():
         by["libero_spatial__sync__d2"].delay == 2 and by["libero_spatial__temporal_ensemble__d0"].delay == 0
     )
     cells, dropped = build_cells("latency", ("libero_spatial",), 8)
-    assert len(cells) == 7 * 4 and all("delay d=8 >= chunk horizon H=8" in d for d in dropped)
+    assert len(cells) == 7 * 4
+    assert sum("delay d=8 >= chunk horizon H=8" in d for d in dropped) == 7
     cells, _ = build_cells("continuation", ("libero_10",), 16)
     assert [c.execution for c in cells] == [
         "rtc:execute=6",
