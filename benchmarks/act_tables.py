@@ -21,11 +21,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from pathlib import Path
 
-CONTROL_HZ = 20.0
-UA_POST_UNITS = (180.0 / math.pi) ** 2 * CONTROL_HZ**4 / 1e3  # rad^2/step^4 -> 10^3 deg^2/s^4
+from eval.quality import UA_POST_UNITS
 
 
 def cells(act: str, smooth: str, execute: int, delay: int) -> dict[str, tuple[str, str]]:

@@ -94,6 +94,14 @@ def setup_run(p: argparse.ArgumentParser) -> None:
         help="S: the policy gets the images / environment state of S steps earlier (state current)",
     )
     p.add_argument(
+        "--success-hold",
+        type=int,
+        default=1,
+        metavar="N",
+        help="an episode succeeds once the goal holds for N consecutive steps (the staleness paper: 10; "
+        "default 1: LIBERO's own check)",
+    )
+    p.add_argument(
         "--save-trajectories",
         action="store_true",
         help="write OUT/trajectories/<suite>/taskNN_trialNN.npz per episode",
@@ -152,6 +160,7 @@ def run_command(args: argparse.Namespace) -> int:
         delay=args.delay,
         latency_ms=args.latency_ms,
         staleness=args.staleness,
+        success_hold=args.success_hold,
         save_trajectories=args.save_trajectories,
         backend=args.backend,
         address=args.address,

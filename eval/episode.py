@@ -70,7 +70,8 @@ class StepRecord:
     step: policy-step index; obs: the observation of this step (the one the action was chosen from
     when ``d = S = 0``); action: ``(7,)`` float32 the policy (through the execution policy) chose (the
     demonstration label); queried: a chunk was queried at this step; stages / maxima: sigma_j(t) and
-    M_j after the step, one per goal conjunct; done: the env's success check after the step; chunk_id /
+    M_j after the step, one per goal conjunct; done: the success criterion is met after the step (the env's
+    success check, held for ``success_hold`` steps); chunk_id /
     chunk_index: the chunk (queries numbered in order) and position the action came from, ``-1`` for a
     hold; executed: the ``(7,)`` action sent to the env (differs from ``action`` only under
     ``run_episode(perturb=...)``).
@@ -133,6 +134,7 @@ def run_episode(
     staleness: int = 0,
     clock: Callable[[], float] = time.monotonic,
     perturb: Callable[[int, np.ndarray], np.ndarray] | None = None,
+    success_hold: int = 1,
 ) -> EpisodeResult:
     """Run trial ``trial`` of ``env``'s task with ``policy``; see the module docstring.
 
@@ -146,7 +148,14 @@ def run_episode(
     (:func:`wam.core.execution.check_execution`; a fresh one is configured for ``d = 0``); its first chunk is
     validated again here. ``perturb(step, action) -> action`` changes what is executed, not what is
     recorded as chosen (noise injection for demonstrations); the trajectory records what was executed.
+    ``success_hold`` N: the episode succeeds once the goal predicate has held after N consecutive executed
+    steps ([Staleness]'s criterion, N = 10 there; 1 = LIBERO's own, the first step it holds); the policy keeps
+    acting while it holds, a step where it stops holding starts the count again, and the step cap ends an
+    episode whose count falls short as a failure (its latched progress may still be 1: progress counts
+    stages reached, not held). ``steps`` counts every executed step.
     """
+    if isinstance(success_hold, bool) or not isinstance(success_hold, int) or success_hold < 1:
+        raise ValueError(f"success_hold must be an integer >= 1, got {success_hold!r}")
     t_start = time.perf_counter()
     if staleness and callable(getattr(policy, "attach", None)):
         raise ExecutionConfigError(
@@ -159,6 +168,7 @@ def run_episode(
     cap = env.max_steps if max_steps is None else max_steps
     steps = 0
     done = False
+    held = 0  # consecutive executed steps after which the goal predicate held
     error = None
     try:
         obs = env.reset(trial, seed=seed, modify_state=modify_state, init=init)
@@ -193,8 +203,10 @@ def run_episode(
             action = loop.step(t, obs)
             executed = action if perturb is None else np.asarray(perturb(t, action), dtype=np.float32)
             stage = f"env.step at step {t}"
-            next_obs, done = env.step(executed)
+            next_obs, holds = env.step(executed)
             steps += 1
+            held = held + 1 if holds else 0
+            done = held >= success_hold
             recorder.sample()
             recorder.executed(executed, loop.source)
             sigma = tracker.update()

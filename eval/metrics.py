@@ -18,10 +18,11 @@ Layout (all rates and progress in [0, 1])::
                             "reach_fractions": [r_j[1], ..., r_j[K_j]],   # r_j[K_j] = its success rate
                             "success_rate": float}],
               "quality": {...},                # the task's trajectory quality (below)
+              "efficiency_basis": {"init_state" | "task_median" | "none": int},
               "episodes": [{"trial", "seed", "success", "episode_progress", "max_stages": [M_j],
                             "steps", "n_queries", "seconds", "error",
                             "quality": {"jerk", "ee_osc", "path_length", "joint_rotation", "energy",
-                                        "accel_uniformity", "completion_steps",
+                                        "accel_uniformity", "accel_uniformity_deg", "completion_steps",
                                         "path_efficiency", "joint_efficiency"},
                             "latency": {"delay_mean", "delay_max", "infer_ms_p50", "infer_ms_p95"},
                             "timing": {"infer_ms": [...], "roundtrip_ms": [...]}}]   # remote policies
@@ -30,7 +31,9 @@ Layout (all rates and progress in [0, 1])::
       "macro_average": {"overall_mean_progress", "success_rate", "progress_std",
                         "success_rate_std": float, "suites": [...], "quality": {...}},
       "timing": {"n_calls", "infer_ms": {"p50", "p95", "mean", "max"}, "roundtrip_ms": {...}},  # remote
-      "n_episodes": int, "n_errors": int
+      "n_episodes": int, "n_errors": int,
+      "efficiency_reference": {"file", "sha256", "command", "commit", "date", ...,   # its provenance
+                               "basis": {...}, "tasks_without_reference": ["suite/task", ...]}
     }
 
 ``timing`` (per episode, one value per ``infer`` call, and pooled at the top) is present only for a
@@ -40,12 +43,14 @@ An episode whose ``error`` is set (the policy raised or returned a bad chunk, th
 counts as a failure with the progress it reached; a resumed run re-runs it.
 
 Trajectory quality (:mod:`eval.quality`; units there): each episode carries its own metrics; the
-efficiencies are relative within its task among the task's successful episodes
-(:func:`eval.quality.relative_efficiency`), so they are recomputed whenever the task's episodes change.
-A ``quality`` aggregate holds, for each metric, the mean over the episodes that have a value and no
-error: every such episode for ``jerk``, ``ee_osc``, ``path_length``, ``joint_rotation``, ``energy`` and
-``accel_uniformity``; the successful ones for ``completion_steps`` and the two efficiencies (a failure
-has none); ``n`` is the number of episodes without an error. Null where no episode has a value. The
+efficiencies divide the scripted oracle's path length / joint rotation on the same init state (else its
+median over the task) by the episode's, a fixed reference shared by every run
+(:mod:`eval.efficiency_reference`); ``accel_uniformity_deg`` is U_a in [ACTSmooth]'s units (10^3 deg^2/s^4).
+Both are derived when the document is aggregated, so older runs gain them on their next write. A
+``quality`` aggregate holds, for each metric, the mean over the episodes that have a value and no error: every
+such episode for ``jerk``, ``ee_osc``, ``path_length``, ``joint_rotation``, ``energy`` and
+``accel_uniformity`` (and ``_deg``); the successful ones for ``completion_steps`` and the two efficiencies (a
+failure has none); ``n`` is the number of episodes without an error. Null where no episode has a value. The
 suite's aggregate pools its episodes; the macro average is the mean of the suites' aggregates.
 """
 
@@ -57,8 +62,9 @@ from pathlib import Path
 
 import numpy as np
 
+from eval.efficiency_reference import EfficiencyReference, default_reference, efficiencies
 from eval.progress import Subgoal, subgoal_family
-from eval.quality import QUALITY_KEYS, relative_efficiency
+from eval.quality import QUALITY_KEYS, UA_POST_UNITS
 from eval.serving.timing import summarize as summarize_timing
 from eval.suites import MAIN_SUITES, SUITES, task_spec
 
@@ -75,8 +81,8 @@ EPISODE_FIELDS = (
     "quality",
     "latency",
 )
-#: Aggregated per task / suite: the episode metrics and the two relative efficiencies.
-AGGREGATE_KEYS = (*QUALITY_KEYS, "path_efficiency", "joint_efficiency")
+#: Aggregated per task / suite: the episode metrics, U_a in the post's units and the two efficiencies.
+AGGREGATE_KEYS = (*QUALITY_KEYS, "accel_uniformity_deg", "path_efficiency", "joint_efficiency")
 OPTIONAL_EPISODE_FIELDS = ("timing",)  # kept when present: a remote policy's per-call times
 
 
@@ -97,20 +103,22 @@ def _std_over_trials(values_by_trial: dict[int, list[float]]) -> float:
     return float(np.std(means, ddof=1)) if len(means) > 1 else 0.0
 
 
-def _with_efficiency(eps: list[dict]) -> list[dict]:
-    """Each episode's quality with ``path_efficiency`` / ``joint_efficiency`` (relative within the task)."""
-    clean = [e.get("error") is None and e.get("quality") is not None for e in eps]
-    ok = [c and bool(e["success"]) for c, e in zip(clean, eps, strict=True)]
+def _with_efficiency(eps: list[dict], suite: str, task_id: int, init: str, reference: EfficiencyReference
+                     ) -> tuple[list[dict], dict[str, int]]:
+    """Each episode's quality with ``path_efficiency`` / ``joint_efficiency`` against the fixed reference
+    (:mod:`eval.efficiency_reference`), and the count of each reference basis used."""
+    effs, bases = efficiencies(eps, suite, task_id, init, reference)
     out = []
-    for source in ("path_length", "joint_rotation"):
-        vals = [e["quality"].get(source) if c else None for c, e in zip(clean, eps, strict=True)]
-        out.append(relative_efficiency(vals, ok))
-    result = []
-    for e, path_eff, joint_eff in zip(eps, *out, strict=True):
+    for e, eff in zip(eps, effs, strict=True):
         q = e.get("quality")
-        q = None if q is None else {**q, "path_efficiency": path_eff, "joint_efficiency": joint_eff}
-        result.append({**e, "quality": q})
-    return result
+        out.append({**e, "quality": None if q is None else {**q, **eff, **_post_units(q)}})
+    return out, bases
+
+
+def _post_units(q: dict) -> dict:
+    """U_a in [ACTSmooth]'s units beside ours (:data:`eval.quality.UA_POST_UNITS`)."""
+    ua = q.get("accel_uniformity")
+    return {"accel_uniformity_deg": None if ua is None else ua * UA_POST_UNITS}
 
 
 def aggregate_quality(episodes: list[dict]) -> dict:
@@ -132,11 +140,14 @@ def mean_of_aggregates(aggregates: list[dict]) -> dict:
     return out
 
 
-def aggregate_task(suite: str, task_id: int, episodes: list[dict]) -> dict:
-    """One task's entry: mean progress, success rate, reach fractions per sub-goal, episodes."""
+def aggregate_task(suite: str, task_id: int, episodes: list[dict], init: str = "fixed",
+                   reference: EfficiencyReference | None = None) -> dict:
+    """One task's entry: mean progress, success rate, reach fractions per sub-goal, episodes; the
+    efficiencies against ``reference`` (default: the stored one) for a run of init mode ``init``."""
     spec = task_spec(suite, task_id)
     subgoals = task_subgoals(suite, task_id)
-    eps = _with_efficiency(sorted(episodes, key=lambda e: e["trial"]))
+    reference = reference if reference is not None else default_reference()
+    eps, bases = _with_efficiency(sorted(episodes, key=lambda e: e["trial"]), suite, task_id, init, reference)
     n = len(eps)
     entries = []
     for j, sg in enumerate(subgoals):
@@ -154,6 +165,7 @@ def aggregate_task(suite: str, task_id: int, episodes: list[dict]) -> dict:
         "n_errors": sum(e["error"] is not None for e in eps),
         "subgoals": entries,
         "quality": aggregate_quality(eps),
+        "efficiency_basis": bases,
         "episodes": [
             {k: e.get(k) for k in EPISODE_FIELDS} | {k: e[k] for k in OPTIONAL_EPISODE_FIELDS if k in e}
             for e in eps
@@ -161,8 +173,12 @@ def aggregate_task(suite: str, task_id: int, episodes: list[dict]) -> dict:
     }
 
 
-def aggregate(config: dict, episodes: dict[tuple[str, int, int], dict]) -> dict:
-    """The whole metrics.json document from ``{(suite, task_id, trial): episode dict}``."""
+def aggregate(config: dict, episodes: dict[tuple[str, int, int], dict],
+              reference: EfficiencyReference | None = None) -> dict:
+    """The whole metrics.json document from ``{(suite, task_id, trial): episode dict}``; the efficiencies
+    against ``reference`` (default: the stored one, :mod:`eval.efficiency_reference`)."""
+    reference = reference if reference is not None else default_reference()
+    init = config.get("init", "fixed")
     by_task: dict[tuple[str, int], list[dict]] = {}
     for (suite, task_id, _), ep in episodes.items():
         by_task.setdefault((suite, task_id), []).append(ep)
@@ -172,7 +188,7 @@ def aggregate(config: dict, episodes: dict[tuple[str, int, int], dict]) -> dict:
         task_ids = sorted(t for s, t in by_task if s == suite)
         if not task_ids:
             continue
-        tasks = {str(t): aggregate_task(suite, t, by_task[(suite, t)]) for t in task_ids}
+        tasks = {str(t): aggregate_task(suite, t, by_task[(suite, t)], init, reference) for t in task_ids}
         eps = [e for t in task_ids for e in tasks[str(t)]["episodes"]]
         prog_by_trial: dict[int, list[float]] = {}
         succ_by_trial: dict[int, list[float]] = {}
@@ -213,11 +229,26 @@ def aggregate(config: dict, episodes: dict[tuple[str, int, int], dict]) -> dict:
         "macro_average": macro,
         "n_episodes": len(episodes),
         "n_errors": sum(e["error"] is not None for e in episodes.values()),
+        "efficiency_reference": _reference_record(reference, suites),
     }
     timing = summarize_timing(episodes.values())
     if timing is not None:
         doc["timing"] = timing
     return doc
+
+
+def _reference_record(reference: EfficiencyReference, suites: dict) -> dict:
+    """What metrics.json says about the efficiencies' reference: its provenance, the bases used over the
+    successful episodes, and the tasks it has no entry for (their efficiencies are null)."""
+    basis: dict[str, int] = {}
+    missing = []
+    for suite, s in suites.items():
+        for task_id, t in s["tasks"].items():
+            for k, n in t["efficiency_basis"].items():
+                basis[k] = basis.get(k, 0) + n
+            if reference.task(suite, int(task_id)) is None:
+                missing.append(f"{suite}/{task_id}")
+    return {**reference.provenance(), "basis": basis, "tasks_without_reference": missing}
 
 
 def load_episodes(path: Path) -> tuple[dict, dict[tuple[str, int, int], dict]]:

@@ -16,12 +16,11 @@ samples than it gets returns ``nan`` (stored as null in metrics.json).
 * :func:`accel_uniformity` ([ACTSmooth]'s U_a): ``v_t = q_t - q_{t-1}``, ``alpha_t = v_t - v_{t-1}``,
   ``s_a[j] = Var_t(alpha_{t,j})`` (population variance), ``U_a = max_j s_a[j]``; rad^2/step^4 unless
   ``scale`` is given (``scale = dt**-4`` gives rad^2/s^4). A joint at constant acceleration has 0.
+  :data:`UA_POST_UNITS` converts rad^2/step^4 at the control rate to [ACTSmooth]'s 10^3 deg^2/s^4.
 * :func:`completion_time`: control steps to success (None for a failure).
-* :func:`relative_efficiency` ([LIBERO-LQ] A.4, "relative, within-task comparisons among successful
-  trials"): for the successful trials of one task with path lengths ``L_i``, ``eta_i = min_j L_j / L_i``
-  in (0, 1] (1 = the shortest successful trial of the task); failures get None. Applied to path length it
-  is the *trajectory efficiency*, to joint rotation the *joint efficiency*. It is relative within one run's
-  task: compare runs by the raw path length / joint rotation of their successful trials.
+
+The trajectory and joint efficiencies of [LIBERO-LQ] A.4 divide a fixed reference (the scripted oracle's path
+on the same init state) by these path lengths: :mod:`eval.efficiency_reference`.
 """
 
 from __future__ import annotations
@@ -32,6 +31,8 @@ import numpy as np
 
 DT = 0.05  # s, LIBERO's control period
 EE_OSC_WINDOW = 10  # K of [LIBERO-LQ] Appendix A.3
+#: U_a from rad^2/step^4 at the control rate to [ACTSmooth]'s units, 10^3 deg^2/s^4: (180/pi)^2 / dt^4 / 1e3.
+UA_POST_UNITS = (180.0 / math.pi) ** 2 / DT**4 / 1e3
 
 
 def _points(x, name: str, width: int | None = None) -> np.ndarray:
@@ -97,21 +98,6 @@ def accel_uniformity(joint_pos, scale: float = 1.0) -> float:
 def completion_time(success: bool, steps: int) -> int | None:
     """Control steps to success, or None for a failed episode."""
     return int(steps) if success else None
-
-
-def relative_efficiency(values, success) -> list[float | None]:
-    """``min_j v_j / v_i`` over the successful entries (module docstring); None for failures.
-
-    values: per-trial path lengths (or joint rotations) of one task; success: per-trial flags. A
-    successful trial with ``v_i = 0`` (it never moved) gets 1.
-    """
-    vals = [None if v is None else float(v) for v in values]
-    ok = [bool(s) and v is not None and math.isfinite(v) for v, s in zip(vals, success, strict=True)]
-    best = min((v for v, k in zip(vals, ok, strict=True) if k), default=None)
-    out: list[float | None] = []
-    for v, k in zip(vals, ok, strict=True):
-        out.append(None if not k else (1.0 if v <= 0 else best / v))
-    return out
 
 
 def episode_quality(

@@ -8,9 +8,10 @@
   latched stage reaches approach_src, grasp_src, approach_tgt, done;
 * Table 4 (the report's own, on [LIBERO-LQ]'s metrics): trajectory quality beside SR / progress, per run
   and suite, with the run's execution policy, delay ``d`` and staleness ``S``: jerk, EE oscillation, path
-  length and trajectory efficiency, joint rotation and joint efficiency, actuator energy, U_a
-  ([ACTSmooth]), completion time (definitions and which episodes each averages over: :mod:`eval.quality`,
-  :mod:`eval.metrics`).
+  length and trajectory efficiency, joint rotation and joint efficiency (both against the scripted oracle's
+  path on the same init state, :mod:`eval.efficiency_reference`), actuator energy, U_a ([ACTSmooth], in its
+  10^3 deg^2/s^4 and in rad^2/step^4), completion time (definitions and which episodes each averages over:
+  :mod:`eval.quality`, :mod:`eval.metrics`).
 
 Each run is one row; :func:`format_tables` takes one metrics document or a list of ``(name, doc)``.
 """
@@ -153,10 +154,11 @@ QUALITY_COLUMNS = (
     ("jerk", "jerk (m/s³)", 1.0, "{:.2f}"),
     ("ee_osc", "EE-osc (mm)", 1000.0, "{:.2f}"),
     ("path_length", "path (m)", 1.0, "{:.3f}"),
-    ("path_efficiency", "traj. eff", 1.0, "{:.3f}"),
+    ("path_efficiency", "traj. eff (oracle 1)", 1.0, "{:.3f}"),
     ("joint_rotation", "joint rot (rad)", 1.0, "{:.2f}"),
-    ("joint_efficiency", "joint eff", 1.0, "{:.3f}"),
+    ("joint_efficiency", "joint eff (oracle 1)", 1.0, "{:.3f}"),
     ("energy", "energy (J)", 1.0, "{:.1f}"),
+    ("accel_uniformity_deg", "U_a (10³ deg²/s⁴)", 1.0, "{:.1f}"),
     ("accel_uniformity", "U_a (1e-6 rad²/step⁴)", 1e6, "{:.2f}"),
     ("completion_steps", "completion (steps)", 1.0, "{:.1f}"),
 )
@@ -289,7 +291,8 @@ def _quality_plot(runs: list[tuple[str, dict]], path: Path) -> Path:
 
     suites = [s for s in MAIN_SUITES if any(s in d["suites"] for _, d in runs)]
     suites += sorted({s for _, d in runs for s in d["suites"]} - set(suites))
-    panels = [("success_rate", "success rate (%)", 100.0)] + [(k, h, sc) for k, h, sc, _ in QUALITY_COLUMNS]
+    plotted = [(k, h, sc) for k, h, sc, _ in QUALITY_COLUMNS if k != "accel_uniformity"]  # U_a once: deg
+    panels = [("success_rate", "success rate (%)", 100.0)] + plotted
     fig, axes = plt.subplots(2, 5, figsize=(17, 6.4))
     width = 0.8 / max(len(runs), 1)
     for ax, (key, title, scale) in zip(axes.flat, panels, strict=True):

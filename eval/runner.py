@@ -64,9 +64,11 @@ RESUME_KEYS = (
     "delay",
     "latency_ms",
     "staleness",
+    "success_hold",
 )
 #: What a metrics.json written before a key existed means by its absence.
-RESUME_DEFAULTS = {"latency": "fixed", "delay": 0, "latency_ms": None, "staleness": 0, "init": "fixed"}
+RESUME_DEFAULTS = {"latency": "fixed", "delay": 0, "latency_ms": None, "staleness": 0, "init": "fixed",
+                   "success_hold": 1}
 INIT_MODES = ("fixed", "sampled")
 DEFAULT_IMAGE_SIZE = (128, 128)
 BACKENDS = ("local", "ray")
@@ -89,7 +91,9 @@ class EvalConfig:
     image_size: per-camera ``(h, w)`` (default: the policy's ``image_size``, else 128 x 128);
     max_steps: override the suites' step caps (tests); latency: ``fixed`` or ``measured``; delay: the
     fixed delay ``d`` (control steps); latency_ms: ``L`` (ms) instead of ``delay``, ``d = ceil(L / 50)``
-    (the validated config holds both); staleness: ``S`` (control steps); save_trajectories: write
+    (the validated config holds both); staleness: ``S`` (control steps); success_hold: ``N``, an episode
+    succeeds once the goal predicate has held for N consecutive steps ([Staleness]: 10; 1 = LIBERO's own
+    check, :func:`eval.episode.run_episode`); save_trajectories: write
     ``OUT/trajectories/<suite>/taskNN_trialNN.npz`` per episode; backend: ``local`` (process pool) or
     ``ray`` (:mod:`eval.ray_pool`); address: the Ray cluster to join (None: a private local instance);
     worker_gpus: GPUs per Ray worker (fractions allowed); served_policy: set by :meth:`validated` for a
@@ -120,6 +124,7 @@ class EvalConfig:
     delay: int | None = None
     latency_ms: float | None = None
     staleness: int = 0
+    success_hold: int = 1
     save_trajectories: bool = False
     backend: str = "local"
     address: str | None = None
@@ -160,6 +165,9 @@ class EvalConfig:
         latency = self.latency_model()
         if self.staleness < 0:
             raise ValueError(f"staleness must be >= 0 control steps, got {self.staleness}")
+        hold = self.success_hold
+        if isinstance(hold, bool) or not isinstance(hold, int) or hold < 1:
+            raise ValueError(f"success_hold must be an integer >= 1 control steps, got {self.success_hold!r}")
         self._check_backend()
         policy = check_policy_spec(self.policy)
         own = default_execution(policy)
@@ -352,6 +360,7 @@ class EpisodeWorker:
             init=self.cfg.init,
             latency=self.latency,
             staleness=self.cfg.staleness,
+            success_hold=self.cfg.success_hold,
         )
         if self.cfg.save_trajectories and result.trajectory is not None:
             save_trajectory(trajectory_path(self.cfg.out, suite, task_id, trial), result.trajectory)

@@ -13,7 +13,8 @@ listed in ``study.json``):
 * ``latency`` ([LIBERO-LQ] Fig. 2): suite x execution policy x ``d`` in {0, 1, 2, 4, 8}. Policies: the
   rows every registered execution policy declares (``ExecutionPolicy.latency_study``; ``rtc`` gives two,
   retain ``schedule=exp`` and release ``rtc_zero``, ``decoupled`` none — at ``d > 0`` it equals ``sync`` /
-  ``sync_discard`` and is the staleness studies' subject); every chunked one runs
+  ``sync_discard`` and is the staleness studies' subject; ``rtc_trained`` runs only for a checkpoint trained
+  with committed prefixes and is listed as left out otherwise); every chunked one runs
   ``s = min(max(d, s0), H - d)`` actions per query (``s0 = --execute``, default ``H / 4``), the same
   ``s`` for all at a given ``d``. Figure: success vs ``d`` per suite, jerk / EE-osc / energy vs
   ``d`` on the first suite below.
@@ -40,7 +41,7 @@ by the load. To fit about an hour per figure with 2 workers (~6 500 worker-secon
 =================  =========================================  ==============  ========  ===========
 study              cells                                      episodes/cell   episodes  estimate
 =================  =========================================  ==============  ========  ===========
-latency            4 suites x 7 policies x 5 d = 140           3 tasks x 2     840       <= 51 min
+latency            4 suites x 7 policies x 5 d = 140 (+20)     3 tasks x 2     840       <= 51 min
 continuation       libero_10 x 3 = 3                          10 tasks x 10   300       <= 27 min
 staleness          2 suites x 9 S x 8 k = 144                 3 tasks x 2     864       <= 45 min
 matched_budget     libero_spatial x 8 rows x 2 = 16           10 tasks x 3    480       <= 28 min
@@ -90,6 +91,9 @@ DEFAULT_PLAN = {  # study -> (suites, tasks, trials)
     "staleness": (STALENESS_SUITES, (0, 1, 2), 2),
     "matched_budget": (("libero_spatial",), tuple(range(10)), 3),
 }
+#: The success criterion each study's paper uses: the goal predicate held for N consecutive steps
+#: ([Staleness] Section 3.4: 10; [LIBERO-LQ] reports LIBERO's own check, N = 1). ``--success-hold`` overrides.
+SUCCESS_HOLD = {"latency": 1, "continuation": 1, "staleness": 10, "matched_budget": 10}
 
 
 @dataclass(frozen=True)
@@ -252,11 +256,13 @@ def run_study(
     show_progress: bool = True,
     only: str | None = None,
     max_steps: int | None = None,
+    success_hold: int | None = None,
 ) -> dict[str, dict]:
     """Run (or resume) every cell of study ``name``; returns ``{cell key: metrics document}``.
 
     ``only``: a regular expression; only the cells whose key it finds run (the manifest lists all).
-    ``max_steps``: override the suites' step caps (smoke tests).
+    ``max_steps``: override the suites' step caps (smoke tests). ``success_hold``: N of the success
+    criterion (default: the study's paper's, :data:`SUCCESS_HOLD`).
     """
     from eval.runner import EvalConfig, evaluate
     from wam.core.fileio import write_json_atomic
@@ -265,6 +271,7 @@ def run_study(
     suites = tuple(suites or plan_suites)
     tasks = tuple(plan_tasks if tasks is None else tasks)
     trials = plan_trials if trials is None else trials
+    success_hold = SUCCESS_HOLD[name] if success_hold is None else success_hold
     h, loaded = load_for_study(policy, horizon)
     cells, dropped = build_cells(name, suites, h, execute, loaded)
     del loaded  # each cell's run loads its own
@@ -277,6 +284,7 @@ def run_study(
         "suites": list(suites),
         "tasks": list(tasks),
         "trials": trials,
+        "success_hold": success_hold,
         "cells": [asdict(c) for c in cells],
         "dropped": dropped,
     }
@@ -295,6 +303,7 @@ def run_study(
             delay=c.delay,
             staleness=c.staleness,
             max_steps=max_steps,
+            success_hold=success_hold,
         )
         if show_progress:
             print(f"[{i + 1}/{len(chosen)}] {c.key}: {c.execution} d={c.delay} S={c.staleness}", flush=True)
@@ -336,6 +345,14 @@ def setup(p: argparse.ArgumentParser) -> None:
         "--only", default=None, help="run only the cells whose key matches this regular expression"
     )
     p.add_argument("--max-steps", type=int, default=None, help="override the suites' step caps (smoke tests)")
+    p.add_argument(
+        "--success-hold",
+        type=int,
+        default=None,
+        metavar="N",
+        help="success = the goal held for N consecutive steps (default: the study's paper's: staleness and "
+        "matched_budget 10, latency and continuation 1)",
+    )
     p.add_argument("--dry-run", action="store_true", help="list the cells and the cost estimate, run nothing")
     p.add_argument("--plot-only", action="store_true", help="draw the figures from the finished cells")
     p.add_argument("--quiet", action="store_true")
@@ -377,6 +394,7 @@ def study_command(args: argparse.Namespace) -> int:
             show_progress=not args.quiet,
             only=args.only,
             max_steps=args.max_steps,
+            success_hold=args.success_hold,
         )
     for path in write_study_outputs(args.out):
         print(f"wrote {path}")

@@ -39,7 +39,8 @@ def cell_values(cell: dict, doc: dict | None) -> dict | None:
         "sr": 100.0 * s["success_rate"],
         "progress": 100.0 * s["overall_mean_progress"],
         "n": s["n_episodes"],
-        **{k: q.get(k) for k in ("jerk", "ee_osc", "energy", "accel_uniformity", "path_length")},
+        **{k: q.get(k) for k in ("jerk", "ee_osc", "energy", "accel_uniformity", "accel_uniformity_deg",
+                                 "path_length")},
     }
 
 
@@ -49,9 +50,10 @@ def _fmt(v, scale=1.0, f="{:.2f}") -> str:
 
 def cells_table(manifest: dict, docs: dict) -> str:
     head = (
-        "| cell | execution | d | S | SR % | Pr % | jerk (m/s³) | EE-osc (mm) | energy (J) | U_a (1e-6) | N |"
+        "| cell | execution | d | S | SR % | Pr % | jerk (m/s³) | EE-osc (mm) | energy (J) "
+        "| U_a (10³ deg²/s⁴) | U_a (1e-6 rad²/step⁴) | N |"
     )
-    lines = [head, "|" + "---|" * 11]
+    lines = [head, "|" + "---|" * 12]
     for c in manifest["cells"]:
         v = cell_values(c, docs.get(c["key"]))
         if v is None:
@@ -59,7 +61,8 @@ def cells_table(manifest: dict, docs: dict) -> str:
         lines.append(
             f"| {c['key']} | {c['execution']} | {c['delay']} | {c['staleness']} | {v['sr']:.1f} | "
             f"{v['progress']:.1f} | {_fmt(v['jerk'])} | {_fmt(v['ee_osc'], 1e3)} | "
-            f"{_fmt(v['energy'], 1, '{:.1f}')} | {_fmt(v['accel_uniformity'], 1e6)} | {v['n']} |"
+            f"{_fmt(v['energy'], 1, '{:.1f}')} | {_fmt(v['accel_uniformity_deg'], 1, '{:.1f}')} | "
+            f"{_fmt(v['accel_uniformity'], 1e6)} | {v['n']} |"
         )
     return "\n".join(lines)
 

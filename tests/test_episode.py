@@ -124,3 +124,19 @@ def test_a_first_chunk_too_short_for_the_delay_stops_the_episode(spatial0):
     ex = make_execution("sync")
     with pytest.raises(ExecutionConfigError, match="delay d=2 >= chunk horizon H=2"):
         run_episode(spatial0, Undeclared(), ex, 0, max_steps=5, latency=Latency(delay=2))
+
+
+def test_success_hold_needs_the_goal_held_for_n_consecutive_steps(spatial0):
+    """[Staleness]'s criterion: with N = 10 the oracle's episode runs on until the goal has held after 10
+    steps in a row (it keeps holding: nine steps past LIBERO's first success); a cap that cuts the count
+    short is a failure, though its latched progress reached 1 (progress counts stages reached, not held)."""
+    first = run_episode(spatial0, OraclePolicy(), Sync(), 0)
+    assert first.success
+    held = run_episode(spatial0, OraclePolicy(), Sync(), 0, success_hold=10)
+    assert held.success and held.steps == first.steps + 9
+    assert held.quality["completion_steps"] == first.steps + 9
+    cut = run_episode(spatial0, OraclePolicy(), Sync(), 0, success_hold=10, max_steps=first.steps + 4)
+    assert not cut.success and cut.steps == first.steps + 4 and cut.episode_progress == 1.0
+    assert cut.max_stages == held.max_stages  # the goal was reached, only not held long enough
+    with pytest.raises(ValueError, match="success_hold must be an integer >= 1"):
+        run_episode(spatial0, OraclePolicy(), Sync(), 0, success_hold=0)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from eval.quality import (
+    UA_POST_UNITS,
     accel_uniformity,
     actuator_energy,
     completion_time,
@@ -14,7 +15,6 @@ from eval.quality import (
     jerk,
     joint_rotation,
     path_length,
-    relative_efficiency,
 )
 
 DT = 0.05
@@ -63,11 +63,12 @@ def test_path_length_joint_rotation_energy_completion():
     assert completion_time(True, 87) == 87 and completion_time(False, 220) is None
 
 
-def test_relative_efficiency_within_a_task():
-    eff = relative_efficiency([2.0, 1.0, 4.0, 0.5], [True, True, True, False])
-    assert eff[:3] == pytest.approx([0.5, 1.0, 0.25])
-    assert eff[3] is None  # failures have none (and the failed 0.5 is not the reference)
-    assert relative_efficiency([1.0, None], [False, True]) == [None, None]
+def test_ua_in_the_posts_units():
+    """A joint whose acceleration alternates +-1 deg/s^2 has U_a = 1 deg^2/s^4 = 1e-3 x 10^3 deg^2/s^4."""
+    a = np.deg2rad(1.0) * DT**2  # 1 deg/s^2 as rad/step^2 at the control rate
+    q = np.cumsum(np.cumsum(np.tile([a, -a], 20)))[:, None]  # second differences: +-a, mean 0
+    assert accel_uniformity(q) == pytest.approx(a**2)
+    assert accel_uniformity(q) * UA_POST_UNITS == pytest.approx(1e-3)
 
 
 def test_bad_arrays_are_named():

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 from _plot_helpers import assert_plot, read_png
 
+from eval.efficiency_reference import EfficiencyReference
 from eval.metrics import aggregate, load_episodes
+from eval.quality import UA_POST_UNITS
 from eval.report import format_tables, load_runs, reach_distribution, stage_reach, write_plots
 from wam.core.fileio import write_json_atomic
 
@@ -118,6 +120,18 @@ def qep(trial, success, path, rot, jerk, error=None):
     return e
 
 
+#: libero_spatial task 0's oracle: init state 0 (1.0 m, 2.0 rad), 1 (1.5 m, 4.0 rad); task 1 has no entry.
+REFERENCE = EfficiencyReference({
+    "provenance": {"policy": "oracle", "command": "wam-eval run --policy oracle ...", "commit": "abc1234"},
+    "tasks": {"libero_spatial": {"0": {
+        "name": "t0", "n_episodes": 3, "n_success": 2,
+        "median": {"path_length": 0.8, "joint_rotation": 3.0},
+        "init_states": {"0": {"path_length": 1.0, "joint_rotation": 2.0},
+                        "1": {"path_length": 1.5, "joint_rotation": 4.0}},
+    }}},
+})
+
+
 def test_quality_is_stored_per_episode_and_aggregated_per_task_and_suite():
     episodes = {
         ("libero_spatial", 0, 0): qep(0, True, 2.0, 4.0, jerk=1.0),
@@ -127,30 +141,62 @@ def test_quality_is_stored_per_episode_and_aggregated_per_task_and_suite():
         ("libero_spatial", 1, 0): qep(0, True, 3.0, 3.0, jerk=7.0),
     }
     cfg = {"policy": "x", "execution": "rtc:execute=4", "delay": 2, "staleness": 0, "latency": "fixed"}
-    doc = aggregate(cfg, episodes)
+    doc = aggregate(cfg, episodes, REFERENCE)
     task = doc["suites"]["libero_spatial"]["tasks"]["0"]
     eps = {e["trial"]: e for e in task["episodes"]}
-    # efficiencies: relative to the task's shortest successful, error-free episode (trial 1: 1.0 m, 8 rad)
+    # efficiencies: the oracle's path on the same init state over the episode's (above 1: shorter than it)
     assert eps[0]["quality"]["path_efficiency"] == pytest.approx(0.5)
-    assert eps[1]["quality"]["path_efficiency"] == 1.0 and eps[1]["quality"]["joint_efficiency"] == 0.5
+    assert eps[0]["quality"]["joint_efficiency"] == pytest.approx(0.5)
+    assert eps[1]["quality"]["path_efficiency"] == pytest.approx(1.5)
+    assert eps[1]["quality"]["joint_efficiency"] == pytest.approx(0.5)
     assert eps[2]["quality"]["path_efficiency"] is None  # a failure
     assert eps[3]["quality"]["path_efficiency"] is None  # an error is not a success
+    assert eps[1]["quality"]["accel_uniformity_deg"] == pytest.approx(1e-6 * UA_POST_UNITS)
     assert eps[0]["latency"]["delay_max"] == 2
     q = task["quality"]
     assert q["n"] == 3  # the errored episode is left out
     assert q["jerk"] == pytest.approx(3.0)  # all three error-free episodes
     assert q["completion_steps"] == pytest.approx(100.5)  # successes only
-    assert q["path_efficiency"] == pytest.approx(0.75) and q["accel_uniformity"] == pytest.approx(1e-6)
-    suite = doc["suites"]["libero_spatial"]["quality"]
-    assert suite["n"] == 4 and suite["jerk"] == pytest.approx((1 + 3 + 5 + 7) / 4)
-    assert suite["path_efficiency"] == pytest.approx((0.5 + 1.0 + 1.0) / 3)  # task 1: its only success
-    assert doc["macro_average"]["quality"]["jerk"] == pytest.approx(suite["jerk"])
+    assert q["path_efficiency"] == pytest.approx(1.0) and q["accel_uniformity"] == pytest.approx(1e-6)
+    assert task["efficiency_basis"] == {"init_state": 2}
+    suite = doc["suites"]["libero_spatial"]
+    assert suite["quality"]["n"] == 4 and suite["quality"]["jerk"] == pytest.approx((1 + 3 + 5 + 7) / 4)
+    assert suite["tasks"]["1"]["episodes"][0]["quality"]["path_efficiency"] is None  # no reference for task 1
+    assert suite["quality"]["path_efficiency"] == pytest.approx(1.0)
+    record = doc["efficiency_reference"]
+    assert record["commit"] == "abc1234" and record["sha256"] == REFERENCE.sha256
+    assert record["basis"] == {"init_state": 2, "none": 1}
+    assert record["tasks_without_reference"] == ["libero_spatial/1"]
+    assert doc["macro_average"]["quality"]["jerk"] == pytest.approx(suite["quality"]["jerk"])
     text = format_tables([("rtc", doc)])
     assert "Table 4: trajectory quality" in text
     row = next(
         line for line in text.splitlines() if line.startswith("| rtc | rtc:execute=4 | 2 | 0 | SPATIAL")
     )
     assert "| 4.00 |" in row and "| 2.00 |" in row  # jerk 4.00 m/s^3; EE-osc 2.00 mm
+
+
+def test_efficiency_compares_across_runs():
+    """An episode's efficiency does not depend on the other episodes of its run: a run whose only success
+    is trial 0 scores what trial 0 scores in a run with more successes (not 1.00)."""
+    cfg = {"policy": "x", "execution": "sync"}
+    alone = aggregate(cfg, {("libero_spatial", 0, 0): qep(0, True, 2.0, 4.0, jerk=1.0)}, REFERENCE)
+    crowd = aggregate(cfg, {("libero_spatial", 0, 0): qep(0, True, 2.0, 4.0, jerk=1.0),
+                            ("libero_spatial", 0, 1): qep(1, True, 0.5, 1.0, jerk=1.0)}, REFERENCE)
+    solo = alone["suites"]["libero_spatial"]["tasks"]["0"]["episodes"][0]["quality"]["path_efficiency"]
+    first = crowd["suites"]["libero_spatial"]["tasks"]["0"]["episodes"][0]["quality"]["path_efficiency"]
+    assert solo == first == pytest.approx(0.5)
+    # sampled scenes have no init state of their own: the task's median (0.8 m) is the reference
+    one = {("libero_spatial", 0, 0): qep(0, True, 2.0, 4.0, jerk=1.0)}
+    sampled = aggregate({**cfg, "init": "sampled"}, one, REFERENCE)
+    task = sampled["suites"]["libero_spatial"]["tasks"]["0"]
+    assert task["episodes"][0]["quality"]["path_efficiency"] == pytest.approx(0.4)
+    assert task["efficiency_basis"] == {"task_median": 1}
+    # a fixed init state the oracle failed (none stored for trial 5): the median as well, counted as such
+    other = aggregate(cfg, {("libero_spatial", 0, 5): qep(5, True, 1.6, 6.0, jerk=1.0)}, REFERENCE)
+    task = other["suites"]["libero_spatial"]["tasks"]["0"]
+    assert task["episodes"][0]["quality"]["joint_efficiency"] == pytest.approx(0.5)
+    assert task["efficiency_basis"] == {"task_median": 1}
 
 
 def test_old_metrics_without_quality_still_aggregate(doc):

@@ -111,9 +111,18 @@ def test_interrupted_run_resumes_without_redoing_episodes(tmp_path):
 
 
 def test_a_different_run_in_the_same_folder_is_refused(tmp_path):
-    evaluate(cfg(tmp_path), show_progress=False)
+    doc = evaluate(cfg(tmp_path), show_progress=False)
+    assert doc["config"]["success_hold"] == 1
     with pytest.raises(ValueError, match=r"seed: 7 there vs 8 now"):
         evaluate(cfg(tmp_path, seed=8), show_progress=False)
+    with pytest.raises(ValueError, match=r"success_hold: 1 there vs 10 now"):
+        evaluate(cfg(tmp_path, success_hold=10), show_progress=False)
+    # a metrics.json written before the criterion was a setting meant LIBERO's own check (N = 1): it resumes
+    path = tmp_path / "metrics.json"
+    old = json.loads(path.read_text())
+    del old["config"]["success_hold"]
+    path.write_text(json.dumps(old))
+    assert evaluate(cfg(tmp_path), show_progress=False)["n_episodes"] == 1
 
 
 def test_bad_policy_output_is_recorded_per_episode_and_others_kept(tmp_path):
@@ -158,6 +167,8 @@ def test_config_validation_names_the_bad_field(tmp_path):
     assert len(cfg(tmp_path, trials=10, first_trial=5000, init="sampled").validated().episodes()) == 10
     with pytest.raises(ValueError, match="init must be one of"):
         cfg(tmp_path, init="random").validated()
+    with pytest.raises(ValueError, match="success_hold must be an integer >= 1"):
+        cfg(tmp_path, success_hold=0).validated()
     with pytest.raises(ValueError, match="policy 'nope'"):
         cfg(tmp_path, policy="nope").validated()
     with pytest.raises(ValueError, match="cannot import module 'no_such_module'"):
