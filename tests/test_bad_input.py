@@ -240,7 +240,11 @@ def test_a_checkpoint_of_an_earlier_config_version_reads_what_that_version_meant
     path.write_text(json.dumps(old))  # as written before config_version 1
     cfg = WorldActionModel.read_config(tmp_path)
     assert cfg.feedback_dropout == 0.0 and cfg.feedback_noise == 0.0 and cfg.self_feedback
-    path.write_text(json.dumps({**old, "config_version": 1}))  # the current version must say everything
+    version_1 = {k: v for k, v in raw.items() if k not in ("rtc_max_delay", "rtc_delay_decay")}
+    path.write_text(json.dumps({**version_1, "config_version": 1}))  # before training-time RTC
+    assert WorldActionModel.read_config(tmp_path).rtc_max_delay == 0
+    current = WorldActionModel.config_version  # the current version must say everything
+    path.write_text(json.dumps({**old, "config_version": current}))
     with pytest.raises(ValueError, match="missing required keys 'feedback_dropout', 'feedback_noise'"):
         WorldActionModel.read_config(tmp_path)
     path.write_text(json.dumps({**raw, "config_version": 9}))
