@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from _state_flow_helpers import OBJECTS, TASK, feature_stats, observation, small_config, stats
+from _state_flow_helpers import OBJECTS, TASK, feature_stats, model_batch, observation, small_config, stats
 
 from data.features import STATE, pack_environment_state, unpack_environment_state
 from wam.core.policy_interface import ENV_STATE_FIELDS, FlowPolicy, sample_flow
@@ -70,10 +70,7 @@ def test_featurizer_relative_positions():
 
 
 def _batch(cfg, n, rng):
-    feat = Featurizer(stats())
     obs = [observation(rng) for _ in range(n)]
-    ids = cfg.object_ids(OBJECTS)
-    words = cfg.word_ids(TASK)
     # a target that depends on the observation: the chunk moves toward object 0
     target = np.stack(
         [
@@ -82,16 +79,7 @@ def _batch(cfg, n, rng):
         ]
     )
     actions = np.concatenate([target, np.ones((n, cfg.horizon, 4))], axis=-1).astype(np.float32)
-    return {
-        "words": torch.tensor([words] * n),
-        "word_mask": torch.ones(n, len(words), dtype=torch.bool),
-        "robot": torch.from_numpy(np.stack([feat.robot(o.state) for o in obs])),
-        "objects": torch.from_numpy(np.stack([feat.objects(o.environment_state, o.state) for o in obs])),
-        "object_ids": torch.tensor([ids] * n),
-        "object_mask": torch.ones(n, len(ids), dtype=torch.bool),
-        "actions": torch.from_numpy(actions),
-        "action_mask": torch.ones(n, cfg.horizon, dtype=torch.bool),
-    }
+    return model_batch(cfg, obs, actions)
 
 
 def test_loss_masks_padded_steps_and_falls():

@@ -7,13 +7,12 @@ import numpy as np
 import pytest
 import torch
 from _execution_helpers import obs_at, value
-from _state_flow_helpers import OBJECTS, TASK, observation, small_config, stats
+from _state_flow_helpers import TASK, model_batch, observation, small_config, stats
 
 from eval.latency import Latency, LatencyLoop
 from wam.core.execution import ExecutionConfigError, check_execution, make_execution
 from wam.core.flow_matching import time_grid
-from wam.core.training_time_rtc import prefix_mask, prefixed_euler, sample_delays, token_times
-from wam.policies.privileged_state import Featurizer
+from wam.core.training_time_rtc import prefix_mask, prefixed_euler, sample_delays, schedule_times, start_times
 from wam.policies.state_flow_policy.model import StateFlowModel, time_features
 from wam.policies.state_flow_policy.policy import StateFlowPolicy
 
@@ -30,7 +29,7 @@ def test_delays_prefixes_and_token_times():
     prefix = prefix_mask(torch.tensor([0, 3, 4]), 8)
     assert prefix.sum(1).tolist() == [0, 3, 4] and prefix[1, :3].all() and not prefix[1, 3:].any()
     tau = torch.tensor([0.2, 0.3, 0.4])
-    times = token_times(tau, prefix, patch=2)
+    times = schedule_times(start_times(torch.tensor([0, 3, 4]), torch.zeros(3, dtype=torch.int64), 8, 2), tau)
     # sample 1: steps 0-2 committed -> token 0 clean, token 1 (steps 2-3) half committed keeps tau
     assert torch.allclose(times, torch.tensor([[0.2] * 4, [1.0, 0.3, 0.3, 0.3], [1.0, 1.0, 0.4, 0.4]]))
 
@@ -55,23 +54,12 @@ def test_prefixed_euler_keeps_the_committed_actions_exactly():
 def _batch(cfg, n: int, rng: np.random.Generator, signs: np.ndarray | None = None) -> dict:
     """Observations of the tiny scene; chunk dimension 0 is a per-sample sign ±0.8 the observation does not
     show (only a committed prefix reveals it), the other dimensions a fixed command."""
-    feat = Featurizer(stats())
     obs = [observation(rng) for _ in range(n)]
     signs = rng.choice([-1.0, 1.0], n) if signs is None else signs
     actions = np.zeros((n, cfg.horizon, 7), np.float32)
     actions[:, :, 0] = 0.8 * signs[:, None]
     actions[:, :, 1:] = 0.3
-    ids, words = cfg.object_ids(OBJECTS), cfg.word_ids(TASK)
-    return {
-        "words": torch.tensor([words] * n),
-        "word_mask": torch.ones(n, len(words), dtype=torch.bool),
-        "robot": torch.from_numpy(np.stack([feat.robot(o.state) for o in obs])),
-        "objects": torch.from_numpy(np.stack([feat.objects(o.environment_state, o.state) for o in obs])),
-        "object_ids": torch.tensor([ids] * n),
-        "object_mask": torch.ones(n, len(ids), dtype=torch.bool),
-        "actions": torch.from_numpy(actions),
-        "action_mask": torch.ones(n, cfg.horizon, dtype=torch.bool),
-    }
+    return model_batch(cfg, obs, actions)
 
 
 def test_per_token_times_equal_per_sample_times_when_they_agree():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 from _execution_helpers import obs_at, value
-from _state_flow_helpers import OBJECTS, TASK, observation, small_config, stats
+from _state_flow_helpers import TASK, model_batch, observation, small_config, stats
 
 from eval.latency import Latency, LatencyLoop
 from wam.core.execution import ExecutionConfigError, check_execution, make_execution
@@ -39,18 +39,9 @@ def _batch(cfg, n: int, rng: np.random.Generator) -> dict:
     ahead = np.stack([[feat.robot(observation(rng).state) for _ in range(D + 1)] for _ in range(n)])
     actions = np.zeros((n, D + H, 7), np.float32)
     actions[:, :, 0] = np.arange(D + H) / (D + H)
-    ids, words = cfg.object_ids(OBJECTS), cfg.word_ids(TASK)
-    return {
-        "words": torch.tensor([words] * n),
-        "word_mask": torch.ones(n, len(words), dtype=torch.bool),
-        "robot": torch.from_numpy(ahead[:, 0]),
-        "robot_ahead": torch.from_numpy(ahead),
-        "objects": torch.from_numpy(np.stack([feat.objects(o.environment_state, o.state) for o in obs])),
-        "object_ids": torch.tensor([ids] * n),
-        "object_mask": torch.ones(n, len(ids), dtype=torch.bool),
-        "actions": torch.from_numpy(actions),
-        "action_mask": torch.ones(n, D + H, dtype=torch.bool),
-    }
+    batch = model_batch(cfg, obs, actions)
+    batch["robot"], batch["robot_ahead"] = torch.from_numpy(ahead[:, 0]), torch.from_numpy(ahead)
+    return batch
 
 
 def _model(**overrides) -> StateFlowModel:

@@ -11,23 +11,23 @@ The policy learns to continue a committed prefix instead of being guided toward 
   from noise *hard-inpaints* them (they are reset to their clean values before every velocity call, and
   the output's first ``d`` actions are exactly them), the same per-token times as in training.
 
-Per-token times: a model whose action tokens each cover ``patch`` steps gives a token ``tau = 1`` only when
-all of its steps are in the prefix; a token the prefix ends inside keeps the sample's ``tau`` with its
-committed steps clean (training and inference build it the same way, so they match). Shapes: ``B`` samples,
-``H`` chunk steps, ``A`` action dims, ``N = H / patch`` tokens.
+Per-token times (:func:`start_times` with no ramp, then :func:`schedule_times`): a model whose action tokens
+each cover ``patch`` steps gives a token ``tau = 1`` only when all of its steps are in the prefix; a token the
+prefix ends inside keeps the sample's ``tau`` with its committed steps clean (training and inference build it
+the same way, so they match). Shapes: ``B`` samples, ``H`` chunk steps, ``A`` action dims, ``N = H / patch``
+tokens.
 
-**Legato-style continuation** (no public code exists; this is the interpretation). Denoising starts from
-a schedule-shaped mixture of the known continuation and noise: per token, a start time ``tau0`` is 1 on the
+**Legato-style continuation** (no public code exists; this is the interpretation). Denoising starts from a
+schedule-shaped mixture of the known continuation and noise: per token, a start time ``tau0`` is 1 on the
 tokens the committed prefix fills, ``1 - k / (r + 1)`` on the ``k = 1 .. r`` tokens of a ramp over the
 editable overlap (the first token after the full prefix tokens is ramp token 1, so a token the prefix ends
 inside is in the ramp), 0 after (:func:`start_times`). Each token then runs its own clock from ``tau0`` to 1
-while a global time ``s`` goes from 0 to 1, ``tau = tau0 + s (1 - tau0)``, and the position is the
-straight-path mixture ``x = (1 - tau) noise + tau y`` with ``y`` the known continuation; the velocity target
-is ``y - noise`` at every position, evaluated at the token's own time, and the integrator advances token
-``j`` by ``(1 - tau0_j) ds`` (:func:`continuation_euler`). Training draws ``d`` and ``r`` per sample, ``y``
-the demonstration itself, so training and inference follow the same per-position dynamics and the model
-reads ``d`` and ``r`` from the per-token times. ``r = 0`` releases the overlap: training-time RTC exactly.
-"""
+while a global time ``s`` goes from 0 to 1, ``tau = tau0 + s (1 - tau0)``, and the position is the straight-
+path mixture ``x = (1 - tau) noise + tau y`` with ``y`` the known continuation; the velocity target is ``y -
+noise`` at every position, evaluated at the token's own time, and the integrator advances token ``j`` by ``(1
+- tau0_j) ds`` (:func:`continuation_euler`). Training draws ``d`` and ``r`` per sample, ``y`` the
+demonstration itself, so training and inference follow the same per-position dynamics and the model reads
+``d`` and ``r`` from the per-token times. ``r = 0`` releases the overlap: training-time RTC exactly."""
 
 from __future__ import annotations
 
@@ -51,16 +51,6 @@ def sample_delays(
 def prefix_mask(delays: torch.Tensor, horizon: int) -> torch.Tensor:
     """``(B, H)`` bool: step ``i`` of sample ``b`` is in its committed prefix (``i < delays[b]``)."""
     return torch.arange(horizon, device=delays.device)[None, :] < delays.reshape(-1, 1)
-
-
-def token_times(tau: torch.Tensor, prefix: torch.Tensor, patch: int) -> torch.Tensor:
-    """``(B, N)`` per-token flow times: 1 for a token whose ``patch`` steps are all in ``prefix (B, H)``,
-    the sample's ``tau (B,)`` otherwise."""
-    b, h = prefix.shape
-    clean = prefix.reshape(b, h // patch, patch).all(-1)
-    return torch.where(
-        clean, torch.ones_like(clean, dtype=tau.dtype), tau.reshape(-1, 1).expand(b, h // patch)
-    )
 
 
 def inpaint(x: torch.Tensor, clean: torch.Tensor, prefix: torch.Tensor) -> torch.Tensor:

@@ -39,7 +39,6 @@ from wam.core.training_time_rtc import (
     sample_delays,
     schedule_times,
     start_times,
-    token_times,
 )
 from wam.policies.privileged_state import add_observation_embeddings, attend, mlp, observation_tokens
 from wam.policies.state_flow_policy.config import MODEL_TYPE, StateFlowConfig
@@ -282,18 +281,18 @@ class StateFlowModel(PretrainedModel, nn.Module):
             step_mask = batch["action_mask"].bool().repeat_interleave(n, 0)
         x0 = sample_noise(tuple(x1.shape), device=x1.device)
         tau = sample_time((x1.shape[0],), c.time_sampling, device=x1.device)
-        x_tau = interpolate(x0, x1, tau)
-        if c.rtc_max_delay:
-            delays = sample_delays(x1.shape[0], c.rtc_max_delay, c.rtc_delay_decay).to(x1.device)
-            prefix = prefix_mask(delays, c.horizon)
+        if c.rtc_max_delay:  # per-token times from the schedule; no ramp (r = 0): training-time RTC's
+            b = x1.shape[0]
+            delays = sample_delays(b, c.rtc_max_delay, c.rtc_delay_decay).to(x1.device)
+            ramps = torch.zeros(b, dtype=torch.int64, device=x1.device)
             if c.rtc_max_ramp:  # Legato-style: each token on its own clock from its start time
-                ramps = torch.randint(0, c.rtc_max_ramp + 1, (x1.shape[0],), device=x1.device)
-                tau = schedule_times(start_times(delays, ramps, c.horizon, c.action_patch), tau)
-                x_tau = interpolate(x0, x1, tau.repeat_interleave(c.action_patch, dim=1))
-            else:
-                tau = token_times(tau, prefix, c.action_patch)
-            x_tau = inpaint(x_tau, x1, prefix)
+                ramps = torch.randint(0, c.rtc_max_ramp + 1, (b,), device=x1.device)
+            tau = schedule_times(start_times(delays, ramps, c.horizon, c.action_patch), tau)
+            prefix = prefix_mask(delays, c.horizon)
+            x_tau = inpaint(interpolate(x0, x1, tau.repeat_interleave(c.action_patch, dim=1)), x1, prefix)
             step_mask = step_mask & ~prefix
+        else:
+            x_tau = interpolate(x0, x1, tau)
         pred = self.velocity(x_tau, tau, ctx)
         err = (pred - velocity_target(x0, x1)).pow(2).mean(-1)
         m = step_mask.to(err.dtype)
