@@ -240,7 +240,7 @@ def run_episode(
     except Exception as e:
         error = f"{stage} raised {type(e).__name__}: {e}\n{traceback.format_exc(limit=4)}"
     success = bool(done) and error is None
-    arrays = recorder.arrays(loop.query_steps, loop.delays)
+    arrays = recorder.arrays(loop.query_steps, loop.delays, loop.chunks)
     quality = episode_quality(
         arrays["eef_pos"], arrays["joint_pos"], arrays["joint_vel"], arrays["torques"], success, steps
     )
@@ -257,6 +257,15 @@ def run_episode(
         seconds=time.perf_counter() - t_start,
         error=error,
         quality=quality,
+        extras=_routing_extras(execution),
         latency=loop.summary(),
         trajectory=arrays,
     )
+
+
+def _routing_extras(execution: ExecutionPolicy) -> dict:
+    """``{"boundaries": n, "released": k}`` for a scheme that decides RETAIN / RELEASE per boundary."""
+    decisions = getattr(execution, "decisions", None)
+    if not isinstance(decisions, list):
+        return {}
+    return {"continuation": {"boundaries": len(decisions), "released": sum(bool(r) for _, r in decisions)}}

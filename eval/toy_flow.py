@@ -51,6 +51,10 @@ class GaussianChunkSampler:
 
         return torch.randn(self.horizon, self.action_dim, generator=self.generator)
 
+    def features(self) -> np.ndarray:
+        """The toy's stand-in for a policy's pooled encoding: the target chunk's mean action ``(D,)``."""
+        return self.mean.mean(0).numpy().astype(np.float32)
+
     def posterior_mean(self, x, tau: float):
         """``E[x1 | x_tau = x]`` ``(H, D)``."""
         s2 = self.sigma**2

@@ -18,6 +18,7 @@ action, which chunk and chunk position it came from.
 ``chunk_index``    (T,)         int32, its position in that chunk, -1: hold
 ``query_steps``    (Q,)         int32, the control step whose observation chunk q was queried with
 ``delays``         (Q,)         int32, chunk q's delay in control steps
+``chunks``         (Q, H, 7)    float32, chunk q as the policy returned it (NaN past a shorter one)
 =================  ===========  ==============================================================
 
 T is the number of executed steps. The samples have one row more than the actions (the start), so a
@@ -69,7 +70,7 @@ class TrajectoryRecorder:
         self.chunk_id.append(int(source[0]))
         self.chunk_index.append(int(source[1]))
 
-    def arrays(self, query_steps=(), delays=()) -> dict[str, np.ndarray]:
+    def arrays(self, query_steps=(), delays=(), chunks=()) -> dict[str, np.ndarray]:
         """Everything as arrays (the ``.npz`` layout of the module docstring)."""
         j = len(self._qpos)
 
@@ -86,7 +87,18 @@ class TrajectoryRecorder:
             "chunk_index": np.asarray(self.chunk_index, dtype=np.int32),
             "query_steps": np.asarray(query_steps, dtype=np.int32),
             "delays": np.asarray(delays, dtype=np.int32),
+            "chunks": _stack_chunks(chunks),
         }
+
+
+def _stack_chunks(chunks) -> np.ndarray:
+    """``(Q, H, 7) float32``; a policy whose chunks differ in length is padded with NaN to the longest."""
+    if not len(chunks):
+        return np.zeros((0, 0, 7), np.float32)
+    out = np.full((len(chunks), max(len(c) for c in chunks), 7), np.nan, np.float32)
+    for q, c in enumerate(chunks):
+        out[q, : len(c)] = c
+    return out
 
 
 def trajectory_path(out: str | Path, suite: str, task_id: int, trial: int) -> Path:

@@ -178,6 +178,7 @@ def test_specs_parse_to_canonical_spellings():
         "rtc",
         "rtc_trained",
         "legato",
+        "acr",
         "vlash",
         "temporal_ensemble",
         "chunk_smoothing",
@@ -274,6 +275,8 @@ def test_the_first_chunk_is_validated_again_with_its_real_length():
 class FlowScripted(Scripted):
     """:class:`Scripted` with a velocity function: the exact flow toward the scripted chunk (sigma 0)."""
 
+    fingerprint = "sha256:flow-scripted"  # what a router trained for this policy names (acr)
+
     def flow_sampler(self, obs):
         import torch
 
@@ -303,23 +306,37 @@ class PrefixScripted(FlowScripted):
         assert len(committed) <= 2
         return Scripted.infer(self, obs)
 
-    def infer_prefixed(self, obs, committed, known=None, ramp=0):
+    def infer_prefixed(self, obs, committed, known=None, ramp=0, sampler=None):
         assert len(committed) <= 2 and ramp <= 2
         chunk = Scripted.infer(self, obs)
         chunk[: len(committed)] = committed
         return chunk
 
 
+def default_spec(name: str, d: int, folder) -> str:
+    """The scheme at its defaults; ``acr`` with a tiny router made (in name) for :class:`FlowScripted`."""
+    if name != "acr":
+        return name
+    from wam.policies.continuation_router.tiny import write_tiny_checkpoint
+
+    router = folder / f"router_d{d}"
+    write_tiny_checkpoint(
+        router, feature_dim=7, base_delay=d, base_execution="rtc", base_fingerprint=FlowScripted.fingerprint
+    )
+    return f"acr:router={router}"
+
+
 @pytest.mark.parametrize("name", sorted(EXECUTION_POLICIES))
 @pytest.mark.parametrize("d", [0, 2])
-def test_every_registered_scheme_keeps_the_contract(name, d):
+def test_every_registered_scheme_keeps_the_contract(name, d, tmp_path):
     """Every entry of the registry, at its defaults: its spec round-trips, its help line and latency-study
     rows build, and over 40 steps every action is a finite (7,) command that names its source (a hold, or a
     position of a chunk that has arrived), and a second run repeats the first exactly."""
     from wam.core.execution import execution_help, latency_study_rows
 
     cls = EXECUTION_POLICIES[name]
-    assert make_execution(canonical_spec(name)).spec() == canonical_spec(name) and cls.summary()
+    spec = default_spec(name, d, tmp_path)
+    assert make_execution(canonical_spec(spec)).spec() == canonical_spec(spec) and cls.summary()
     assert name in execution_help()
     make = PrefixScripted if cls.requires else FlowScripted
     for label, template in cls.latency_rows().items():
@@ -327,7 +344,7 @@ def test_every_registered_scheme_keeps_the_contract(name, d):
         check_execution(make_execution(template.format(s=4)), make(8), 2)
     runs = []
     for _ in range(2):
-        ex, policy = make_execution(name), make(8)
+        ex, policy = make_execution(spec), make(8)
         check_execution(ex, policy, d)
         loop = LatencyLoop(ex, policy, Latency(delay=d))
         steps = []

@@ -7,7 +7,8 @@ protocol, the hold action and the alignment conventions are in :mod:`wam.core.ex
 per scheme, and ``registry.EXECUTION_POLICIES`` lists them (``wam-eval run --help`` prints each with its
 keys and summary, generated from the classes): ``sync`` / ``sync_discard`` (:mod:`.sync`), ``naive_async``
 ([LIBERO-LQ]), ``rtc`` (real-time chunking, [RTC]), ``rtc_trained`` (training-time RTC), ``legato``,
-``vlash``, ``temporal_ensemble`` ([ACT]), ``chunk_smoothing``
+``vlash``, ``acr`` (the continuation router over ``rtc`` or ``legato``, [LIBERO-LQ]),
+``temporal_ensemble`` ([ACT]), ``chunk_smoothing``
 (χ0 [Chi0]), ``decoupled`` (offset / count, [Staleness]) and ``prefix_async`` ([ACTSmooth]).
 
 Execution policies know nothing about the model that produced the chunk; ``rtc`` reaches into it through
@@ -16,6 +17,7 @@ policy's ``infer_continuation``, ``rtc_trained`` through ``infer_prefixed``, ``v
 ``infer_ahead``.
 """
 
+from wam.core.execution.acr import ACR
 from wam.core.execution.base import ExecutionConfigError, ExecutionPolicy
 from wam.core.execution.chunk_smoothing import ChunkSmoothing
 from wam.core.execution.decoupled import Decoupled
@@ -38,6 +40,7 @@ from wam.core.execution.temporal_ensemble import TemporalEnsemble
 from wam.core.execution.vlash import Vlash
 
 __all__ = [
+    "ACR",
     "EXECUTION_POLICIES",
     "RTC",
     "RTCTrained",

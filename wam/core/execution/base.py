@@ -167,10 +167,32 @@ class ExecutionPolicy(ABC):
     def query(self, policy, obs: Observation, step: int, delay: int) -> np.ndarray:
         """Produce the chunk for the observation of ``step``; ``delay`` is the expected delay (steps).
 
-        Default: ``policy.infer(obs)``. The runner times this call for ``--latency measured``.
+        Default: ``policy.infer(obs)``; chunks queued by :meth:`replay` come first. The runner times this call
+        for ``--latency measured``.
         """
         self.last_query_step = step
+        queued = getattr(self, "_replay", None)
+        if queued:
+            chunk, then = queued.popleft(), None
+            if not queued:
+                then, self._replay_then = getattr(self, "_replay_then", None), None
+            if then is not None:
+                then()
+            return chunk
         return self._produce(policy, obs, step, delay)
+
+    def replay(self, chunks, then=None) -> None:
+        """Answer the next ``len(chunks)`` queries with ``chunks`` (recorded ``(H, 7)`` arrays, in order)
+        instead of producing them, then call ``then()`` (e.g. restore the policy's noise generator) and
+        produce again. Kept across :meth:`reset`: a forked rollout (:mod:`eval.forks`) queues the chunks of
+        the episode it re-enacts before the runner resets the episode."""
+        from collections import deque
+
+        self._replay = deque(np.asarray(c, np.float32) for c in chunks)
+        self._replay_then = then
+        if not self._replay and then is not None:
+            self._replay_then = None
+            then()
 
     def _produce(self, policy, obs: Observation, step: int, delay: int) -> np.ndarray:
         return policy.infer(obs)

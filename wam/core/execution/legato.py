@@ -12,6 +12,12 @@ the old one softly where it overlaps and is free after it. ``ramp=0`` releases t
 
 Valid (named :class:`~wam.core.execution.base.ExecutionConfigError`): ``rtc_trained``'s rules and
 ``0 <= ramp <= R``.
+
+Each query that continues a running chunk is a replanning boundary (:mod:`wam.core.execution.routing`): a
+``decider`` may RELEASE the overlap there (``r = 0`` for that query, [LIBERO-LQ] Section 4.1); RETAIN keeps
+the configured ramp. With a decider the observation is encoded once per query (the policy's
+``flow_sampler``), for the decider's features and the sampling alike: the policy's ``infer_prefixed`` then
+takes that encoding as ``sampler=``.
 """
 
 from __future__ import annotations
@@ -19,10 +25,11 @@ from __future__ import annotations
 import numpy as np
 
 from wam.core.execution.base import ExecutionConfigError
+from wam.core.execution.routing import Boundary, RoutedContinuation, pooled_features
 from wam.core.execution.rtc_trained import RTCTrained
 
 
-class Legato(RTCTrained):
+class Legato(RoutedContinuation, RTCTrained):
     """Training-time RTC whose next tokens start from the previous chunk's plan (module docstring)."""
 
     name = "legato"
@@ -46,6 +53,13 @@ class Legato(RTCTrained):
                 f"{self.name}: ramp={ramp} tokens is beyond the trained max ramp R={self.max_ramp}"
             )
 
+    def reset(self) -> None:
+        super().reset()
+        self._reset_routing()
+
+    def fixed_release(self) -> bool:
+        return int(self.options["ramp"]) == 0
+
     def _produce(self, policy, obs, step: int, delay: int) -> np.ndarray:
         cur = self._current
         offset = None if cur is None else step - cur.origin
@@ -53,4 +67,11 @@ class Legato(RTCTrained):
             return policy.infer_prefixed(obs, np.zeros((0, 7), np.float32))
         d = min(max(int(delay), 0), self.max_delay, len(cur.chunk) - offset)
         committed, known = cur.chunk[offset : offset + d], cur.chunk[offset + d :]
-        return policy.infer_prefixed(obs, committed, known, int(self.options["ramp"]))
+        extra = {}
+        if self.decider is not None:  # the decider reads the encoding: make it once, sample from it too
+            extra["sampler"] = policy.flow_sampler(obs)
+        horizon = int(self.horizon or len(cur.chunk))
+        features = pooled_features(extra.get("sampler"))
+        release = self.route(Boundary(step, cur.chunk[offset:], horizon, features))
+        ramp = 0 if release else int(self.options["ramp"])
+        return policy.infer_prefixed(obs, committed, known, ramp, **extra)

@@ -29,6 +29,7 @@ keys and bad values are :class:`~wam.core.execution.base.ExecutionConfigError` s
 
 from __future__ import annotations
 
+from wam.core.execution.acr import ACR
 from wam.core.execution.base import ExecutionConfigError, ExecutionPolicy
 from wam.core.execution.chunk_smoothing import ChunkSmoothing
 from wam.core.execution.decoupled import Decoupled
@@ -50,6 +51,7 @@ EXECUTION_POLICIES: dict[str, type[ExecutionPolicy]] = {
         RTC,
         RTCTrained,
         Legato,
+        ACR,
         Vlash,
         TemporalEnsemble,
         ChunkSmoothing,

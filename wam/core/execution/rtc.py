@@ -33,6 +33,8 @@ Choices [RTC] and [LIBERO-LQ] leave open, made here:
   real arrival, so a call slower than expected executes positions that were only softly guided.
 * The guidance target is the previous chunk as executed (unnormalised, clipped to the controller bounds),
   mapped back through the sampler's :meth:`~wam.core.policy_interface.FlowSampler.normalize`.
+* Each guided query is a replanning boundary (:mod:`wam.core.execution.routing`): a ``decider`` may RELEASE
+  the overlap there (the weights of ``schedule=zeros`` for that query); RETAIN keeps the configured schedule.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ import numpy as np
 
 from wam.core.execution.base import ExecutionConfigError
 from wam.core.execution.naive_async import NaiveAsync
+from wam.core.execution.routing import Boundary, RoutedContinuation, pooled_features
 from wam.core.flow_matching import euler_integrate
 
 SCHEDULES = ("zeros", "ones", "linear", "exp")
@@ -112,7 +115,7 @@ def guided_velocity(velocity_fn, x, tau: float, target, weights, max_weight: flo
     return (v + guidance_weight(tau, max_weight) * correction).detach()
 
 
-class RTC(NaiveAsync):
+class RTC(RoutedContinuation, NaiveAsync):
     """Real-time chunking on the naive-async timeline; needs a ``FlowPolicy`` (module docstring)."""
 
     name = "rtc"
@@ -131,6 +134,13 @@ class RTC(NaiveAsync):
         if not (math.isfinite(beta) and beta >= 0):
             raise ExecutionConfigError(f"{self.name}: beta={beta} must be finite and >= 0")
 
+    def reset(self) -> None:
+        super().reset()
+        self._reset_routing()
+
+    def fixed_release(self) -> bool:
+        return self.options["schedule"] == "zeros"
+
     def _produce(self, policy, obs, step: int, delay: int) -> np.ndarray:
         from wam.core.policy_interface import sample_flow
 
@@ -139,15 +149,22 @@ class RTC(NaiveAsync):
         offset = None if cur is None else step - cur.origin
         if cur is None or offset >= len(cur.chunk):
             return sample_flow(sampler)
-        return self.guided_sample(sampler, cur.chunk[offset:], delay, offset)
+        tail = cur.chunk[offset:]
+        release = self.route(Boundary(step, tail, int(sampler.horizon), pooled_features(sampler)))
+        schedule = "zeros" if release else self.options["schedule"]
+        return self.guided_sample(sampler, tail, delay, offset, schedule)
 
-    def guided_sample(self, sampler, tail: np.ndarray, delay: int, offset: int) -> np.ndarray:
-        """Sample ``(H, 7)`` guided toward ``tail`` (``(n, 7)``, the previous chunk from ``offset`` on)."""
+    def guided_sample(
+        self, sampler, tail: np.ndarray, delay: int, offset: int, schedule: str | None = None
+    ) -> np.ndarray:
+        """Sample ``(H, 7)`` guided toward ``tail`` (``(n, 7)``, the previous chunk from ``offset`` on), with
+        ``schedule`` (default: the configured one)."""
         import torch
 
         horizon = int(sampler.horizon)
         n = min(len(tail), horizon)
-        weights = prefix_weights(horizon, max(int(delay), 0), horizon - n, self.options["schedule"])
+        schedule = self.options["schedule"] if schedule is None else schedule
+        weights = prefix_weights(horizon, max(int(delay), 0), horizon - n, schedule)
         target = torch.zeros(horizon, int(sampler.action_dim))
         target[:n] = torch.as_tensor(sampler.normalize(np.asarray(tail[:n])), dtype=torch.float32)
         beta = float(self.options["beta"])

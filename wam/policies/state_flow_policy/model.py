@@ -51,6 +51,11 @@ class Context:
     tokens: torch.Tensor
     mask: torch.Tensor
 
+    def pooled(self) -> torch.Tensor:
+        """The mean of the real tokens, ``(B, dim)`` (what a continuation router reads as ``z_k``)."""
+        w = self.mask.to(self.tokens.dtype)[..., None]
+        return (self.tokens * w).sum(1) / w.sum(1).clamp_min(1.0)
+
     def repeat(self, n: int) -> Context:
         """Each sample repeated ``n`` times in a row (several flow draws per observation)."""
         if n == 1:

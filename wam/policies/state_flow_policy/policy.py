@@ -61,6 +61,10 @@ class StateFlowSampler:
     def noise(self) -> torch.Tensor:
         return sample_noise((self.horizon, self.action_dim), generator=self.generator)
 
+    def features(self) -> np.ndarray:
+        """The observation's pooled encoding ``(dim,) float32`` (:meth:`Context.pooled`; no second pass)."""
+        return self.context.pooled()[0].detach().cpu().numpy().astype(np.float32)
+
     def velocity(self, x: torch.Tensor, tau: float) -> torch.Tensor:
         return self.model.velocity(x[None], torch.tensor([float(tau)]), self.context)[0]
 
@@ -100,13 +104,23 @@ class StateFlowPolicy:
         self.trained_max_ramp = self.config.rtc_max_ramp  # R of the Legato-style ramp (tokens)
         self.vlash_max_offset = self.config.vlash_max_offset  # D of VLASH (0: not trained for it)
         self.generator = torch.Generator().manual_seed(self.seed)
+        self.fingerprint: str | None = None  # the checkpoint's model_fingerprint (from_checkpoint sets it)
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, seed: int = 0, steps: int | None = None) -> StateFlowPolicy:
         path = Path(path)
-        return cls(
+        policy = cls(
             StateFlowModel.from_pretrained(path), load_stats(path / ckpt.NORM_STATS), seed=seed, steps=steps
         )
+        policy.fingerprint = ckpt.model_fingerprint(path)
+        return policy
+
+    def rng_state(self) -> torch.Tensor:
+        """The noise generator's state (a forked rollout restores it where the fork begins)."""
+        return self.generator.get_state()
+
+    def set_rng_state(self, state: torch.Tensor) -> None:
+        self.generator.set_state(state)
 
     def reset(self, task: str) -> None:
         self.batch.reset(task)
@@ -138,14 +152,20 @@ class StateFlowPolicy:
         return sample_flow(self.flow_sampler(obs))
 
     def infer_prefixed(
-        self, obs: Observation, committed: np.ndarray, known: np.ndarray | None = None, ramp: int = 0
+        self,
+        obs: Observation,
+        committed: np.ndarray,
+        known: np.ndarray | None = None,
+        ramp: int = 0,
+        sampler: StateFlowSampler | None = None,
     ) -> np.ndarray:
         """The ``(H, 7)`` chunk that continues ``committed (d, 7)`` (raw actions meant for the chunk's
         first ``d`` steps); its first ``d`` rows are ``committed``. Needs a checkpoint trained for it
         (``d <= D``). With ``ramp`` r > 0 (Legato-style, ``r <= rtc_max_ramp``) the ``r`` action tokens after
         the prefix start from ``known (n, 7)`` (the previous chunk's actions for positions ``d ..``, raw; the
         ramp is cut to the tokens they cover) mixed with noise by the schedule of
-        :mod:`wam.core.training_time_rtc`."""
+        :mod:`wam.core.training_time_rtc`. ``sampler``: this observation's :meth:`flow_sampler`, when the
+        caller already encoded it."""
         committed = np.asarray(committed, dtype=np.float32).reshape(-1, self.config.action_dim)
         d = len(committed)
         if d > self.trained_max_delay:
@@ -158,7 +178,7 @@ class StateFlowPolicy:
                 f"{type(self).__name__}: a ramp of {ramp} tokens, but the checkpoint was trained with ramps "
                 f"of at most rtc_max_ramp={self.trained_max_ramp}"
             )
-        sampler = self.flow_sampler(obs)
+        sampler = self.flow_sampler(obs) if sampler is None else sampler
         if d == 0 and ramp == 0:
             return sample_flow(sampler)
         full = None
