@@ -26,6 +26,7 @@ COMMANDS: dict[str, str] = {
     "watch": "eval.watch:setup",
     "curve": "eval.curve:setup",
     "study": "eval.studies:setup",
+    "router-labels": "eval.router_labels:setup",
 }
 _HELP = {
     "run": "evaluate a policy (the default subcommand)",
@@ -33,6 +34,7 @@ _HELP = {
     "watch": "evaluate each checkpoint of a training run as soon as it is saved",
     "curve": "plot success rate and progress against training step",
     "study": "run a LIBERO-LQ / staleness study as a resumable sweep of runs, then plot it",
+    "router-labels": "label RETAIN / RELEASE per boundary by forked rollouts (the continuation router)",
 }
 
 

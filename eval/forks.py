@@ -17,9 +17,10 @@ Every fork checks that its actions before the boundary equal the behaviour episo
 :class:`ForkError` otherwise, so a label never compares two rollouts that did not start from the same state.
 
 The criterion (:func:`release_wins`): progress first (the stage-latched episode progress at the end of the
-fork, [LIBERO-LQ]'s progress metric), then success, then the earlier success, then the lower jerk over the
-fork's window ([LIBERO-LQ] Eq. 5-6); a full tie is RETAIN (the continuation is kept unless releasing it buys
-something).
+fork, [LIBERO-LQ]'s progress metric), then success, then the lower jerk over the fork's window ([LIBERO-LQ]
+Eq. 5-6); a full tie is RETAIN (the continuation is kept unless releasing it buys something). How soon a fork
+succeeds is left out on purpose: RELEASE reacts sooner by construction, and a step or two earlier would then
+outvote the smoothness that RETAIN exists for.
 """
 
 from __future__ import annotations
@@ -69,7 +70,7 @@ class ForkOutcome:
     jerk: float
 
     def key(self) -> tuple:
-        return (self.progress, self.success, -self.steps if self.success else 0, -self.jerk)
+        return (self.progress, self.success, -self.jerk)
 
 
 def release_wins(retain: ForkOutcome, release: ForkOutcome) -> bool:

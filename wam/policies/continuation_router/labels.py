@@ -9,6 +9,7 @@ Layout::
 :func:`~wam.core.checkpoint_folder.model_fingerprint`), ``execution`` (the scheme's canonical spec, RETAIN's
 setting), ``delay`` d (control steps), ``horizon`` (steps each fork runs after its boundary),
 ``forks_per_episode``, ``behaviour`` (the decision at every other boundary), ``criterion``, ``seed``,
+``success_hold``,
 ``feature_dim`` D_z, ``chunk_horizon`` H, and ``scenes`` (:class:`wam.core.scene_provenance.Scenes` of the
 episodes written so far).
 
@@ -37,7 +38,7 @@ ARRAYS = (
 )
 #: settings that make a label set what it is (a resumed collection must match them all)
 IDENTITY = ("format", "fingerprint", "execution", "delay", "horizon", "forks_per_episode", "behaviour",
-            "criterion", "seed")
+            "criterion", "seed", "success_hold")
 
 
 class LabelSetError(ValueError):

@@ -105,6 +105,7 @@ class StateFlowPolicy:
         self.vlash_max_offset = self.config.vlash_max_offset  # D of VLASH (0: not trained for it)
         self.generator = torch.Generator().manual_seed(self.seed)
         self.fingerprint: str | None = None  # the checkpoint's model_fingerprint (from_checkpoint sets it)
+        self.feature_dim = self.config.dim  # the size of a sampler's features(), what a router reads as z_k
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, seed: int = 0, steps: int | None = None) -> StateFlowPolicy:
