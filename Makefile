@@ -51,7 +51,7 @@ demo: $(STAMP)
 # gains little idle and loses many times over when other work shares the cores.
 test: $(STAMP) $(LEROBOT_STAMP) $(OPENPI_STAMP)
 	OMP_NUM_THREADS=1 WAM_LEROBOT_PYTHON=$(abspath $(LEROBOT_VENV))/bin/python \
-	WAM_OPENPI_PYTHON=$(abspath $(OPENPI_VENV))/bin/python $(PY) -m pytest -q
+	WAM_OPENPI_PYTHON=$(abspath $(OPENPI_VENV))/bin/python $(PY) -m pytest -q --durations=15
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
