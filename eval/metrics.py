@@ -25,7 +25,8 @@ Layout (all rates and progress in [0, 1])::
                                         "accel_uniformity", "accel_uniformity_deg", "completion_steps",
                                         "path_efficiency", "joint_efficiency"},
                             "latency": {"delay_mean", "delay_max", "infer_ms_p50", "infer_ms_p95"},
-                            "timing": {"infer_ms": [...], "roundtrip_ms": [...]}}]   # remote policies
+                            "timing": {"infer_ms": [...], "roundtrip_ms": [...]},   # remote policies
+                            "continuation": {"boundaries", "released": int}}]      # rtc, legato, acr
             }},
           "quality": {...}},                 # pooled over the suite's episodes
       "macro_average": {"overall_mean_progress", "success_rate", "progress_std",
@@ -83,7 +84,8 @@ EPISODE_FIELDS = (
 )
 #: Aggregated per task / suite: the episode metrics, U_a in the post's units and the two efficiencies.
 AGGREGATE_KEYS = (*QUALITY_KEYS, "accel_uniformity_deg", "path_efficiency", "joint_efficiency")
-OPTIONAL_EPISODE_FIELDS = ("timing",)  # kept when present: a remote policy's per-call times
+#: kept when present: a remote policy's per-call times; a routed scheme's boundaries and RELEASE count
+OPTIONAL_EPISODE_FIELDS = ("timing", "continuation")
 
 
 @cache

@@ -370,6 +370,8 @@ class EpisodeWorker:
             name = f"task{task_id:02d}_trial{trial:02d}_{'success' if result.success else 'fail'}.mp4"
             write_mp4(Path(self.cfg.out) / "videos" / suite / name, frames)
         doc = result.to_json()
+        if "continuation" in result.extras:  # RETAIN / RELEASE counts of a routed scheme
+            doc["continuation"] = result.extras["continuation"]
         take_timing = getattr(self.policy, "take_timing", None)  # a remote policy's per-call times
         if callable(take_timing):
             doc["timing"] = round_timing(take_timing())

@@ -52,6 +52,7 @@ def test_a_fork_re_enacts_its_episode_and_one_decision_twice_is_the_same_rollout
     episode = EpisodeSpec(env, 7000, delay=D)
     behaviour, points = behaviour_episode(episode, policy, SPEC)
     assert len(points) > 10 and all(p.features.shape == (policy.feature_dim,) for p in points)
+    assert behaviour.extras["continuation"] == {"boundaries": len(points), "released": 0}  # RETAIN throughout
     p = points[4]
     steps = 20
     retain, _ = fork(episode, policy, SPEC, behaviour, p, RETAIN, steps)
