@@ -80,7 +80,8 @@ def release_wins(retain: ForkOutcome, release: ForkOutcome) -> bool:
 
 @dataclass
 class EpisodeSpec:
-    """Which episode: ``env``'s task, trial, seed and init mode, the fixed delay ``d``, the success hold."""
+    """Which episode: ``env``'s task, trial, seed and init mode, the fixed delay ``d``, the success hold and a
+    step cap (None: the suite's)."""
 
     env: LiberoEnv
     trial: int
@@ -88,6 +89,11 @@ class EpisodeSpec:
     init: str = "sampled"
     delay: int = 4
     success_hold: int = 1
+    max_steps: int | None = None
+
+    @property
+    def cap(self) -> int:
+        return self.env.max_steps if self.max_steps is None else min(self.max_steps, self.env.max_steps)
 
 
 def _routed(spec: str, policy, delay: int):
@@ -122,7 +128,7 @@ def behaviour_episode(
         return release
 
     execution.decider = decide
-    result = _run(episode, policy, execution)
+    result = _run(episode, policy, execution, episode.cap)
     query_of = {int(s): q for q, s in enumerate(result.trajectory["query_steps"])}
     points = [
         ForkPoint(b.step, query_of[b.step], rng, feats, *b.reference()) for b, rng, feats in seen
@@ -146,7 +152,7 @@ def fork(
     execution.decider = lambda b: decision if b.step == point.step else after
     chunks = behaviour.trajectory["chunks"][: point.query]
     execution.replay(chunks, then=lambda: policy.set_rng_state(point.rng_state.clone()))
-    result = _run(episode, policy, execution, max_steps=min(episode.env.max_steps, point.step + horizon))
+    result = _run(episode, policy, execution, min(episode.cap, point.step + horizon))
     ran, recorded = result.trajectory["actions"], behaviour.trajectory["actions"]
     if len(ran) < point.step or not np.array_equal(ran[: point.step], recorded[: point.step]):
         raise ForkError(
@@ -170,7 +176,7 @@ def label_boundary(
     return release_wins(retain, release), retain, release
 
 
-def _run(episode: EpisodeSpec, policy, execution, max_steps: int | None = None) -> EpisodeResult:
+def _run(episode: EpisodeSpec, policy, execution, max_steps: int) -> EpisodeResult:
     result = run_episode(
         episode.env,
         policy,

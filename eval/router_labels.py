@@ -44,6 +44,7 @@ class LabelJob:
     success_hold: int
     feature_dim: int
     out: str
+    max_steps: int | None = None
 
 
 def _episode_rng(job: LabelJob, task_id: int, trial: int) -> np.random.Generator:
@@ -77,7 +78,9 @@ class _Labeller:
 
         task_id, trial = item
         job = self.job
-        episode = EpisodeSpec(self.env(task_id), trial, job.seed, "sampled", job.delay, job.success_hold)
+        episode = EpisodeSpec(
+            self.env(task_id), trial, job.seed, "sampled", job.delay, job.success_hold, job.max_steps
+        )
         behaviour, points = behaviour_episode(episode, self.policy, job.execution)
         rng = _episode_rng(job, task_id, trial)
         chosen = sorted(rng.choice(len(points), size=min(job.forks, len(points)), replace=False).tolist())
@@ -129,9 +132,11 @@ def collect_labels(
     seed: int = DEFAULT_SEED,
     success_hold: int = 1,
     workers: int = 1,
+    max_steps: int | None = None,
     log=print,
 ) -> Path:
-    """Label ``trials`` sampled scenes per task (module docstring); returns the label folder."""
+    """Label ``trials`` sampled scenes per task (module docstring); returns the label folder. ``max_steps``
+    caps every episode below the suite's cap (a quick look; part of the label set's settings)."""
     from eval.policy_specs import load_policy
     from eval.pool import imap_unordered
     from wam.core.checkpoint_folder import model_fingerprint
@@ -155,6 +160,7 @@ def collect_labels(
         "criterion": CRITERION,
         "seed": int(seed),
         "success_hold": int(success_hold),
+        "max_steps": max_steps,
         "feature_dim": _feature_dim(probe, policy),
         "chunk_horizon": int(probe.horizon),
         "scenes": Scenes().to_json(),
@@ -165,7 +171,7 @@ def collect_labels(
     todo = [(t, i) for t, i in items if not (out / SHARDS / shard_name(suite, t, i)).is_file()]
     log(f"router labels: {len(items) - len(todo)} of {len(items)} episodes already in {out}")
     job = LabelJob(policy, meta["execution"], suite, delay, horizon, forks_per_episode, seed, success_hold,
-                   int(meta["feature_dim"]), str(out))
+                   int(meta["feature_dim"]), str(out), max_steps)
     from wam.core.fileio import write_json_atomic
     from wam.policies.continuation_router.labels import LABELS_JSON
 
@@ -212,6 +218,7 @@ def setup(p: argparse.ArgumentParser) -> None:
     p.add_argument("--forks-per-episode", type=int, default=6, help="boundaries forked per episode")
     p.add_argument("--seed", type=int, default=DEFAULT_SEED)
     p.add_argument("--success-hold", type=int, default=1)
+    p.add_argument("--max-steps", type=int, default=None, help="cap every episode (default: the suite's cap)")
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--out", required=True, help="the label folder (a rerun resumes)")
     p.set_defaults(func=_run)
@@ -222,5 +229,6 @@ def _run(args) -> int:
     collect_labels(
         args.policy, args.execution, args.suite, tasks, args.trials, args.out, args.delay, args.horizon,
         args.forks_per_episode, args.first_trial, args.seed, args.success_hold, args.workers,
+        max_steps=args.max_steps,
     )
     return 0

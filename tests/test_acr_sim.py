@@ -82,7 +82,7 @@ def test_router_labels_write_one_resumable_shard_per_episode(checkpoint, tmp_pat
     from wam.policies.continuation_router.labels import LabelSetError, load_label_set
 
     out, logs = tmp_path / "labels", []
-    args = dict(delay=D, horizon=8, forks_per_episode=2, workers=1, log=logs.append)
+    args = dict(delay=D, horizon=8, forks_per_episode=2, workers=1, max_steps=48, log=logs.append)
     collect_labels(str(checkpoint), SPEC, "libero_spatial", [0], 1, out, **args)
     labels = load_label_set(out)
     assert len(labels) == 2 and set(labels.arrays["label"].tolist()) <= {0.0, 1.0}

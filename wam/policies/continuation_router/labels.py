@@ -9,7 +9,7 @@ Layout::
 :func:`~wam.core.checkpoint_folder.model_fingerprint`), ``execution`` (the scheme's canonical spec, RETAIN's
 setting), ``delay`` d (control steps), ``horizon`` (steps each fork runs after its boundary),
 ``forks_per_episode``, ``behaviour`` (the decision at every other boundary), ``criterion``, ``seed``,
-``success_hold``,
+``success_hold``, ``max_steps`` (an episode cap below the suite's, null: none),
 ``feature_dim`` D_z, ``chunk_horizon`` H, and ``scenes`` (:class:`wam.core.scene_provenance.Scenes` of the
 episodes written so far).
 
@@ -38,7 +38,7 @@ ARRAYS = (
 )
 #: settings that make a label set what it is (a resumed collection must match them all)
 IDENTITY = ("format", "fingerprint", "execution", "delay", "horizon", "forks_per_episode", "behaviour",
-            "criterion", "seed", "success_hold")
+            "criterion", "seed", "success_hold", "max_steps")
 
 
 class LabelSetError(ValueError):
@@ -57,6 +57,7 @@ def read_meta(folder: str | Path) -> dict:
         meta = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise LabelSetError(f"{path}: not JSON ({e})") from e
+    meta.setdefault("max_steps", None)  # written before episodes could be capped: the suite's cap
     missing = [k for k in (*IDENTITY, "feature_dim", "chunk_horizon", "scenes") if k not in meta]
     if missing:
         raise LabelSetError(f"{path}: missing {missing}")
@@ -69,6 +70,7 @@ def open_for_writing(folder: str | Path, meta: dict) -> dict:
     """Create the label folder with ``meta``, or check that an existing one was made with the same settings;
     returns the meta on disk (its ``scenes`` so far)."""
     folder = Path(folder)
+    meta = {"max_steps": None, **meta}
     if (folder / LABELS_JSON).exists():
         old = read_meta(folder)
         diff = {k: (old[k], meta[k]) for k in IDENTITY if old[k] != meta[k]}
