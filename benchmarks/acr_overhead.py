@@ -6,7 +6,7 @@ guidance included: the median of each episode's ``latency.infer_ms_p50``) and of
 the pooled encoding and the router's forward: ``ACR.router_seconds``), and their ratio (target <= 1 %).
 
     python benchmarks/acr_overhead.py --policy runs/state/libero_spatial_base/checkpoint-6000 \\
-        --router runs/router/spatial_rtc/checkpoint-1500 --episodes 3
+        --router runs/router/spatial_rtc/checkpoint-600 --episodes 3
 """
 
 from __future__ import annotations

@@ -4,23 +4,23 @@
 #   wam-eval router-labels --policy CKPT --execution rtc:execute=4 --delay 4 --suite libero_spatial \
 #       --trials 6 --out LABELS --workers 2
 #   wam-train recipes/router/_base.yaml data.path=LABELS output_dir=runs/router/NAME
-#   wam-eval --policy CKPT --execution acr:router=runs/router/NAME/checkpoint-N --delay 4 ...
+#   wam-eval --policy CKPT --execution acr:router=runs/router/NAME/checkpoint-600 --delay 4 ...
 task: continuation_router
 output_dir: runs/router/default
-max_steps: 1500
-batch_size: 64
+max_steps: 600
+batch_size: 32
 mixed_precision: fp32
 seed: 0
 cpu_threads: 1
-save_every: 500
+save_every: 200
 keep_last: 3
 log_every: 100
-eval_every: 250
+eval_every: 100
 eval_batches: 4
 num_workers: 0
 optim:
   lr: 1.0e-3
-  weight_decay: 1.0e-3
+  weight_decay: 1.0e-2
   warmup_ratio: 0.05
   schedule: cosine
   min_lr_ratio: 0.05
@@ -30,6 +30,6 @@ logging:
 model:
   hidden: 128
   layers: 2
-  dropout: 0.1
+  dropout: 0.2
 data:
   val_episodes: 0
