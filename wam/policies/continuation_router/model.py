@@ -97,7 +97,7 @@ class ContinuationRouter(PretrainedModel, nn.Module):
         r = (reference.float() - self.action_mean) / self.action_std * m[..., None]
         return self.net(torch.cat([z, r.flatten(1), m], dim=-1))[:, 0]
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def probability(self, features, reference, mask) -> float:
         """``p_k`` of one boundary (numpy or tensors, unbatched: ``(D_z,)``, ``(H, 7)``, ``(H,)``)."""
         f, r, m = (torch.as_tensor(x, dtype=torch.float32)[None] for x in (features, reference, mask))
