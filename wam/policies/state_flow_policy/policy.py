@@ -17,6 +17,11 @@ takes over: ``infer_ahead(obs, committed)`` rolls ``obs.state`` forward through 
 (:func:`wam.core.osc_rollforward.roll_forward`) and returns the chunk meant for step ``t + d`` on
 (``--execution vlash``).
 
+For the continuation router ([LIBERO-LQ]'s ACR, :mod:`wam.core.execution.acr`) a sampler's ``features()`` is
+the pooled encoding of its observation (``(dim,)``, from the encoding the query made), ``fingerprint`` the
+checkpoint's content hash (set by ``from_checkpoint``), and ``rng_state()`` / ``set_rng_state()`` let a forked
+rollout (:mod:`eval.forks`) resume the noise where the fork begins.
+
 Bad input is a named ``ValueError``: an instruction the checkpoint was not trained on (at ``reset``), scene
 objects that differ from the checkpoint's, or an observation without ``environment_state``.
 """
