@@ -4,7 +4,7 @@ Per episode (a sampled scene, never one of LIBERO's fixed init states: those sta
 behaviour episode with the base scheme at the fixed delay d (RETAIN at every boundary by default), pick
 ``--forks-per-episode`` of its boundaries (uniformly, seeded by the episode), fork each both ways
 (:mod:`eval.forks`) for ``--horizon`` steps and label it with :func:`eval.forks.release_wins`. Each episode is
-one shard of the label folder (:mod:`wam.policies.continuation_router.labels`), written atomically as it
+one shard of the label folder (:mod:`wam.core.continuation_labels`), written atomically as it
 finishes, so an interrupted collection resumes where it stopped; a folder made with other settings (another
 checkpoint, scheme, delay, horizon, criterion) is refused.
 
@@ -74,7 +74,7 @@ class _Labeller:
 
     def __call__(self, item: tuple[int, int]) -> dict:
         from eval.forks import EpisodeSpec, behaviour_episode, label_boundary
-        from wam.policies.continuation_router.labels import shard_name, write_shard
+        from wam.core.continuation_labels import shard_name, write_shard
 
         task_id, trial = item
         job = self.job
@@ -140,9 +140,9 @@ def collect_labels(
     from eval.policy_specs import load_policy
     from eval.pool import imap_unordered
     from wam.core.checkpoint_folder import model_fingerprint
+    from wam.core.continuation_labels import FORMAT, SHARDS, open_for_writing, shard_name
     from wam.core.execution import canonical_spec
     from wam.core.scene_provenance import Scenes
-    from wam.policies.continuation_router.labels import FORMAT, SHARDS, open_for_writing, shard_name
 
     if horizon < 1 or forks_per_episode < 1 or trials < 1 or delay < 1:
         raise ValueError("need horizon, forks_per_episode, trials and delay >= 1 (a boundary needs d >= 1)")
@@ -172,8 +172,8 @@ def collect_labels(
     log(f"router labels: {len(items) - len(todo)} of {len(items)} episodes already in {out}")
     job = LabelJob(policy, meta["execution"], suite, delay, horizon, forks_per_episode, seed, success_hold,
                    int(meta["feature_dim"]), str(out), max_steps)
+    from wam.core.continuation_labels import LABELS_JSON
     from wam.core.fileio import write_json_atomic
-    from wam.policies.continuation_router.labels import LABELS_JSON
 
     def record_scenes() -> None:  # every shard on disk, whoever wrote it (an interrupted run included)
         scenes = Scenes.from_json(meta["scenes"])

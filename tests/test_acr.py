@@ -11,15 +11,15 @@ import torch
 
 from eval.latency import Latency, LatencyLoop
 from eval.toy_flow import GaussianChunkSampler
-from wam.core.execution import ExecutionConfigError, check_execution, make_execution
-from wam.core.execution.routing import Boundary
-from wam.policies.continuation_router.labels import (
+from wam.core.continuation_labels import (
     LabelSetError,
     load_label_set,
     open_for_writing,
     shard_name,
     write_shard,
 )
+from wam.core.execution import ExecutionConfigError, check_execution, make_execution
+from wam.core.execution.routing import Boundary
 from wam.policies.continuation_router.model import ContinuationRouter
 from wam.policies.continuation_router.tiny import synthetic_rows, tiny_config, write_tiny_checkpoint
 
@@ -88,17 +88,21 @@ def test_rtc_decisions_are_its_release_and_retain_schedules_exactly():
 
 
 def test_legato_decisions_set_its_ramp_per_query():
-    from test_execution import PrefixScripted
+    class Ramps(Noisy):
+        """:class:`Noisy` trained (in name) for committed prefixes and ramps of up to 2."""
 
-    class Ramps(PrefixScripted):
+        trained_max_delay, trained_max_ramp = 2, 2
+
         def infer_prefixed(self, obs, committed, known=None, ramp=0, sampler=None):
             self.ramps = getattr(self, "ramps", []) + [(ramp, sampler is not None)]
-            return super().infer_prefixed(obs, committed, known, ramp)
+            chunk = self.infer(obs)
+            chunk[: len(committed)] = committed
+            return chunk
 
     pattern = iter([True, False] * 20)
     ex = make_execution("legato:execute=4,ramp=2")
     ex.decider = lambda b: next(pattern)
-    policy = Ramps(H)
+    policy = Ramps()
     _, ex, _ = run(ex, policy=policy)
     assert policy.ramps[0] == (0, False)  # the first query continues nothing: no ramp, no encoding asked
     # then RELEASE -> r = 0 and RETAIN -> the configured r = 2, alternating as the decider said

@@ -79,7 +79,7 @@ def test_a_fork_re_enacts_its_episode_and_one_decision_twice_is_the_same_rollout
 
 def test_router_labels_write_one_resumable_shard_per_episode(checkpoint, tmp_path):
     from eval.router_labels import collect_labels
-    from wam.policies.continuation_router.labels import LabelSetError, load_label_set
+    from wam.core.continuation_labels import LabelSetError, load_label_set
 
     out, logs = tmp_path / "labels", []
     args = dict(delay=D, horizon=8, forks_per_episode=2, workers=1, max_steps=48, log=logs.append)

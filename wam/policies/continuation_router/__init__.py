@@ -4,8 +4,9 @@ A registered type that is not a policy: it decides, for a flow policy running re
 Legato-style continuation (``legato``), whether the next chunk keeps the previous chunk's editable overlap
 (:mod:`wam.core.execution.routing`). One router per base checkpoint and scheme.
 
-* :mod:`.labels` — the label set: per boundary ``z_k``, ``R_k`` and the forked-rollout label, written by
-  ``wam-eval router-labels`` (:mod:`eval.router_labels`, forks from :mod:`eval.forks`);
+* :mod:`wam.core.continuation_labels` — the label set (in the layer below both its writer and its reader): per
+  boundary ``z_k``, ``R_k`` and the forked-rollout label, written by ``wam-eval router-labels``
+  (:mod:`eval.router_labels`, forks from :mod:`eval.forks`);
 * :mod:`.model` — the router, ``p_k = sigmoid(MLP([z_k, R_k, mask]))`` with the label set's normalisation;
 * :mod:`.task` — its training task (``task: continuation_router``, the common trainer);
 * :mod:`.tiny` — a tiny random router (tests).

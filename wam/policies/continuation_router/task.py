@@ -18,8 +18,8 @@ import torch
 from torch import nn
 from torch.utils.data import Dataset
 
+from wam.core.continuation_labels import LabelSet, load_label_set
 from wam.core.schema import input_path
-from wam.policies.continuation_router.labels import LabelSet, load_label_set
 from wam.policies.continuation_router.model import MODEL_TYPE, ContinuationRouter, RouterConfig
 from wam.training.task import Datasets, Task
 

@@ -1,6 +1,6 @@
-"""The router's label set: one folder per (base checkpoint, scheme, delay), one shard per episode.
+"""The continuation router's label set ([LIBERO-LQ] ACR): a folder per base checkpoint, scheme and delay.
 
-Layout::
+One shard per episode. Layout::
 
     LABELS/labels.json                       what every shard was made with (below) and the scenes used
     LABELS/shards/<suite>_taskNN_trialNNNN.safetensors
