@@ -3,7 +3,7 @@
 # label folder of forked rollouts for one base checkpoint, scheme and delay:
 #   wam-eval router-labels --policy CKPT --execution rtc:execute=4 --delay 4 --suite libero_spatial \
 #       --trials 6 --out LABELS --workers 2
-#   wam-train recipes/router/_base.yaml data.path=LABELS output_dir=runs/router/NAME
+#   wam-train recipes/router/libero_spatial_rtc.yaml data.path=LABELS   (or a recipe of your own on _base.yaml)
 #   wam-eval --policy CKPT --execution acr:router=runs/router/NAME/checkpoint-600 --delay 4 ...
 task: continuation_router
 output_dir: runs/router/default
