@@ -68,6 +68,7 @@ def test_every_item_once_on_ray_workers(cluster):
     assert sum(max(r[2] for r in out.values() if r[1] == p) for p in pids) == 9  # each kept its count
 
 
+@pytest.mark.slow  # ~30 s of Ray start-up and worker deaths; the default run keeps the basic Ray round trip
 def test_failures_are_named(cluster):
     with pytest.raises(WorkerError, match=r"(?s)item 3 failed.*ValueError: cannot do 3"):
         list(imap_unordered([1, 2, 3, 4], partial(Worker, fail_on=3), workers=2))
@@ -97,6 +98,7 @@ def key(doc):
     ]
 
 
+@pytest.mark.slow  # ~80 s: two full evaluations (Ray and the process pool) on the simulator
 def test_ray_backend_matches_the_process_pool_and_resumes_from_another_driver(tmp_path, cluster):
     local = evaluate(cfg(tmp_path / "local", workers=2), show_progress=False)
     first = evaluate(cfg(tmp_path / "ray", trials=1, backend="ray", workers=2), show_progress=False)
