@@ -18,9 +18,10 @@ Every fork checks that its actions before the boundary equal the behaviour episo
 
 The criterion (:func:`release_wins`): progress first (the stage-latched episode progress at the end of the
 fork, [LIBERO-LQ]'s progress metric), then success, then the lower jerk over the fork's window ([LIBERO-LQ]
-Eq. 5-6); a full tie is RETAIN (the continuation is kept unless releasing it buys something). How soon a fork
-succeeds is left out on purpose: RELEASE reacts sooner by construction, and a step or two earlier would then
-outvote the smoothness that RETAIN exists for.
+Eq. 5-6), lower by more than ``jerk_margin`` (a fraction of RETAIN's jerk; 0: any difference); a full tie is
+RETAIN (the continuation is kept unless releasing it buys something). How soon a fork succeeds is left out
+on purpose: RELEASE reacts sooner by construction, and a step or two earlier would then outvote the smoothness
+that RETAIN exists for. The margin keeps jerk differences of the size of rollout noise from deciding labels.
 """
 
 from __future__ import annotations
@@ -69,13 +70,16 @@ class ForkOutcome:
     steps: int
     jerk: float
 
-    def key(self) -> tuple:
-        return (self.progress, self.success, -self.jerk)
 
 
-def release_wins(retain: ForkOutcome, release: ForkOutcome) -> bool:
+def release_wins(retain: ForkOutcome, release: ForkOutcome, jerk_margin: float = 0.0) -> bool:
     """The label of one boundary: RELEASE iff its outcome ranks above RETAIN's (module docstring)."""
-    return release.key() > retain.key()
+    if jerk_margin < 0:
+        raise ValueError(f"jerk_margin must be >= 0, got {jerk_margin}")
+    a, b = (release.progress, release.success), (retain.progress, retain.success)
+    if a != b:
+        return a > b
+    return release.jerk < retain.jerk * (1.0 - jerk_margin)
 
 
 @dataclass
@@ -168,12 +172,18 @@ def fork(
 
 
 def label_boundary(
-    episode: EpisodeSpec, policy, spec: str, behaviour: EpisodeResult, point: ForkPoint, horizon: int
+    episode: EpisodeSpec,
+    policy,
+    spec: str,
+    behaviour: EpisodeResult,
+    point: ForkPoint,
+    horizon: int,
+    jerk_margin: float = 0.0,
 ) -> tuple[bool, ForkOutcome, ForkOutcome]:
     """Fork both ways at ``point``: ``(release_wins, retain outcome, release outcome)``."""
     _, retain = fork(episode, policy, spec, behaviour, point, RETAIN, horizon)
     _, release = fork(episode, policy, spec, behaviour, point, RELEASE, horizon)
-    return release_wins(retain, release), retain, release
+    return release_wins(retain, release, jerk_margin), retain, release
 
 
 def _run(episode: EpisodeSpec, policy, execution, max_steps: int) -> EpisodeResult:

@@ -29,7 +29,7 @@ import numpy as np
 from eval.libero_env import DEFAULT_SEED
 
 ROUTER_FIRST_TRIAL = 7000  # sampled scenes apart from the demonstrations' (1000.., 2000..) and validation's
-CRITERION = "progress, then success, then lower jerk over the fork; ties RETAIN (eval.forks)"
+CRITERION = "progress, then success, then lower jerk over the fork; ties RETAIN (eval.forks)"  # + jerk_margin
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,7 @@ class LabelJob:
     feature_dim: int
     out: str
     max_steps: int | None = None
+    jerk_margin: float = 0.0
 
 
 def _episode_rng(job: LabelJob, task_id: int, trial: int) -> np.random.Generator:
@@ -88,7 +89,7 @@ class _Labeller:
         for i in chosen:
             p = points[i]
             won, retain, release = label_boundary(
-                episode, self.policy, job.execution, behaviour, p, job.horizon
+                episode, self.policy, job.execution, behaviour, p, job.horizon, job.jerk_margin
             )
             rows.append((p, won, retain, release))
         h, dz = self.policy.horizon, job.feature_dim
@@ -133,10 +134,12 @@ def collect_labels(
     success_hold: int = 1,
     workers: int = 1,
     max_steps: int | None = None,
+    jerk_margin: float = 0.0,
     log=print,
 ) -> Path:
     """Label ``trials`` sampled scenes per task (module docstring); returns the label folder. ``max_steps``
-    caps every episode below the suite's cap (a quick look; part of the label set's settings)."""
+    caps every episode below the suite's cap (a quick look); ``jerk_margin`` is that of
+    :func:`eval.forks.release_wins` (both are part of the label set's settings)."""
     from eval.policy_specs import load_policy
     from eval.pool import imap_unordered
     from wam.core.checkpoint_folder import model_fingerprint
@@ -161,6 +164,7 @@ def collect_labels(
         "seed": int(seed),
         "success_hold": int(success_hold),
         "max_steps": max_steps,
+        "jerk_margin": float(jerk_margin),
         "feature_dim": _feature_dim(probe, policy),
         "chunk_horizon": int(probe.horizon),
         "scenes": Scenes().to_json(),
@@ -171,7 +175,7 @@ def collect_labels(
     todo = [(t, i) for t, i in items if not (out / SHARDS / shard_name(suite, t, i)).is_file()]
     log(f"router labels: {len(items) - len(todo)} of {len(items)} episodes already in {out}")
     job = LabelJob(policy, meta["execution"], suite, delay, horizon, forks_per_episode, seed, success_hold,
-                   int(meta["feature_dim"]), str(out), max_steps)
+                   int(meta["feature_dim"]), str(out), max_steps, float(jerk_margin))
     from wam.core.continuation_labels import LABELS_JSON
     from wam.core.fileio import write_json_atomic
 
@@ -219,6 +223,10 @@ def setup(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=DEFAULT_SEED)
     p.add_argument("--success-hold", type=int, default=1)
     p.add_argument("--max-steps", type=int, default=None, help="cap every episode (default: the suite's cap)")
+    p.add_argument(
+        "--jerk-margin", type=float, default=0.0,
+        help="RELEASE wins a progress tie only with jerk lower by more than this fraction (default 0)",
+    )
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--out", required=True, help="the label folder (a rerun resumes)")
     p.set_defaults(func=_run)
@@ -229,6 +237,6 @@ def _run(args) -> int:
     collect_labels(
         args.policy, args.execution, args.suite, tasks, args.trials, args.out, args.delay, args.horizon,
         args.forks_per_episode, args.first_trial, args.seed, args.success_hold, args.workers,
-        max_steps=args.max_steps,
+        max_steps=args.max_steps, jerk_margin=args.jerk_margin,
     )
     return 0

@@ -124,6 +124,22 @@ def test_replayed_chunks_answer_the_first_queries_then_the_policy_again():
     assert len(fresh.decisions) == len(loop2.query_steps) - 3  # replayed queries are not decided again
 
 
+def test_a_label_is_decided_by_progress_then_success_then_jerk_beyond_the_margin():
+    from eval.forks import ForkOutcome, release_wins
+
+    retain = ForkOutcome(progress=0.5, success=False, steps=48, jerk=10.0)
+    assert release_wins(retain, ForkOutcome(0.75, False, 48, 30.0))  # more progress wins whatever the jerk
+    assert not release_wins(retain, ForkOutcome(0.25, False, 48, 1.0))
+    done = ForkOutcome(1.0, True, 20, 30.0)
+    assert release_wins(ForkOutcome(1.0, False, 48, 5.0), done)  # success breaks a progress tie
+    assert release_wins(retain, ForkOutcome(0.5, False, 48, 9.9))  # then any lower jerk, by default
+    assert not release_wins(retain, ForkOutcome(0.5, False, 48, 9.9), jerk_margin=0.05)  # not beyond 5 %
+    assert release_wins(retain, ForkOutcome(0.5, False, 48, 9.4), jerk_margin=0.05)
+    assert not release_wins(retain, ForkOutcome(0.5, False, 48, 10.0))  # a full tie is RETAIN
+    with pytest.raises(ValueError, match="jerk_margin must be >= 0"):
+        release_wins(retain, retain, jerk_margin=-0.1)
+
+
 # ---------------------------------------------------------------- label set and router
 def scenes(episodes: int) -> dict:
     from wam.core.scene_provenance import Scenes

@@ -9,7 +9,7 @@ One shard per episode. Layout::
 :func:`~wam.core.checkpoint_folder.model_fingerprint`), ``execution`` (the scheme's canonical spec, RETAIN's
 setting), ``delay`` d (control steps), ``horizon`` (steps each fork runs after its boundary),
 ``forks_per_episode``, ``behaviour`` (the decision at every other boundary), ``criterion``, ``seed``,
-``success_hold``, ``max_steps`` (an episode cap below the suite's, null: none),
+``success_hold``, ``max_steps`` (an episode cap below the suite's, null: none), ``jerk_margin``,
 ``feature_dim`` D_z, ``chunk_horizon`` H, and ``scenes`` (:class:`wam.core.scene_provenance.Scenes` of the
 episodes written so far).
 
@@ -38,7 +38,7 @@ ARRAYS = (
 )
 #: settings that make a label set what it is (a resumed collection must match them all)
 IDENTITY = ("format", "fingerprint", "execution", "delay", "horizon", "forks_per_episode", "behaviour",
-            "criterion", "seed", "success_hold", "max_steps")
+            "criterion", "seed", "success_hold", "max_steps", "jerk_margin")
 
 
 class LabelSetError(ValueError):
@@ -58,6 +58,7 @@ def read_meta(folder: str | Path) -> dict:
     except json.JSONDecodeError as e:
         raise LabelSetError(f"{path}: not JSON ({e})") from e
     meta.setdefault("max_steps", None)  # written before episodes could be capped: the suite's cap
+    meta.setdefault("jerk_margin", 0.0)  # written before the margin existed: any jerk difference counted
     missing = [k for k in (*IDENTITY, "feature_dim", "chunk_horizon", "scenes") if k not in meta]
     if missing:
         raise LabelSetError(f"{path}: missing {missing}")
@@ -70,7 +71,7 @@ def open_for_writing(folder: str | Path, meta: dict) -> dict:
     """Create the label folder with ``meta``, or check that an existing one was made with the same settings;
     returns the meta on disk (its ``scenes`` so far)."""
     folder = Path(folder)
-    meta = {"max_steps": None, **meta}
+    meta = {"max_steps": None, "jerk_margin": 0.0, **meta}
     if (folder / LABELS_JSON).exists():
         old = read_meta(folder)
         diff = {k: (old[k], meta[k]) for k in IDENTITY if old[k] != meta[k]}
