@@ -56,6 +56,7 @@ RESUME_KEYS = (
     "init",
     "seed",
     "execution",
+    "execution_identity",
     "approach_dist",
     "place_dist",
     "image_size",
@@ -133,6 +134,7 @@ class EvalConfig:
     policy_identity: dict | None = None
     allow_training_scenes: bool = False
     execution_source: str | None = None
+    execution_identity: str | None = None  # the spec and the content of a file it names (acr's router)
     scene_check: dict | None = None
     versions: dict = field(default_factory=dict, compare=False)
 
@@ -198,6 +200,7 @@ class EvalConfig:
             image_size=size,
             execution=execution.spec(),
             execution_source=source,
+            execution_identity=execution.identity(),
             scene_check=scene_check,
             latency=latency.mode,
             delay=latency.delay if not latency.measured else None,
@@ -389,6 +392,8 @@ class EpisodeWorker:
 
 
 def _resume_value(doc: dict, key: str):
+    if key == "execution_identity" and key not in doc:  # written before it existed: the spec was the identity
+        return _resume_value(doc, "execution")
     value = doc.get(key, RESUME_DEFAULTS.get(key))
     if key == "execution" and isinstance(value, str):
         try:  # older runs stored the spelling as given (e.g. sync:8)

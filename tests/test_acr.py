@@ -239,6 +239,20 @@ def test_acr_routes_by_the_router_threshold_and_is_checked_before_any_episode(tm
         make_execution(f"acr:router={tmp_path / 'sync_router'}")
 
 
+def test_a_run_with_acr_is_keyed_on_the_routers_content_not_its_path(tmp_path):
+    from eval.runner import _resume_value
+
+    router = tmp_path / "router"
+    write_tiny_checkpoint(router, seed=0, feature_dim=7, base_fingerprint=Noisy.fingerprint)
+    first = make_execution(f"acr:router={router}").identity()
+    assert first == make_execution(f"acr:router={router}").identity() and "[router sha256:" in first
+    write_tiny_checkpoint(router, seed=1, feature_dim=7, base_fingerprint=Noisy.fingerprint)  # retrained
+    assert make_execution(f"acr:router={router}").identity() != first
+    assert make_execution("rtc:execute=4").identity() == "rtc:execute=4"  # a scheme naming no file: its spec
+    # a run folder written before the identity existed resumes on its spec (every scheme but acr is the same)
+    assert _resume_value({"execution": "sync:8"}, "execution_identity") == "sync:execute=8"
+
+
 def test_the_router_config_names_an_incomplete_or_inconsistent_config():
     with pytest.raises(ValueError, match="come from the label set"):
         ContinuationRouter(tiny_config(feature_dim=0, feature_mean=(), feature_std=()))

@@ -60,6 +60,9 @@ class ACR(ExecutionPolicy):
         from wam.core.execution.registry import make_execution
 
         self.router = load_router(path)
+        from wam.core.checkpoint_folder import model_fingerprint
+
+        self.router_fingerprint = model_fingerprint(path)
         base = self.router.config.base_execution
         inner = make_execution(base)
         if not isinstance(inner, RoutedContinuation):
@@ -135,6 +138,10 @@ class ACR(ExecutionPolicy):
         p = self.router.probability(boundary.features(), reference, mask)
         self.router_seconds.append(time.perf_counter() - start)
         return p > float(self.options["threshold"])
+
+    def identity(self) -> str:
+        """The spec and the router's content: a router retrained into the same folder is another run."""
+        return f"{self.spec()} [router {self.router_fingerprint}]"
 
     def describe(self) -> dict:
         return {**super().describe(), "base_execution": self.inner.spec()}

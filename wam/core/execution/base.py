@@ -239,6 +239,10 @@ class ExecutionPolicy(ABC):
         changed = {k: v for k, v in sorted(self.options.items()) if v != self.params[k]}
         return self.name + (":" + ",".join(f"{k}={v}" for k, v in changed.items()) if changed else "")
 
+    def identity(self) -> str:
+        """What a resumed run must match: the spec, plus the content of any file it names (default: spec)."""
+        return self.spec()
+
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.spec()}>"
 
