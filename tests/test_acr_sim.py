@@ -1,6 +1,6 @@
 """Forked rollouts on the real simulator: a fork re-enacts its episode exactly, one decision twice gives the
-same trajectory, the two decisions part after the committed prefix, and ``wam-eval router-labels`` writes a
-resumable shard per episode."""
+same trajectory, the two decisions part after the committed prefix, ``wam-eval router-labels`` writes a
+resumable shard per episode, and an evaluation with ``acr`` resumes only with the same router."""
 
 from __future__ import annotations
 
@@ -94,3 +94,26 @@ def test_router_labels_write_one_resumable_shard_per_episode(checkpoint, tmp_pat
     assert "1 of 1 episodes already" in logs[-1]
     with pytest.raises(LabelSetError, match="made with other settings"):
         collect_labels(str(checkpoint), SPEC, "libero_spatial", [0], 1, out, **{**args, "horizon": 12})
+
+
+def test_wam_eval_with_acr_refuses_to_resume_with_a_router_retrained_in_place(checkpoint, tmp_path):
+    from eval.runner import EvalConfig, evaluate
+    from wam.core.checkpoint_folder import model_fingerprint
+    from wam.policies.continuation_router.tiny import write_tiny_checkpoint
+
+    router = tmp_path / "router"
+    made_for = dict(feature_dim=32, horizon=16, base_execution=SPEC, base_delay=D,
+                    base_fingerprint=model_fingerprint(checkpoint))
+    write_tiny_checkpoint(router, seed=0, **made_for)
+    cfg = EvalConfig(
+        policy=str(checkpoint), suites=("libero_spatial",), tasks=(0,), trials=1, init="sampled",
+        first_trial=7000, execution=f"acr:router={router}", delay=D, max_steps=24, out=str(tmp_path / "run"),
+    )
+    doc = evaluate(cfg, show_progress=False)
+    episode = doc["suites"]["libero_spatial"]["tasks"]["0"]["episodes"][0]
+    assert episode["continuation"]["boundaries"] >= 3
+    assert doc["config"]["execution_identity"].startswith(f"acr:router={router} [router sha256:")
+    assert evaluate(cfg, show_progress=False)["n_episodes"] == 1  # the same router: resumes, nothing reruns
+    write_tiny_checkpoint(router, seed=1, **made_for)  # retrained into the same folder
+    with pytest.raises(ValueError, match="belongs to a different run.*execution_identity"):
+        evaluate(cfg, show_progress=False)
