@@ -143,7 +143,7 @@ def collect_labels(
     from eval.policy_specs import load_policy
     from eval.pool import imap_unordered
     from wam.core.checkpoint_folder import model_fingerprint
-    from wam.core.continuation_labels import FORMAT, SHARDS, open_for_writing, shard_name
+    from wam.core.continuation_labels import FORMAT, SHARDS, open_for_writing, shard_episode, shard_name
     from wam.core.execution import canonical_spec
     from wam.core.scene_provenance import Scenes
 
@@ -182,9 +182,7 @@ def collect_labels(
     def record_scenes() -> None:  # every shard on disk, whoever wrote it (an interrupted run included)
         scenes = Scenes.from_json(meta["scenes"])
         for name in sorted(p.name for p in (out / SHARDS).glob("*.safetensors")):
-            stem = name.removesuffix(".safetensors")
-            suite_name, task, trial = stem.rsplit("_", 2)
-            task_id, trial_id = int(task.removeprefix("task")), int(trial.removeprefix("trial"))
+            suite_name, task_id, trial_id = shard_episode(name)
             scenes.add(suite_name, task_id, "sampled", trial_id, seed)
         meta["scenes"] = scenes.to_json()
         write_json_atomic(out / LABELS_JSON, meta)

@@ -41,12 +41,22 @@ IDENTITY = ("format", "fingerprint", "execution", "delay", "horizon", "forks_per
             "criterion", "seed", "success_hold", "max_steps", "jerk_margin")
 
 
+#: settings added after the first label sets, and what a folder without them meant
+LEGACY_DEFAULTS = {"max_steps": None, "jerk_margin": 0.0}
+
+
 class LabelSetError(ValueError):
     """A label folder that is missing, malformed or was made with other settings."""
 
 
 def shard_name(suite: str, task_id: int, trial: int) -> str:
     return f"{suite}_task{task_id:02d}_trial{trial:04d}.safetensors"
+
+
+def shard_episode(name: str) -> tuple[str, int, int]:
+    """``(suite, task_id, trial)`` of a :func:`shard_name`."""
+    suite, task, trial = name.removesuffix(".safetensors").rsplit("_", 2)
+    return suite, int(task.removeprefix("task")), int(trial.removeprefix("trial"))
 
 
 def read_meta(folder: str | Path) -> dict:
@@ -57,8 +67,7 @@ def read_meta(folder: str | Path) -> dict:
         meta = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise LabelSetError(f"{path}: not JSON ({e})") from e
-    meta.setdefault("max_steps", None)  # written before episodes could be capped: the suite's cap
-    meta.setdefault("jerk_margin", 0.0)  # written before the margin existed: any jerk difference counted
+    meta = {**LEGACY_DEFAULTS, **meta}
     missing = [k for k in (*IDENTITY, "feature_dim", "chunk_horizon", "scenes") if k not in meta]
     if missing:
         raise LabelSetError(f"{path}: missing {missing}")
@@ -71,7 +80,7 @@ def open_for_writing(folder: str | Path, meta: dict) -> dict:
     """Create the label folder with ``meta``, or check that an existing one was made with the same settings;
     returns the meta on disk (its ``scenes`` so far)."""
     folder = Path(folder)
-    meta = {"max_steps": None, "jerk_margin": 0.0, **meta}
+    meta = {**LEGACY_DEFAULTS, **meta}
     if (folder / LABELS_JSON).exists():
         old = read_meta(folder)
         diff = {k: (old[k], meta[k]) for k in IDENTITY if old[k] != meta[k]}

@@ -78,10 +78,9 @@ class ACR(ExecutionPolicy):
 
     # ------------------------------------------------------------------ validation
     def bind(self, policy) -> None:
-        if inner_requires := self.inner.requires:
-            missing = [a for a in inner_requires if not hasattr(policy, a)]
-            if missing:
-                raise ExecutionConfigError(f"acr: the wrapped {self.inner.name} needs {missing}")
+        """The wrapped scheme's bind (``check_execution`` has checked every attribute in ``requires``, the
+        wrapped scheme's included), then the router's base checkpoint against the policy."""
+        if self.inner.requires:
             self.inner.bind(policy)
         want, have = self.router.config.base_fingerprint, getattr(policy, "fingerprint", None)
         if have != want:

@@ -36,6 +36,8 @@ parameter.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections import deque
+from collections.abc import Callable
 from typing import Any, ClassVar
 
 import numpy as np
@@ -102,6 +104,8 @@ class ExecutionPolicy(ABC):
         self._gripper = OPEN_GRIPPER
         self.source: tuple[int, int] = HOLD_SOURCE
         self.last_query_step: int | None = None
+        self._replay: deque[np.ndarray] = deque()  # recorded chunks that answer the next queries (replay)
+        self._replay_then: Callable[[], None] | None = None
         self._check(None)  # what can be checked with no delay and no horizon (e.g. execute >= 1)
 
     @classmethod
@@ -171,13 +175,10 @@ class ExecutionPolicy(ABC):
         for ``--latency measured``.
         """
         self.last_query_step = step
-        queued = getattr(self, "_replay", None)
-        if queued:
-            chunk, then = queued.popleft(), None
-            if not queued:
-                then, self._replay_then = getattr(self, "_replay_then", None), None
-            if then is not None:
-                then()
+        if self._replay:
+            chunk = self._replay.popleft()
+            if not self._replay:
+                self._end_replay()
             return chunk
         return self._produce(policy, obs, step, delay)
 
@@ -186,12 +187,14 @@ class ExecutionPolicy(ABC):
         instead of producing them, then call ``then()`` (e.g. restore the policy's noise generator) and
         produce again. Kept across :meth:`reset`: a forked rollout (:mod:`eval.forks`) queues the chunks of
         the episode it re-enacts before the runner resets the episode."""
-        from collections import deque
-
         self._replay = deque(np.asarray(c, np.float32) for c in chunks)
         self._replay_then = then
-        if not self._replay and then is not None:
-            self._replay_then = None
+        if not self._replay:
+            self._end_replay()
+
+    def _end_replay(self) -> None:
+        then, self._replay_then = self._replay_then, None
+        if then is not None:
             then()
 
     def _produce(self, policy, obs: Observation, step: int, delay: int) -> np.ndarray:

@@ -53,10 +53,6 @@ class Legato(RoutedContinuation, RTCTrained):
                 f"{self.name}: ramp={ramp} tokens is beyond the trained max ramp R={self.max_ramp}"
             )
 
-    def reset(self) -> None:
-        super().reset()
-        self._reset_routing()
-
     def fixed_release(self) -> bool:
         return int(self.options["ramp"]) == 0
 

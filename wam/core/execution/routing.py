@@ -73,13 +73,13 @@ class RoutedContinuation:
 
     decider: Callable[[Boundary], bool] | None = None
 
-    def _reset_routing(self) -> None:
+    def reset(self) -> None:
+        """The scheme's reset, then a fresh episode's decisions (mixed in before the scheme's class)."""
+        super().reset()  # type: ignore[misc]
         self.decisions: list[tuple[int, bool]] = []
 
     def route(self, boundary: Boundary) -> bool:
         """True to RELEASE the editable overlap at this boundary, False to RETAIN it (recorded)."""
-        if not hasattr(self, "decisions"):
-            self._reset_routing()
         release = self.fixed_release() if self.decider is None else bool(self.decider(boundary))
         self.decisions.append((int(boundary.step), release))
         return release

@@ -134,10 +134,6 @@ class RTC(RoutedContinuation, NaiveAsync):
         if not (math.isfinite(beta) and beta >= 0):
             raise ExecutionConfigError(f"{self.name}: beta={beta} must be finite and >= 0")
 
-    def reset(self) -> None:
-        super().reset()
-        self._reset_routing()
-
     def fixed_release(self) -> bool:
         return self.options["schedule"] == "zeros"
 
