@@ -25,9 +25,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
+import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -35,12 +36,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 CLEAN_FIRST_SEED, DART_FIRST_SEED = 1000, 2000
 VALIDATION_FIRST_TRIAL = 5000  # sampled-scene seeds far from the demonstrations' 1000.. and 2000..
-
-
-def cpu_seconds() -> float:
-    """User + system CPU time of this process and its finished children (s)."""
-    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
-    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def collect(
@@ -62,29 +57,40 @@ def collect(
     return {**summary, "wall_s": time.perf_counter() - t0, "noise": noise}
 
 
-def train(suite: str, data: Path, run: Path, seed: int, overrides: list[str]) -> dict:
-    from wam.core.checkpoint_folder import latest_checkpoint
-    from wam.training.cli import main as wam_train
-
+def train_command(suite: str, data: Path, run: Path, seed: int, overrides: list[str]) -> list[str]:
+    """The ``wam-train`` command line of one seed's run (resumes a run already started)."""
     recipe = ROOT / "recipes" / "state" / f"{suite}.yaml"
-    t0, c0 = time.perf_counter(), cpu_seconds()
-    rc = wam_train(
-        [
-            str(recipe),
-            f"data.path={data}",
-            f"output_dir={run}",
-            f"seed={seed}",
-            "resume_from=auto",
-            *overrides,
-        ]
-    )
-    if rc:
-        raise SystemExit(f"wam-train failed with status {rc}")
-    return {
-        "wall_s": time.perf_counter() - t0,
-        "cpu_s": cpu_seconds() - c0,
-        "checkpoint": str(latest_checkpoint(run)),
-    }
+    return [
+        sys.executable,
+        "-m",
+        "wam.training.cli",
+        str(recipe),
+        f"data.path={data}",
+        f"output_dir={run}",
+        f"seed={seed}",
+        "resume_from=auto",
+        *overrides,
+    ]
+
+
+def train(runs: dict[int, tuple[Path, list[str]]], jobs: int) -> Iterator[tuple[int, dict]]:
+    """Train each seed (its run folder and command), ``jobs`` at a time, each in its own process; yields per
+    finished seed its wall and CPU time (that process's own, from ``wait4``) and its last checkpoint."""
+    from wam.core.checkpoint_folder import latest_checkpoint
+
+    pending, running = list(runs.items()), {}
+    while pending or running:
+        while pending and len(running) < jobs:
+            seed, (run, cmd) = pending.pop(0)
+            running[subprocess.Popen(cmd).pid] = (seed, run, time.perf_counter())
+        pid, status, usage = os.wait4(-1, 0)
+        if pid not in running:
+            continue
+        seed, run, t0 = running.pop(pid)
+        if rc := os.waitstatus_to_exitcode(status):
+            raise SystemExit(f"wam-train of seed {seed} failed with status {rc}")
+        wall_s, cpu_s = time.perf_counter() - t0, usage.ru_utime + usage.ru_stime
+        yield seed, {"wall_s": wall_s, "cpu_s": cpu_s, "checkpoint": str(latest_checkpoint(run))}
 
 
 def evaluate(
@@ -159,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--trials", type=int, default=50, help="fixed init states per task (the test set)")
     p.add_argument("--skip-test", action="store_true", help="stop after the choice (lever studies)")
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--train-jobs", type=int, default=1, help="seeds trained at once, one process each")
     p.add_argument("overrides", nargs="*", help="recipe overrides key=value")
     args = p.parse_intermixed_args(argv)
     from wam.core.fileio import write_json_atomic
@@ -185,10 +192,14 @@ def main(argv: list[str] | None = None) -> int:
                 summary[key] = collect(args.suite, args.tasks, data, n, first, noise, args.workers)
                 save()
     trained = summary.setdefault("train", {})
-    for s in args.seeds:
-        if str(s) not in trained:
-            trained[str(s)] = train(args.suite, data, root / f"seed{s}", s, args.overrides)
-            save()
+    todo = {
+        s: (root / f"seed{s}", train_command(args.suite, data, root / f"seed{s}", s, args.overrides))
+        for s in args.seeds
+        if str(s) not in trained
+    }
+    for s, r in train(todo, args.train_jobs):
+        trained[str(s)] = r
+        save()
     val, test = summary.setdefault("validate", {}), summary.setdefault("test", {})
     splits = {  # split -> (its results, init, first trial, trials)
         "val": (val, "sampled", args.val_first_trial, args.val_trials),

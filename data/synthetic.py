@@ -4,6 +4,9 @@ Used by the tests and benchmarks to check that loaders return the right frames a
 codec: every frame is a flat colour ``(20 + 16 (t mod 14), 20 + 16 (t div 14 mod 14), 20 + 16 (e mod 14))``
 with a moving bright square (for realistic motion) kept out of the image centre, so
 :func:`decode_code` recovers ``(t, e)`` from the centre patch within codec error (+-8 levels).
+
+:func:`write_synthetic_state_dataset` writes state-only episodes in the schema ``wam-data collect --cameras
+none`` writes (the privileged scene state included), what the privileged-state policies train on.
 """
 
 from __future__ import annotations
@@ -12,7 +15,23 @@ from pathlib import Path
 
 import numpy as np
 
-from data.features import ACTION, AGENTVIEW, STATE, WRIST, Schema, libero_features
+from data.features import (
+    ACTION,
+    AGENTVIEW,
+    ENVIRONMENT_OBJECTS,
+    ENVIRONMENT_STATE,
+    EPISODE_SUCCESS,
+    FAILURE_TYPE,
+    INTERVENTION,
+    MAX_CONJUNCTS,
+    STAGE_INDEX,
+    STAGE_MAX,
+    STATE,
+    WRIST,
+    Schema,
+    libero_features,
+    pack_environment_state,
+)
 from data.writer import DatasetWriter, Episode
 
 STEP, BASE, MOD = 16, 20, 14
@@ -69,3 +88,56 @@ def write_synthetic_dataset(
         for ep in eps:
             w.add(ep)
     return eps
+
+
+def write_synthetic_state_dataset(
+    root: str | Path,
+    lengths: list[int],
+    objects: tuple[str, ...],
+    task: str,
+    seed: int = 0,
+    action_scale: float = 0.4,
+    first_trial: int = 1000,
+) -> None:
+    """State-only episodes of one task (``libero_spatial`` task 0, sampled scenes ``first_trial..``) over
+    ``objects``: random-walk robot state, random object positions, actions ``N(0, action_scale)`` clipped to
+    [-1, 1], every episode a success with one two-stage goal conjunct."""
+    from data.collect import collection_schema  # collection drives the simulator: import it only here
+
+    rng = np.random.default_rng(seed)
+    with DatasetWriter(root, collection_schema(cameras=())) as w:
+        for i, n in enumerate(lengths):
+            rows = np.zeros((n, len(objects), 10), np.float32)
+            rows[..., :3] = rng.normal(0, 0.2, (1, len(objects), 3)) + np.linspace(0, 0.05, n)[:, None, None]
+            rows[..., 3] = 1.0  # identity quaternions
+            state = np.concatenate(
+                [np.cumsum(rng.normal(0, 0.01, (n, 3)), 0), np.tile([np.pi, 0, 0, 0.04, -0.04], (n, 1))], 1
+            )
+            stages = np.full((n, MAX_CONJUNCTS), -1, np.int64)
+            stages[:, 0] = np.minimum(np.arange(n) * 3 // n, 2)
+            w.add(
+                Episode(
+                    task=task,
+                    frames={},
+                    columns={
+                        STATE: state.astype(np.float32),
+                        ENVIRONMENT_STATE: pack_environment_state(rows),
+                        ACTION: np.clip(rng.normal(0, action_scale, (n, 7)), -1, 1).astype(np.float32),
+                        EPISODE_SUCCESS: np.full(n, True),
+                        STAGE_INDEX: stages,
+                        STAGE_MAX: np.maximum.accumulate(stages, 0),
+                        INTERVENTION: np.full(n, False),
+                        FAILURE_TYPE: np.full(n, "none", dtype=object),
+                    },
+                    meta={
+                        "success": True,
+                        "suite": "libero_spatial",
+                        "task_id": 0,
+                        "trial": first_trial + i,
+                        "seed": 7,
+                        "init": "sampled",
+                        "stage_counts": [2],
+                        ENVIRONMENT_OBJECTS: list(objects),
+                    },
+                )
+            )

@@ -73,8 +73,8 @@ def test_merged_checkpoint_is_a_valid_candidate_and_scores_as_reported(runs, tmp
     assert _merge(ckpts, held, tmp_path / "m", "--method", "greedy") == 0
     report = json.loads((tmp_path / "m" / "merge_report.json").read_text())
     # rebuilt from its own recipe, the merged folder scores exactly the reported merged loss
-    override = validation.val_data_override(validation.load_task(tmp_path / "m"), held)
-    task = validation.load_task(tmp_path / "m", [override])
+    overrides = validation.val_data_override(validation.load_task(tmp_path / "m"), held)
+    task = validation.load_task(tmp_path / "m", overrides)
     model = validation.load_model(task, tmp_path / "m")
     with one_thread():
         batches = validation.build_batches(task, 64, 16, use_all=True)

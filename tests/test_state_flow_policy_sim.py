@@ -224,7 +224,7 @@ def test_the_samples_carry_the_robot_ahead_for_vlash(demos):
 
     ds = open_dataset(str(demos))
     e = ds.episode_ids[0]
-    stats = {STATE: ds.stats[STATE], **scene_stats(ds, [e])}
+    stats = {STATE: ds.stats[STATE], **scene_stats([(ds, [e])])}
     from data.features import ACTION
 
     stats[ACTION] = ds.stats[ACTION]

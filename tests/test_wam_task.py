@@ -4,6 +4,7 @@ flow-matching noise."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -264,3 +265,21 @@ def test_tiny_recipe_on_a_collected_dataset(tmp_path):
         t = time.monotonic()
         result = Trainer(tiny(variant, data, tmp_path / variant, "max_steps=3", "save_every=3")).fit()
         assert result.step == 3 and time.monotonic() - t < 60, variant
+
+
+def test_the_world_action_model_trains_on_a_mixture_of_datasets(dataset, tmp_path):
+    from data.synthetic import write_synthetic_dataset
+
+    other = tmp_path / "other"
+    write_synthetic_dataset(other, [50, 70], size=(64, 64))
+    out = tmp_path / "run"
+    mix = f"[{{path: {dataset}, weight: 1}}, {{path: {other}, weight: 3}}]"
+    recipe = tiny("joint", "", out, f"data.mix={mix}", "max_steps=2", "save_every=2", "eval_every=2",
+                  "eval_batches=1", "data.val_episodes=1", "num_workers=0")
+    Trainer(recipe).fit()
+    assert np.isfinite(read_metrics(out / checkpoint.METRICS)[-1]["val/loss"])  # both parts' held-out clips
+    prov = json.loads((out / "checkpoint-2" / "provenance.json").read_text())
+    assert [(p["path"], p["share"], p["episodes"]) for p in prov["mixture"]] == [
+        (str(dataset), 0.25, 2),  # each part holds out its last episode
+        (str(other), 0.75, 1),
+    ]

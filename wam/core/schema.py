@@ -175,6 +175,9 @@ def missing_paths(obj: Any, where: str = "") -> list[tuple[str, str, str]]:
                 out.append((key, str(value), kind))
         elif dataclasses.is_dataclass(value):
             out.extend(missing_paths(value, key))
+        elif isinstance(value, (tuple, list)):  # e.g. the parts of a training mixture
+            for i, item in enumerate(value):
+                out.extend(missing_paths(item, f"{key}[{i}]"))
     return out
 
 

@@ -111,8 +111,8 @@ def validation_source(args: argparse.Namespace, scratch: Path) -> dict:
     task = validation.load_task(first, args.val_set)
     if val_data is not None:
         stats, info["stats"] = validation.val_stats_override(task, args.checkpoints, scratch)
-        data_key = validation.val_data_override(task, val_data)
-        task = validation.load_task(first, [data_key, *stats, *args.val_set])
+        data_keys = validation.val_data_override(task, val_data)
+        task = validation.load_task(first, [*data_keys, *stats, *args.val_set])
     info["task"] = task.name
     return {
         "load_model": lambda folder: validation.load_model(task, folder),

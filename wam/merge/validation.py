@@ -19,6 +19,7 @@ Every trainer checkpoint carries its resolved recipe (``config.json``), which na
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import json
 import random
@@ -81,15 +82,17 @@ def load_task(folder: str | Path, overrides: Sequence[str] = ()) -> Any:
     return resolve_task(recipe.task)(recipe)
 
 
-def val_data_override(task: Any, val_data: str | Path) -> str:
-    """``"KEY=VAL_DATA"`` for the task's dataset-location key (error if the task has none registered)."""
+def val_data_override(task: Any, val_data: str | Path) -> list[str]:
+    """``["KEY=VAL_DATA"]`` for the task's dataset-location key (error if the task has none registered),
+    with ``data.mix=[]`` where the recipe can name a training mixture instead of one dataset."""
     key = _dataset_keys(task)[0]
     if key is None:
         raise MergeInputError(
             f"task {task.name!r} has no dataset key for --val-data (its DataConfig is not a DatasetConfig "
             f"and it is not in {sorted(VAL_DATA_KEYS)}); set the recipe key with --val-set KEY=VALUE"
         )
-    return f"{key}={val_data}"
+    mixable = key == "data.path" and "mix" in {f.name for f in dataclasses.fields(task.DataConfig)}
+    return [f"{key}={val_data}", *(["data.mix=[]"] if mixable else [])]
 
 
 def val_stats_override(task: Any, checkpoints: Sequence[str | Path], folder: Path) -> tuple[list[str], str]:

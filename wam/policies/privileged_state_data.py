@@ -111,13 +111,15 @@ def episode_task(ds: LeRobotDataset, episode: int) -> tuple[str, int, str]:
     return str(row.get("suite", "")), int(row.get("task_id", -1)), ds.task(episode)
 
 
-def scene_stats(ds: LeRobotDataset, episodes: list[int]) -> dict[str, FeatureStats]:
-    """q01/q99 statistics of object positions and joints over the present object rows of ``episodes``."""
+def scene_stats(parts: list[tuple[LeRobotDataset, list[int]]]) -> dict[str, FeatureStats]:
+    """q01/q99 statistics of object positions and joints over the present object rows of the episodes of
+    every ``(dataset, episodes)`` part (one pass over all of them: a mixture's own)."""
     positions, joints = [], []
-    for e in episodes:
-        rows = _rows(ds, e)
-        positions.append(rows[..., 0:3].reshape(-1, 3))
-        joints.append(rows[..., 7:10].reshape(-1, 3))
+    for ds, episodes in parts:
+        for e in episodes:
+            rows = _rows(ds, e)
+            positions.append(rows[..., 0:3].reshape(-1, 3))
+            joints.append(rows[..., 7:10].reshape(-1, 3))
     return compute_stats({SCENE_POSITION: positions, SCENE_JOINTS: joints})
 
 

@@ -21,20 +21,24 @@ import torch
 from torch import nn
 
 from wam.core.schema import input_path
-from wam.training.task import Datasets, Task
+from wam.training.task import Datasets, MixPart, Task, dataset_parts
 
 
 @dataclass(frozen=True)
 class PrivilegedStateDataConfig:
     path: str = input_path("", "dir")  # LeRobot dataset root with observation.environment_state
-    val_episodes: int = 0  # held out per task: the last N episodes of each task (0: no validation)
+    mix: tuple[MixPart, ...] = ()  # instead of path: several such datasets with sampling weights
+    val_episodes: int = 0  # held out per task and part: the last N episodes of each task (0: no validation)
     only_success: bool = True  # train on the episodes whose meta says success (demonstrations that worked)
 
     def __post_init__(self):
-        if not self.path:
-            raise ValueError("path is required: the LeRobot dataset to train on (data.path=DIR)")
+        dataset_parts(self.path, self.mix)
         if self.val_episodes < 0:
             raise ValueError("val_episodes must be >= 0")
+
+    @property
+    def parts(self) -> list[MixPart]:
+        return dataset_parts(self.path, self.mix)
 
 
 class PrivilegedStateTask(Task):
@@ -48,25 +52,29 @@ class PrivilegedStateTask(Task):
         self._config = None
         self._stats: dict | None = None
 
-    def _dataset(self):
+    def _parts(self) -> list:
+        """The opened parts of ``data.path`` / ``data.mix``, checked to agree, each split into training and
+        held-out episodes (``self._splits``: one ``(train, val)`` per part)."""
         if self._ds is None:
+            from data.features import ACTION, ENVIRONMENT_STATE, STATE
+            from data.mixture import check_parts
             from wam.policies.privileged_state_data import open_dataset, split_episodes
 
             d: PrivilegedStateDataConfig = self.recipe.data
-            self._ds = open_dataset(d.path)
-            self._split = split_episodes(self._ds, d.val_episodes, d.only_success)
-            self.record_provenance(self._ds, self._split[0] + self._split[1])
+            self._ds = [open_dataset(p.path) for p in d.parts]
+            check_parts(self._ds, (STATE, ACTION, ENVIRONMENT_STATE))
+            self._splits = [split_episodes(ds, d.val_episodes, d.only_success) for ds in self._ds]
+            self.record_provenance(self._ds, [t + v for t, v in self._splits])
         return self._ds
 
     def model_config(self):
-        """The recipe's architecture with the vocabularies of the training data."""
+        """The recipe's architecture with the vocabularies of the training data (every part's)."""
         if self._config is None:
             from wam.policies.privileged_state_data import episode_objects, episode_task
 
-            ds = self._dataset()
-            episodes = self._split[0] + self._split[1]
-            objects = sorted({o for e in episodes for o in episode_objects(ds, e)})
-            tasks = [episode_task(ds, e) for e in episodes]
+            pairs = [(ds, e) for ds, (t, v) in zip(self._parts(), self._splits, strict=True) for e in t + v]
+            objects = sorted({o for ds, e in pairs for o in episode_objects(ds, e)})
+            tasks = [episode_task(ds, e) for ds, e in pairs]
             self._config = self.recipe.model.with_vocabulary(objects, [t[2] for t in tasks], tasks)
         return self._config
 
@@ -76,7 +84,10 @@ class PrivilegedStateTask(Task):
         return {"window": (0, int(self.model_config().horizon))}
 
     def build_datasets(self) -> Datasets:
+        from torch.utils.data import ConcatDataset
+
         from data.features import ACTION, STATE
+        from data.mixture import mixture_stats
         from wam.policies.privileged_state_data import (
             StateChunkDataset,
             StateChunkSource,
@@ -84,17 +95,23 @@ class PrivilegedStateTask(Task):
             scene_stats,
         )
 
-        ds = self._dataset()
-        train, val = self._split
-        missing = [k for k in (STATE, ACTION) if k not in ds.stats]
-        if missing:
-            raise KeyError(f"data: {ds.root} has no statistics for {missing} in meta/stats.json")
-        stats = {STATE: ds.stats[STATE], ACTION: ds.stats[ACTION], **scene_stats(ds, train)}
+        parts = self._parts()
+        for ds in parts:
+            missing = [k for k in (STATE, ACTION) if k not in ds.stats]
+            if missing:
+                raise KeyError(f"data: {ds.root} has no statistics for {missing} in meta/stats.json")
+        trains = [(ds, t) for ds, (t, _) in zip(parts, self._splits, strict=True)]
+        stats = {**mixture_stats(parts, (STATE, ACTION)), **scene_stats(trains)}
         self._stats = stats
         cfg, options = self.model_config(), self.sample_options()
-        train_set = StateChunkDataset(StateChunkSource(ds, train, cfg, stats, **options))
-        val_set = StateChunkDataset(StateChunkSource(ds, val, cfg, stats, **options)) if val else None
-        return Datasets(train=train_set, val=val_set, collate_fn=collate)
+
+        def source(ds, episodes) -> StateChunkDataset:
+            return StateChunkDataset(StateChunkSource(ds, episodes, cfg, stats, **options))
+
+        train_set, weights = self.mix([source(ds, t) for ds, t in trains], [len(t) for _, t in trains])
+        vals = [source(ds, v) for ds, (_, v) in zip(parts, self._splits, strict=True) if v]
+        val_set = (vals[0] if len(vals) == 1 else ConcatDataset(vals)) if vals else None
+        return Datasets(train=train_set, val=val_set, collate_fn=collate, train_weights=weights)
 
     def compute_losses(self, model: nn.Module, batch: Mapping[str, Any]) -> Mapping[str, torch.Tensor]:
         return model.compute_loss(dict(batch))

@@ -18,7 +18,7 @@ from __future__ import annotations
 import atexit
 import os
 import random
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -76,9 +76,27 @@ class SeededDataset(Dataset):
 class ShardedSampler(Sampler):
     """Yields ``(epoch, index)`` keys of one rank's shard of one epoch, from a batch offset on."""
 
-    def __init__(self, n: int, batch_size: int, rank: int, world: int, seed: int, shuffle: bool = True):
+    def __init__(
+        self,
+        n: int,
+        batch_size: int,
+        rank: int,
+        world: int,
+        seed: int,
+        shuffle: bool = True,
+        weights: Sequence[float] | None = None,
+    ):
+        """``weights``: ``(n,)`` per-sample weights (a training mixture): each epoch then draws its ``n``
+        samples with replacement in proportion to them (seeded by ``seed`` and the epoch, so resume is
+        exact); None: a permutation of all ``n``."""
         self.n, self.batch_size, self.rank, self.world = n, batch_size, rank, world
         self.seed, self.shuffle = seed, shuffle
+        self.weights = None if weights is None else torch.as_tensor(np.asarray(weights, np.float64))
+        if self.weights is not None and (
+            self.weights.shape != (n,) or not torch.isfinite(self.weights).all() or (self.weights < 0).any()
+            or self.weights.sum() <= 0
+        ):
+            raise ValueError(f"sampler weights: need {n} finite weights >= 0 with a positive sum")
         self.epoch, self.start_batch = 0, 0
         if self.batches_per_epoch == 0:
             raise ValueError(
@@ -97,6 +115,8 @@ class ShardedSampler(Sampler):
         if not self.shuffle:
             return list(range(self.n))
         g = torch.Generator().manual_seed(self.seed * 7919 + self.epoch)
+        if self.weights is not None:
+            return torch.multinomial(self.weights, self.n, replacement=True, generator=g).tolist()
         return torch.randperm(self.n, generator=g).tolist()
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
@@ -126,9 +146,11 @@ def make_loader(
     collate_fn: Callable | None,
     shuffle: bool = True,
     pin_memory: bool = False,
+    weights: Sequence[float] | None = None,
 ) -> tuple[DataLoader, ShardedSampler]:
-    """A per-rank DataLoader over ``SeededDataset(dataset)`` and the sampler that positions it."""
-    sampler = ShardedSampler(len(dataset), batch_size, rank, world, seed, shuffle)
+    """A per-rank DataLoader over ``SeededDataset(dataset)`` and the sampler that positions it
+    (``weights``: per-sample, :class:`ShardedSampler`)."""
+    sampler = ShardedSampler(len(dataset), batch_size, rank, world, seed, shuffle, weights)
     loader = DataLoader(
         SeededDataset(dataset, seed),
         batch_size=batch_size,

@@ -42,21 +42,51 @@ class EmptyConfig:
 
 
 @dataclass(frozen=True)
+class MixPart:
+    """One part of a training mixture (``data.mix``): a LeRobot dataset and its sampling weight
+    (:mod:`data.mixture`: the parts' agreement, statistics and shares)."""
+
+    path: str = input_path("", "dir")  # LeRobot dataset root
+    weight: float = 1.0  # relative share of the training samples (> 0)
+
+    def __post_init__(self) -> None:
+        from data.mixture import check_weight
+
+        if not self.path:
+            raise ValueError("every part of data.mix needs a path")
+        check_weight(self.path, self.weight)
+
+
+def dataset_parts(path: str, mix: Sequence[MixPart]) -> list[MixPart]:
+    """The parts a ``data`` section trains on: ``path`` alone (weight 1) or the parts of ``mix``; both or
+    neither is a ``ValueError``."""
+    if path and mix:
+        raise ValueError("give data.path or data.mix, not both")
+    if not path and not mix:
+        raise ValueError("path is required: the LeRobot dataset to train on (data.path=DIR, or data.mix)")
+    return [MixPart(path)] if path else list(mix)
+
+
+@dataclass(frozen=True)
 class DatasetConfig:
     """The ``data`` keys of every task that trains on a LeRobot dataset (subclass it to add a task's own;
     a subclass's ``__post_init__`` calls ``super().__post_init__()``)."""
 
     path: str = input_path("", "dir")  # LeRobot dataset root
+    mix: tuple[MixPart, ...] = ()  # instead of path: several datasets with sampling weights
     val_episodes: int = 0  # the last N episodes are held out for the validation loss (0: none)
     stats: str = input_path("", "file")  # statistics file to use instead of the dataset's meta/stats.json
     check_videos: bool = True  # probe every video file when opening the dataset
     decode_check: bool = True  # decode every video frame once before training (cached by size and mtime)
 
     def __post_init__(self) -> None:
-        if not self.path:
-            raise ValueError("path is required: the LeRobot dataset to train on (data.path=DIR)")
+        dataset_parts(self.path, self.mix)
         if self.val_episodes < 0:
             raise ValueError(f"val_episodes must be >= 0, got {self.val_episodes}")
+
+    @property
+    def parts(self) -> list[MixPart]:
+        return dataset_parts(self.path, self.mix)
 
 
 @dataclass
@@ -75,11 +105,13 @@ class EpisodeSplit:
 
 @dataclass
 class Datasets:
-    """``train`` (and optional ``val``) map-style datasets and the function that batches their items."""
+    """``train`` (and optional ``val``) map-style datasets, the function that batches their items and, for a
+    mixture, the training samples' weights (each epoch's samples are drawn with them, with replacement)."""
 
     train: Dataset
     val: Dataset | None = None
     collate_fn: Callable[[list[Any]], Any] | None = None
+    train_weights: Sequence[float] | None = None  # per training sample; None: uniform (see Task.mix)
 
 
 class Task(ABC):
@@ -119,50 +151,94 @@ class Task(ABC):
         :meth:`record_provenance`) recorded."""
         return self._provenance
 
-    def record_provenance(self, dataset: LeRobotDataset, episodes: Sequence[int]) -> None:
-        """Record the scenes of ``episodes`` of ``dataset`` (all it trains or validates on)."""
+    def record_provenance(
+        self, datasets: Sequence[LeRobotDataset], episodes: Sequence[Sequence[int]]
+    ) -> None:
+        """Record the scenes of ``episodes[k]`` of ``datasets[k]`` (all the run trains or validates on)."""
         from wam.core.scene_provenance import episodes_scenes, provenance_doc
 
-        scenes = episodes_scenes(dataset.row(e) for e in episodes)
-        self._provenance = provenance_doc([str(dataset.root)], len(episodes), scenes)
+        rows = [ds.row(e) for ds, eps in zip(datasets, episodes, strict=True) for e in eps]
+        self._provenance = provenance_doc([str(ds.root) for ds in datasets], len(rows), episodes_scenes(rows))
 
     def norm_stats(self) -> Mapping[str, FeatureStats] | None:
         """Normalisation statistics written to ``norm_stats.json`` in every checkpoint (None: none);
-        by default those :meth:`open_dataset` picked."""
+        by default those :meth:`open_datasets` picked."""
         return self._norm_stats
 
-    def open_dataset(self, stats_keys: Sequence[str]) -> EpisodeSplit:
-        """Open ``data.path`` (a :class:`DatasetConfig`) and split off the last ``data.val_episodes``.
+    def open_datasets(self, stats_keys: Sequence[str], required: Sequence[str] = ()) -> list[EpisodeSplit]:
+        """Open ``data.path`` or every part of ``data.mix`` (a :class:`DatasetConfig`), one split per part,
+        the last ``data.val_episodes`` episodes of each held out.
 
         stats_keys: the features whose statistics the task normalises with and writes into every
-        checkpoint; one missing from the statistics is a ``KeyError`` naming it and the file. Too many
-        held-out episodes is a ``ValueError`` naming the dataset; a video that does not decode everywhere a
-        ``DatasetError`` naming the episode and the file (with ``data.decode_check``).
+        checkpoint: ``data.stats``, the dataset's own, or the mixture's (:func:`data.mixture.mixture_stats`),
+        the same in every split; one missing is a ``KeyError`` naming it and the file. Parts that disagree
+        (:func:`data.mixture.check_parts`, ``required`` features included), too many held-out episodes
+        (``ValueError`` naming the dataset), a video that does not decode everywhere (``DatasetError`` naming
+        the episode and the file, with ``data.decode_check``): refused before training.
         """
+        from data.mixture import check_parts, mixture_stats
         from data.normalize import load_stats
         from data.reader import LeRobotDataset
 
         d = self.recipe.data
         if not isinstance(d, DatasetConfig):
-            raise TypeError(f"task {self.name!r}: open_dataset needs a DataConfig derived from DatasetConfig")
-        ds = LeRobotDataset(d.path, check_videos=d.check_videos)
-        if d.decode_check:
-            from data.decode_check import check_decodable, default_cache
-
-            check_decodable(ds, default_cache())
-        episodes = list(ds.episode_ids)
-        if d.val_episodes >= len(episodes):
-            raise ValueError(
-                f"data.val_episodes={d.val_episodes}: {d.path} has only {len(episodes)} episodes"
+            raise TypeError(
+                f"task {self.name!r}: open_datasets needs a DataConfig derived from DatasetConfig"
             )
-        stats = load_stats(d.stats) if d.stats else ds.stats
+        parts = [LeRobotDataset(p.path, check_videos=d.check_videos) for p in d.parts]
+        check_parts(parts, required)
+        for ds in parts:
+            if d.decode_check:
+                from data.decode_check import check_decodable, default_cache
+
+                check_decodable(ds, default_cache())
+            if d.val_episodes >= len(ds.episode_ids):
+                raise ValueError(
+                    f"data.val_episodes={d.val_episodes}: {ds.root} has only {len(ds.episode_ids)} episodes"
+                )
+        if d.stats:
+            stats = load_stats(d.stats)
+        elif len(parts) == 1:
+            stats = parts[0].stats
+        else:
+            have = [k for k in stats_keys if all(k in ds.stats for ds in parts)]
+            stats = mixture_stats(parts, have)
         missing = [k for k in stats_keys if k not in stats]
         if missing:
-            raise KeyError(f"data: no normalisation statistics for {missing} in {d.stats or d.path}")
+            where = d.stats or d.path or "the parts of data.mix"
+            raise KeyError(f"data: no normalisation statistics for {missing} in {where}")
         self._norm_stats = {k: stats[k] for k in stats_keys}
-        self.record_provenance(ds, episodes)
-        cut = len(episodes) - d.val_episodes
-        return EpisodeSplit(ds, episodes[:cut], episodes[cut:], dict(stats))
+        splits = []
+        for ds in parts:
+            episodes = list(ds.episode_ids)
+            cut = len(episodes) - d.val_episodes
+            splits.append(EpisodeSplit(ds, episodes[:cut], episodes[cut:], dict(stats)))
+        self.record_provenance(parts, [s.train + s.val for s in splits])
+        return splits
+
+    def open_dataset(self, stats_keys: Sequence[str]) -> EpisodeSplit:
+        """:meth:`open_datasets` for a task that trains on one dataset (``data.mix`` refused by name)."""
+        if getattr(self.recipe.data, "mix", ()):
+            raise ValueError(f"task {self.name!r} trains on one dataset: give data.path, not data.mix")
+        return self.open_datasets(stats_keys)[0]
+
+    def mix(self, train_sets: Sequence[Dataset], train_episodes: Sequence[int]) -> tuple[Dataset, Any]:
+        """One training set from one per part of ``data.path`` / ``data.mix`` and its per-sample weights
+        (:func:`data.mixture.sample_weights`; None for one part). With ``data.mix`` the provenance records
+        the composition (each part's path, weight, share, training episodes and samples)."""
+        from data.mixture import composition, sample_weights
+
+        parts = self.recipe.data.parts
+        sizes = [len(t) for t in train_sets]
+        if self.recipe.data.mix and self._provenance is not None:
+            self._provenance["mixture"] = composition(
+                [p.path for p in parts], [p.weight for p in parts], train_episodes, sizes
+            )
+        if len(train_sets) == 1:
+            return train_sets[0], None
+        from torch.utils.data import ConcatDataset
+
+        return ConcatDataset(train_sets), sample_weights(sizes, [p.weight for p in parts])
 
     def save_model(self, model: nn.Module, folder: Path) -> None:
         """Write the model folder: ``save_pretrained`` if the model has one, else

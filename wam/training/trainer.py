@@ -246,7 +246,7 @@ class Trainer:
         loader, sampler = make_loader(
             datasets.train, batch_size=r.batch_size, rank=acc.process_index, world=acc.num_processes,
             seed=r.seed, num_workers=r.num_workers, collate_fn=datasets.collate_fn,
-            pin_memory=acc.device.type == "cuda")
+            pin_memory=acc.device.type == "cuda", weights=datasets.train_weights)
         stream = BatchStream(loader, sampler, position)
         writers = self._writers(step) if acc.is_main_process else None
         stop = min(r.max_steps, until_step) if until_step is not None else r.max_steps

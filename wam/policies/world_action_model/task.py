@@ -117,6 +117,8 @@ class WAMTask(Task):
                 )
 
     def build_datasets(self) -> Datasets:
+        from torch.utils.data import ConcatDataset
+
         from data.clips import CachedWAMClipDataset, WAMClipDataset, collate_clips
         from data.reader import LeRobotDataset
 
@@ -130,15 +132,18 @@ class WAMTask(Task):
                 f"model.action_horizon={cfg.action_horizon}: a block's video must span its action chunk, so "
                 "that each block's context frame is the observation at its first action step"
             ) from e
-        split = self.open_dataset((STATE, ACTION))
-
+        splits = self.open_datasets((STATE, ACTION))
         clip_class = CachedWAMClipDataset if d.cache_frames else WAMClipDataset
 
-        def clips(eps: list[int]) -> WAMClipDataset:
-            return clip_class(LeRobotDataset(d.path, episodes=eps, check_videos=False), clip, split.stats)
+        def clips(root, eps: list[int], stats) -> WAMClipDataset:
+            return clip_class(LeRobotDataset(root, episodes=eps, check_videos=False), clip, stats)
 
-        val = clips(split.val) if split.val else None
-        return Datasets(train=clips(split.train), val=val, collate_fn=collate_clips)
+        train, weights = self.mix(
+            [clips(s.dataset.root, s.train, s.stats) for s in splits], [len(s.train) for s in splits]
+        )
+        vals = [clips(s.dataset.root, s.val, s.stats) for s in splits if s.val]
+        val = (vals[0] if len(vals) == 1 else ConcatDataset(vals)) if vals else None
+        return Datasets(train=train, val=val, collate_fn=collate_clips, train_weights=weights)
 
     def compute_losses(self, model: nn.Module, batch: Mapping[str, Any]) -> Mapping[str, torch.Tensor]:
         return model.compute_loss(dict(batch))
