@@ -317,13 +317,17 @@ class Candidates:
             release_freed_memory()
 
     def mixed_norm_stats(self, weights: Sequence[float]) -> dict[str, FeatureStats] | None:
-        """Every statistic mixed with the tensor weights (``count``: the weighted count, rounded)."""
+        """Every statistic mixed with the tensor weights (``count``: the weighted count, rounded); a feature
+        whose statistics are the same in every candidate keeps them exactly (no rounding from the sum)."""
         if self.norm_stats is None:
             return None
         w = check_weights(weights, len(self))
         out = {}
         for feat in self.norm_stats[0]:
             parts = [s[feat] for s in self.norm_stats]
+            if all(p.to_json() == parts[0].to_json() for p in parts[1:]):
+                out[feat] = parts[0]
+                continue
             mix = {k: sum(wi * getattr(p, k) for wi, p in zip(w, parts, strict=True)) for k in
                    ("mean", "std", "min", "max", "q01", "q99")}
             count = round(sum(wi * p.count for wi, p in zip(w, parts, strict=True)))

@@ -26,6 +26,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+from wam.core.checkpoint_folder import NORM_STATS
 from wam.core.fileio import write_json_atomic
 from wam.core.resolve import ResolveError, resolve
 from wam.merge import validation
@@ -108,19 +109,27 @@ def validation_source(args: argparse.Namespace, scratch: Path) -> dict:
         raise MergeInputError(f"{first / 'config.json'} is not a trainer recipe (no 'task'); name the "
                               "model and its validation data with --model-class and --batches, or pass "
                               "--no-validation")
-    task = validation.load_task(first, args.val_set)
+    overrides = list(args.val_set)
+    task = validation.load_task(first, overrides)
     if val_data is not None:
-        stats, info["stats"] = validation.val_stats_override(task, args.checkpoints, scratch)
-        data_keys = validation.val_data_override(task, val_data)
-        task = validation.load_task(first, [*data_keys, *stats, *args.val_set])
+        overrides = [*validation.val_data_override(task, val_data), *args.val_set]
+        task = validation.load_task(first, overrides)
     info["task"] = task.name
-    return {
-        "load_model": lambda folder: validation.load_model(task, folder),
-        "batches": lambda: validation.build_batches(task, args.batch_size, args.val_batches, args.seed,
-                                               use_all=val_data is not None),
-        "loss_fn": validation.task_loss(task),
-        "validation_info": info,
-    }
+    kwargs = {"load_model": lambda folder: validation.load_model(task, folder),
+              "loss_fn": validation.task_loss(task), "validation_info": info}
+    build = validation.stats_batches(first, overrides, scratch, args.batch_size, args.val_batches, args.seed,
+                                     use_all=val_data is not None)
+    if build is not None:
+        files = [Path(c) / NORM_STATS for c in args.checkpoints]
+        if all(f.is_file() and f.read_bytes() == files[0].read_bytes() for f in files):
+            info["stats"] = f"{files[0]} (identical in every candidate)"
+        else:
+            info["stats"] = ("each weight vector's own: the candidates' statistics mixed with its weights, "
+                             "as its merged checkpoint carries them")
+        return {**kwargs, "batches_for_stats": build}
+    info["stats"] = "the dataset's own (the task has no statistics key)"
+    return {**kwargs, "batches": lambda: validation.build_batches(
+        task, args.batch_size, args.val_batches, args.seed, use_all=val_data is not None)}
 
 
 def _log(message: str) -> None:

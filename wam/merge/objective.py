@@ -10,6 +10,12 @@ Generic over the model: the loss is ``loss_fn(model, batch, generator) -> scalar
 the stage-advantage estimator, a test stand-in); :mod:`wam.merge.validation` supplies one for any trainer
 task. The objective is the batch-size-weighted mean of the loss over the batches, i.e. the mean
 per-sample loss when the model's loss is a per-sample mean.
+
+A merged checkpoint carries the candidates' normalisation statistics mixed with the merge's own weights
+(:meth:`~wam.merge.candidates.Candidates.mixed_norm_stats`), so one-hot weights give back a candidate exactly.
+:class:`StatsMatchedObjective` scores every weight vector the same way: on batches normalised with the
+statistics that weight vector's checkpoint will carry, built once per distinct statistics (candidates with
+identical statistics: one set of batches for every weight vector).
 """
 
 from __future__ import annotations
@@ -96,6 +102,10 @@ class ValidationObjective:
         self.n_samples = int(total)
         self.loss_fn = loss_fn
 
+    def for_weights(self, weights: Sequence[float]) -> ValidationObjective:
+        """The objective a weight vector is scored with: this one (its batches do not depend on them)."""
+        return self
+
     def generator(self, b: int) -> torch.Generator:
         """The fresh generator batch ``b`` is always scored with."""
         return torch.Generator(device=self.device).manual_seed(self.seed + b)
@@ -133,6 +143,38 @@ class ValidationObjective:
         for k, v in leaves.items():
             grads[k.removeprefix("model.")] = v.grad if v.grad is not None else torch.zeros_like(v)
         return _finite(total), grads
+
+
+class StatsMatchedObjective:
+    """One :class:`ValidationObjective` per normalisation: ``stats_of(weights)`` (the statistics the merged
+    checkpoint of those weights carries) -> ``build(stats)`` (its objective), built on first use, cached by
+    the statistics' content."""
+
+    def __init__(self, stats_of: Callable[[Sequence[float]], Mapping | None],
+                 build: Callable[[Mapping | None], ValidationObjective]):
+        self.stats_of, self.build = stats_of, build
+        self._built: dict[str, ValidationObjective] = {}
+
+    @staticmethod
+    def key(stats: Mapping | None) -> str:
+        """Content key of a statistics mapping (feature -> :class:`~data.normalize.FeatureStats`)."""
+        import hashlib
+        import json
+
+        doc = None if stats is None else {k: v.to_json() for k, v in sorted(stats.items())}
+        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()
+
+    def for_weights(self, weights: Sequence[float]) -> ValidationObjective:
+        stats = self.stats_of(weights)
+        key = self.key(stats)
+        if key not in self._built:
+            self._built[key] = self.build(stats)
+        return self._built[key]
+
+    @property
+    def normalisations(self) -> int:
+        """How many distinct statistics (so batch sets) were built."""
+        return len(self._built)
 
 
 def _finite(x: float) -> float:

@@ -27,7 +27,7 @@ from wam.core.fileio import write_json_atomic
 from wam.core.scene_provenance import Scenes, provenance_doc, read_provenance
 from wam.merge import search
 from wam.merge.candidates import GROUP_BYTES, Candidates, MergeInputError, check_weights
-from wam.merge.objective import LossFn, ValidationObjective, compute_loss
+from wam.merge.objective import LossFn, StatsMatchedObjective, ValidationObjective, compute_loss
 from wam.merge.writer import StreamingSafetensorsWriter, check_output_folder, staged_folder
 
 REPORT = "merge_report.json"
@@ -87,6 +87,7 @@ def run_merge(
     weights: Sequence[float] | None = None,
     load_model: Callable[[Path], nn.Module] | None = None,
     batches: Sequence[Mapping] | Callable[[], Sequence[Mapping]] | None = None,
+    batches_for_stats: Callable[[Mapping | None], Sequence[Mapping]] | None = None,
     loss_fn: LossFn = compute_loss,
     seed: int = 0,
     device: str = "cpu",
@@ -106,6 +107,10 @@ def run_merge(
     batches: the held-out batches (or a callable returning them, called after the input checks);
         required by inverse-loss, greedy and gradient; optional for average / manual weights (then
         losses are reported too).
+    batches_for_stats: instead of ``batches``, ``statistics -> held-out batches normalised with them``:
+        each weight vector is then scored on batches normalised with the statistics its merged
+        checkpoint carries (:class:`~wam.merge.objective.StatsMatchedObjective`), so the reported loss is
+        the written checkpoint's.
     loss_fn: ``(model, batch, generator) -> loss`` (default ``model.compute_loss(...)["loss"]``).
     seed: batch ``b`` is scored with noise/time draws seeded ``seed + b``.
     """
@@ -117,17 +122,28 @@ def run_merge(
     if weights is not None:
         method = "manual"
         check_weights(weights, len(cands))
-    if method in NEEDS_VALIDATION and batches is None:
+    if batches is not None and batches_for_stats is not None:
+        raise MergeInputError("give batches or batches_for_stats, not both")
+    if method in NEEDS_VALIDATION and batches is None and batches_for_stats is None:
         raise MergeInputError(f"method {method!r} needs a validation set")
     scorer = model = None
-    if batches is not None:
+    if batches is not None or batches_for_stats is not None:
         if load_model is None:
             raise MergeInputError("scoring on a validation set needs a model loader")
-        objective = ValidationObjective(batches() if callable(batches) else batches, seed=seed, device=device,
-                                        loss_fn=loss_fn)
+
+        def objective_of(b: Sequence[Mapping]) -> ValidationObjective:
+            return ValidationObjective(b, seed=seed, device=device, loss_fn=loss_fn)
+
+        if batches_for_stats is not None:
+            objective = StatsMatchedObjective(
+                cands.mixed_norm_stats, lambda stats: objective_of(batches_for_stats(stats))
+            )
+        else:
+            objective = objective_of(batches() if callable(batches) else batches)
         model = load_model(cands.folders[0]).to(device)
         scorer = search.MergeScorer(cands, model, objective, group_bytes)
-        log(f"validation: {len(objective.batches)} batches, {objective.n_samples} samples, seed {seed}")
+        first = objective.for_weights(np.full(len(cands), 1.0 / len(cands)))
+        log(f"validation: {len(first.batches)} batches, {first.n_samples} samples, seed {seed}")
     t_search = time.perf_counter()
     if method == "manual":
         result = search.manual(weights, scorer)
@@ -148,8 +164,10 @@ def run_merge(
         "candidate_losses": result.candidate_losses,
         "merged_loss": result.merged_loss,
         "validation": None if scorer is None else {
-            **(validation_info or {}), "batches": len(scorer.objective.batches),
-            "samples": scorer.objective.n_samples, "seed": seed, "evaluations": scorer.evaluations,
+            **(validation_info or {}), "batches": len(scorer.objective.for_weights(result.weights).batches),
+            "samples": scorer.objective.for_weights(result.weights).n_samples, "seed": seed,
+            "evaluations": scorer.evaluations,
+            "normalisations": getattr(scorer.objective, "normalisations", 1),
         },
         "search": {"iterations": iterations, "lr": lr} if result.method == "gradient" else {},
         "trace": result.trace,

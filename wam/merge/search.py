@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from wam.merge.candidates import GROUP_BYTES, Candidates, MergeInputError, check_weights
-from wam.merge.objective import NonFiniteLossError, ValidationObjective
+from wam.merge.objective import NonFiniteLossError, StatsMatchedObjective, ValidationObjective
 
 METHODS = ("average", "inverse-loss", "greedy", "gradient")
 
@@ -51,8 +51,8 @@ class MergeScorer:
     by weight vector, so re-scoring a vector costs nothing.
     """
 
-    def __init__(self, candidates: Candidates, model: nn.Module, objective: ValidationObjective,
-                 group_bytes: int = GROUP_BYTES):
+    def __init__(self, candidates: Candidates, model: nn.Module,
+                 objective: ValidationObjective | StatsMatchedObjective, group_bytes: int = GROUP_BYTES):
         self.candidates, self.model, self.objective = candidates, model, objective
         self.group_bytes = group_bytes
         self.state = model.state_dict(keep_vars=True)
@@ -78,7 +78,7 @@ class MergeScorer:
         if key not in self._cache:
             self.load(w)
             try:
-                self._cache[key] = self.objective(self.model)
+                self._cache[key] = self.objective.for_weights(w)(self.model)
             except NonFiniteLossError as e:
                 hot = np.flatnonzero(w)
                 who = (f"candidate {self.candidates.folders[hot[0]]}" if len(hot) == 1
@@ -217,7 +217,10 @@ class SoftmaxMixObjective:
         z = z.detach().to(self.device, torch.float32).requires_grad_(True)
         w = torch.softmax(z, dim=0)
         mixed = {k: _Mix.apply(w, s) for k, s in self.stacks.items()}
-        loss, grads = self.scorer.objective.value_and_grad(self.scorer.model, mixed)
+        # the batches of the current weights' statistics (held fixed within the step: the gradient is
+        # through the weights' tensors, not through the normalisation)
+        objective = self.scorer.objective.for_weights(w.detach().cpu().double().numpy())
+        loss, grads = objective.value_and_grad(self.scorer.model, mixed)
         torch.autograd.backward([mixed[k] for k in self.names], [grads[k] for k in self.names])
         return loss, z.grad.detach()
 

@@ -6,8 +6,8 @@ Every trainer checkpoint carries its resolved recipe (``config.json``), which na
 - the model: ``Class.from_pretrained(checkpoint)`` when its ``model_type`` is registered in
   :mod:`wam.core.policy_types`, else ``task.build_model()`` + the checkpoint's weights;
 - the held-out batches: ``task.build_datasets()`` on the recipe with ``overrides`` applied (e.g. the
-  data path pointed at the validation set, normalised with the candidates' statistics:
-  :func:`val_stats_override`). With ``use_all`` (a dedicated held-out dataset) the
+  data path pointed at the validation set), normalised with the statistics the merged checkpoint of the
+  weights being scored carries (:func:`stats_batches`). With ``use_all`` (a dedicated held-out dataset) the
   train and val splits are both used, otherwise only the recipe's own val split. ``max_batches``
   batches of evenly spaced items, each item read with Python's, NumPy's and torch's global RNGs
   seeded from ``(seed, index)`` (then restored), so any augmentation is fixed, batched by the task's
@@ -23,7 +23,7 @@ import dataclasses
 import inspect
 import json
 import random
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,16 +32,17 @@ import torch
 from torch import nn
 from torch.utils.data import ConcatDataset, default_collate
 
-from data.normalize import FeatureStats, load_stats, save_stats
+from data.normalize import save_stats
 from wam.core import checkpoint_folder as checkpoint
-from wam.core.checkpoint_folder import NORM_STATS, RECIPE
+from wam.core.checkpoint_folder import RECIPE
 from wam.core.policy_types import load_model as load_registered_model
 from wam.core.policy_types import policy_types
 from wam.merge.candidates import MergeInputError
 from wam.merge.objective import LossFn, compute_loss
 
-# Tasks whose ``DataConfig`` derives from wam.training.task.DatasetConfig take --val-data as ``data.path``
-# and are normalised through ``data.stats`` (a held-out dataset must be normalised like the candidates'
+# Tasks whose ``DataConfig`` derives from wam.training.task.DatasetConfig (or has ``path`` and ``stats``
+# keys, as the privileged-state types') take --val-data as ``data.path`` and are normalised through
+# ``data.stats`` (a held-out dataset must be normalised like the candidates'
 # training data, not with its own statistics). Other tasks name their keys here:
 # task name -> the recipe key of its dataset location (what --val-data sets)
 VAL_DATA_KEYS: dict[str, str] = {
@@ -55,7 +56,9 @@ def _dataset_keys(task: Any) -> tuple[str | None, str | None]:
     """``(dataset key, statistics key)`` of ``task``'s recipe (None where it has none)."""
     from wam.training.task import DatasetConfig
 
-    if issubclass(task.DataConfig, DatasetConfig):
+    cfg = task.DataConfig
+    fields = {f.name for f in dataclasses.fields(cfg)} if dataclasses.is_dataclass(cfg) else set()
+    if issubclass(task.DataConfig, DatasetConfig) or {"path", "stats"} <= fields:
         return "data.path", "data.stats"
     return VAL_DATA_KEYS.get(task.name), VAL_STATS_KEYS.get(task.name)
 
@@ -95,29 +98,31 @@ def val_data_override(task: Any, val_data: str | Path) -> list[str]:
     return [f"{key}={val_data}", *(["data.mix=[]"] if mixable else [])]
 
 
-def val_stats_override(task: Any, checkpoints: Sequence[str | Path], folder: Path) -> tuple[list[str], str]:
-    """Overrides normalising the held-out data with the candidates' statistics, and how they were chosen.
+def stats_batches(
+    first: str | Path, overrides: Sequence[str], folder: Path, batch_size: int, max_batches: int, seed: int,
+    use_all: bool,
+) -> Callable[[Mapping | None], list[Mapping]] | None:
+    """``statistics -> held-out batches normalised with them`` for the recipe of checkpoint ``first`` (with
+    ``overrides``), or None when its task has no statistics key (it then normalises with its dataset's own).
+    Each distinct statistics is written once to ``folder`` (named by content) and handed to the task through
+    its key (``data.stats``); None: the dataset's own."""
+    from wam.merge.objective import StatsMatchedObjective
 
-    All candidates' ``norm_stats.json`` equal: the first one's. Otherwise their uniform mix, written
-    to ``folder`` (one fixed yardstick for every candidate and every weight vector).
-    """
-    key = _dataset_keys(task)[1]
-    files = [Path(c) / NORM_STATS for c in checkpoints]
-    if key is None or not all(f.is_file() for f in files):
-        return [], "the dataset's own"
-    raw = [json.loads(f.read_text()) for f in files]
-    if all(r == raw[0] for r in raw[1:]):
-        return [f"{key}={files[0]}"], f"{files[0]} (identical in every candidate)"
-    stats = [load_stats(f) for f in files]
-    if any(set(s) != set(stats[0]) for s in stats[1:]):
-        raise MergeInputError(f"{NORM_STATS}: the candidates' features differ ({[sorted(s) for s in stats]})")
-    mixed = {k: FeatureStats(**{f: np.mean([getattr(s[k], f) for s in stats], axis=0)
-                                for f in ("mean", "std", "min", "max", "q01", "q99")},
-                             count=int(np.mean([s[k].count for s in stats])))
-             for k in stats[0]}
-    path = folder / "validation_stats.json"
-    save_stats(mixed, path)
-    return [f"{key}={path}"], "uniform mix of the candidates' (they differ)"
+    plain = load_task(first, overrides)
+    key = _dataset_keys(plain)[1]
+    if key is None:
+        return None
+
+    def build(stats: Mapping | None) -> list[Mapping]:
+        task = plain
+        if stats is not None:
+            path = folder / f"validation_stats_{StatsMatchedObjective.key(stats)[:16]}.json"
+            if not path.is_file():
+                save_stats(stats, path)
+            task = load_task(first, [*overrides, f"{key}={path}"])
+        return build_batches(task, batch_size, max_batches, seed, use_all)
+
+    return build
 
 
 def load_model(task: Any, folder: str | Path) -> nn.Module:

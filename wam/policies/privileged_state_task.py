@@ -29,6 +29,7 @@ class PrivilegedStateDataConfig:
     path: str = input_path("", "dir")  # LeRobot dataset root with observation.environment_state
     mix: tuple[MixPart, ...] = ()  # instead of path: several such datasets with sampling weights
     val_episodes: int = 0  # held out per task and part: the last N episodes of each task (0: no validation)
+    stats: str = input_path("", "file")  # statistics file to normalise with instead of the data's own
     only_success: bool = True  # train on the episodes whose meta says success (demonstrations that worked)
 
     def __post_init__(self):
@@ -88,6 +89,8 @@ class PrivilegedStateTask(Task):
 
         from data.features import ACTION, STATE
         from data.mixture import mixture_stats
+        from data.normalize import load_stats
+        from wam.policies.privileged_state import SCENE_JOINTS, SCENE_POSITION
         from wam.policies.privileged_state_data import (
             StateChunkDataset,
             StateChunkSource,
@@ -101,7 +104,13 @@ class PrivilegedStateTask(Task):
             if missing:
                 raise KeyError(f"data: {ds.root} has no statistics for {missing} in meta/stats.json")
         trains = [(ds, t) for ds, (t, _) in zip(parts, self._splits, strict=True)]
-        stats = {**mixture_stats(parts, (STATE, ACTION)), **scene_stats(trains)}
+        if self.recipe.data.stats:  # e.g. a merge scoring its weights with the statistics it will carry
+            stats = load_stats(self.recipe.data.stats)
+            missing = [k for k in (STATE, ACTION, SCENE_POSITION, SCENE_JOINTS) if k not in stats]
+            if missing:
+                raise KeyError(f"data.stats: {self.recipe.data.stats} has no statistics for {missing}")
+        else:
+            stats = {**mixture_stats(parts, (STATE, ACTION)), **scene_stats(trains)}
         self._stats = stats
         cfg, options = self.model_config(), self.sample_options()
 
