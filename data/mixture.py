@@ -14,6 +14,10 @@ their mirrored and time-scaled copies (``wam-data augment``), DAgger recovery ep
   every part's column (:class:`~data.normalize.RunningStats`), never averaged.
 - **Shares** (:func:`sample_weights`): part ``k`` receives ``w_k / sum(w)`` of the training samples, uniform
   over its own samples; the trainer draws the samples of each epoch with these weights.
+- **The recovery split** (:func:`check_recovery_split`): a recipe's ``data.recovery_split`` names held-out
+  DAgger recovery episodes (``wam-data dagger``: ``failure_type`` other than ``none``), the set ``wam-merge``
+  scores merges on by default ([Chi0] Section III-B). It must hold recovery episodes and must not be a
+  training part.
 """
 
 from __future__ import annotations
@@ -116,3 +120,26 @@ def composition(
         {"path": str(p), "weight": float(w), "share": float(w) / total, "episodes": int(e), "samples": int(s)}
         for p, w, e, s in zip(paths, weights, episodes, samples, strict=True)
     ]
+
+
+def recovery_episodes(ds: LeRobotDataset) -> list[int]:
+    """The episodes of ``ds`` that are DAgger recoveries (their ``failure_type`` is not ``none``)."""
+    return [e for e in ds.episode_ids if str(ds.row(e).get("failure_type") or "none") != "none"]
+
+
+def check_recovery_split(path: str, training_parts: Sequence[str]) -> int:
+    """Refuse a recovery split that holds no recovery episode or that is also trained on; returns how many
+    recovery episodes it holds."""
+    from pathlib import Path
+
+    if any(Path(path).resolve() == Path(p).resolve() for p in training_parts):
+        raise ValueError(f"data.recovery_split={path} is also a training dataset: it must stay held out")
+    ds = LeRobotDataset(path, names=None, check_videos=False)
+    n = len(recovery_episodes(ds))
+    if n == 0:
+        raise DatasetError(
+            f"data.recovery_split={path}: no recovery episodes (every failure_type is 'none'); "
+            "write one with `wam-data dagger`",
+            path=ds.root,
+        )
+    return n

@@ -98,10 +98,12 @@ def write_synthetic_state_dataset(
     seed: int = 0,
     action_scale: float = 0.4,
     first_trial: int = 1000,
+    failure: str = "none",
 ) -> None:
     """State-only episodes of one task (``libero_spatial`` task 0, sampled scenes ``first_trial..``) over
     ``objects``: random-walk robot state, random object positions, actions ``N(0, action_scale)`` clipped to
-    [-1, 1], every episode a success with one two-stage goal conjunct."""
+    [-1, 1], every episode a success with one two-stage goal conjunct; ``failure`` other than ``none``: the
+    episodes are marked as DAgger recoveries from that failure (``intervention`` on every frame)."""
     from data.collect import collection_schema  # collection drives the simulator: import it only here
 
     rng = np.random.default_rng(seed)
@@ -126,8 +128,8 @@ def write_synthetic_state_dataset(
                         EPISODE_SUCCESS: np.full(n, True),
                         STAGE_INDEX: stages,
                         STAGE_MAX: np.maximum.accumulate(stages, 0),
-                        INTERVENTION: np.full(n, False),
-                        FAILURE_TYPE: np.full(n, "none", dtype=object),
+                        INTERVENTION: np.full(n, failure != "none"),
+                        FAILURE_TYPE: np.full(n, failure, dtype=object),
                     },
                     meta={
                         "success": True,
@@ -137,6 +139,7 @@ def write_synthetic_state_dataset(
                         "seed": 7,
                         "init": "sampled",
                         "stage_counts": [2],
+                        "failure_type": failure,
                         ENVIRONMENT_OBJECTS: list(objects),
                     },
                 )

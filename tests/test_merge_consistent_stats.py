@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from _merge_helpers import one_thread
 
+from data.lerobot_layout import DatasetError
 from data.normalize import load_stats
 from data.synthetic import write_synthetic_state_dataset
 from wam.merge import cli, validation
@@ -28,15 +29,17 @@ def candidates(tmp_path_factory) -> tuple[list[Path], Path]:
     from wam.training.cli import main as wam_train
 
     root = tmp_path_factory.mktemp("merge_stats")
+    held = root / "held"  # the recovery split the candidates' recipes name
+    write_synthetic_state_dataset(held, [50], OBJECTS, TASK, seed=7, action_scale=0.5, first_trial=1200,
+                                  failure="partial_drop")
     ckpts = []
     for i, scale in enumerate((0.2, 0.8)):  # other action spreads: other q01 / q99
         data = root / f"data{i}"
         write_synthetic_state_dataset(data, [40, 30], OBJECTS, TASK, seed=i, action_scale=scale)
         with one_thread():
-            assert wam_train([str(RECIPE), f"data.path={data}", f"output_dir={root / f'run{i}'}", *TINY]) == 0
+            run = [str(RECIPE), f"data.path={data}", f"output_dir={root / f'run{i}'}", *TINY]
+            assert wam_train([*run, f"data.recovery_split={held}"]) == 0
         ckpts.append(root / f"run{i}" / "checkpoint-30")
-    held = root / "held"
-    write_synthetic_state_dataset(held, [50], OBJECTS, TASK, seed=7, action_scale=0.5, first_trial=1200)
     return ckpts, held
 
 
@@ -46,9 +49,11 @@ def test_each_weight_vector_is_scored_as_its_merged_checkpoint_runs(candidates, 
     assert not np.allclose(a["action"].q99, b["action"].q99)
     out = tmp_path / "merged"
     with one_thread():
-        assert cli.main(["--checkpoints", *map(str, ckpts), "--val-data", str(held), "--out", str(out),
-                         "--method", "greedy", "--batch-size", "32", "--val-batches", "4"]) == 0
+        assert cli.main(["--checkpoints", *map(str, ckpts), "--out", str(out), "--method", "greedy",
+                         "--batch-size", "32", "--val-batches", "4"]) == 0
     report = json.loads((out / "merge_report.json").read_text())
+    # no --val-data: the DAgger recovery split the candidates' recipes name scored the weights
+    assert report["validation"]["data"] == str(held) and "recovery split" in report["validation"]["source"]
     w = report["weights"]
     assert report["validation"]["normalisations"] >= 2  # the candidates' statistics differ: one set per mix
     assert "mixed with its weights" in report["validation"]["stats"]
@@ -65,3 +70,19 @@ def test_each_weight_vector_is_scored_as_its_merged_checkpoint_runs(candidates, 
         own = ValidationObjective(build(a), loss_fn=validation.task_loss(task))
         own_loss = own(validation.load_model(task, ckpts[0]))
         assert own_loss == pytest.approx(report["candidate_losses"][0], rel=1e-9)
+
+
+def test_a_recovery_split_without_recoveries_or_trained_on_is_refused_before_training(candidates, tmp_path):
+    from wam.training.recipe import load_recipe
+    from wam.training.trainer import Trainer
+
+    clean = tmp_path / "clean"
+    write_synthetic_state_dataset(clean, [20], OBJECTS, TASK)
+    recipe = load_recipe(RECIPE, [f"data.path={clean}", f"output_dir={tmp_path / 'r'}", *TINY,
+                                  f"data.recovery_split={clean}"])
+    with pytest.raises(ValueError, match=r"recovery_split=.*clean is also a training dataset"):
+        Trainer(recipe).fit()
+    recipe = load_recipe(RECIPE, [f"data.path={candidates[1]}", f"output_dir={tmp_path / 'r2'}", *TINY,
+                                  f"data.recovery_split={clean}"])
+    with pytest.raises(DatasetError, match=r"recovery_split=.*clean: no recovery episodes"):
+        Trainer(recipe).fit()

@@ -44,7 +44,8 @@ def build_parser() -> argparse.ArgumentParser:
     how = p.add_mutually_exclusive_group()
     how.add_argument("--method", choices=METHODS, default="greedy", help="weight search (default: greedy)")
     how.add_argument("--weights", nargs="+", type=float, help="fixed weights, one per checkpoint, sum 1")
-    p.add_argument("--val-data", help="held-out dataset for the recipe's task (default: its val split)")
+    p.add_argument("--val-data", help="held-out dataset for the recipe's task (default: the recovery split "
+                   "its recipe names as data.recovery_split, else its val split)")
     p.add_argument("--val-set", action="append", default=[], metavar="KEY=VALUE",
                    help="recipe override for building the validation data (repeatable)")
     p.add_argument("--no-validation", action="store_true",
@@ -94,10 +95,16 @@ def validation_source(args: argparse.Namespace, scratch: Path) -> dict:
     """
     first = Path(args.checkpoints[0])
     val_data = None if args.val_data is None else Path(args.val_data)
+    source = "--val-data"
+    if val_data is None and not (args.model_class or args.batches):
+        split = validation.recovery_split(args.checkpoints)
+        if split is not None:  # [Chi0]: the recovery split is the validation set model arithmetic needs
+            val_data, source = Path(split), "the DAgger recovery split the candidates' recipes name"
     if val_data is not None and not val_data.exists():
         raise MergeInputError(f"validation data not found: {val_data}")
     info = {"data": None if val_data is None else str(val_data), "batch_size": args.batch_size,
-            "overrides": list(args.val_set)}
+            "overrides": list(args.val_set),
+            "source": source if val_data is not None else "the recipe's validation split"}
     if args.model_class or args.batches:
         if not (args.model_class and args.batches):
             raise MergeInputError("--model-class and --batches go together")

@@ -85,17 +85,34 @@ def load_task(folder: str | Path, overrides: Sequence[str] = ()) -> Any:
     return resolve_task(recipe.task)(recipe)
 
 
+def recovery_split(checkpoints: Sequence[str | Path]) -> str | None:
+    """The DAgger recovery split the candidates' recipes name (``data.recovery_split``), or None; candidates
+    naming different splits are a :class:`MergeInputError`."""
+    named = set()
+    for c in checkpoints:
+        if has_recipe(c):
+            data = json.loads((Path(c) / RECIPE).read_text()).get("data", {})
+            named.add(data.get("recovery_split") or None)
+    named.discard(None)
+    if len(named) > 1:
+        raise MergeInputError(f"the candidates' recipes name different recovery splits {sorted(named)}; "
+                              "choose the validation set with --val-data")
+    return named.pop() if named else None
+
+
 def val_data_override(task: Any, val_data: str | Path) -> list[str]:
     """``["KEY=VAL_DATA"]`` for the task's dataset-location key (error if the task has none registered),
-    with ``data.mix=[]`` where the recipe can name a training mixture instead of one dataset."""
+    with ``data.mix`` and ``data.recovery_split`` cleared where the recipe has them."""
     key = _dataset_keys(task)[0]
     if key is None:
         raise MergeInputError(
             f"task {task.name!r} has no dataset key for --val-data (its DataConfig is not a DatasetConfig "
             f"and it is not in {sorted(VAL_DATA_KEYS)}); set the recipe key with --val-set KEY=VALUE"
         )
-    mixable = key == "data.path" and "mix" in {f.name for f in dataclasses.fields(task.DataConfig)}
-    return [f"{key}={val_data}", *(["data.mix=[]"] if mixable else [])]
+    fields = {f.name for f in dataclasses.fields(task.DataConfig)} if key == "data.path" else set()
+    cleared = [c for c, name in (("data.mix=[]", "mix"), ("data.recovery_split=", "recovery_split"))
+               if name in fields]  # the held-out set is the whole dataset now
+    return [f"{key}={val_data}", *cleared]
 
 
 def stats_batches(

@@ -28,6 +28,7 @@ from wam.training.task import Datasets, MixPart, Task, dataset_parts
 class PrivilegedStateDataConfig:
     path: str = input_path("", "dir")  # LeRobot dataset root with observation.environment_state
     mix: tuple[MixPart, ...] = ()  # instead of path: several such datasets with sampling weights
+    recovery_split: str = input_path("", "dir")  # held-out DAgger recoveries: wam-merge's default validation
     val_episodes: int = 0  # held out per task and part: the last N episodes of each task (0: no validation)
     stats: str = input_path("", "file")  # statistics file to normalise with instead of the data's own
     only_success: bool = True  # train on the episodes whose meta says success (demonstrations that worked)
@@ -58,12 +59,14 @@ class PrivilegedStateTask(Task):
         held-out episodes (``self._splits``: one ``(train, val)`` per part)."""
         if self._ds is None:
             from data.features import ACTION, ENVIRONMENT_STATE, STATE
-            from data.mixture import check_parts
+            from data.mixture import check_parts, check_recovery_split
             from wam.policies.privileged_state_data import open_dataset, split_episodes
 
             d: PrivilegedStateDataConfig = self.recipe.data
             self._ds = [open_dataset(p.path) for p in d.parts]
             check_parts(self._ds, (STATE, ACTION, ENVIRONMENT_STATE))
+            if d.recovery_split:
+                check_recovery_split(d.recovery_split, [p.path for p in d.parts])
             self._splits = [split_episodes(ds, d.val_episodes, d.only_success) for ds in self._ds]
             self.record_provenance(self._ds, [t + v for t, v in self._splits])
         return self._ds

@@ -74,6 +74,7 @@ class DatasetConfig:
 
     path: str = input_path("", "dir")  # LeRobot dataset root
     mix: tuple[MixPart, ...] = ()  # instead of path: several datasets with sampling weights
+    recovery_split: str = input_path("", "dir")  # held-out DAgger recoveries: wam-merge's default validation
     val_episodes: int = 0  # the last N episodes are held out for the validation loss (0: none)
     stats: str = input_path("", "file")  # statistics file to use instead of the dataset's meta/stats.json
     check_videos: bool = True  # probe every video file when opening the dataset
@@ -176,7 +177,7 @@ class Task(ABC):
         (``ValueError`` naming the dataset), a video that does not decode everywhere (``DatasetError`` naming
         the episode and the file, with ``data.decode_check``): refused before training.
         """
-        from data.mixture import check_parts, mixture_stats
+        from data.mixture import check_parts, check_recovery_split, mixture_stats
         from data.normalize import load_stats
         from data.reader import LeRobotDataset
 
@@ -187,6 +188,8 @@ class Task(ABC):
             )
         parts = [LeRobotDataset(p.path, check_videos=d.check_videos) for p in d.parts]
         check_parts(parts, required)
+        if d.recovery_split:
+            check_recovery_split(d.recovery_split, [p.path for p in d.parts])
         for ds in parts:
             if d.decode_check:
                 from data.decode_check import check_decodable, default_cache
