@@ -129,20 +129,45 @@ def test_chunk_smoothing_drops_pads_and_blends():
     # Query 1 at step 2 (2 steps after query 0); at its arrival (step 3) one action (step 2) ran since:
     # drop 1, new = chunk1[1:6] (5); old remainder = chunk0[2:6] (4, >= overlap, no padding);
     # blend over L = 4 with w = 1/5 .. 4/5, then chunk1[5].
-    q, src, acts = drive("chunk_smoothing:execute=2,overlap=3", 6, 1, 6)
+    q, src, acts = drive("chunk_smoothing:execute=2,overlap=3,blend=interior,count=query", 6, 1, 6)
     assert q == [0, 2, 4]
     assert src[:3] == [None, (0, 0), (0, 1)]
     for t, (old_i, new_i, w) in zip((3, 4), ((2, 1, 1 / 5), (3, 2, 2 / 5)), strict=True):
         assert src[t] == (1, new_i)
         assert acts[t][0] == pytest.approx((1 - w) * value(0, old_i) + w * value(1, new_i), rel=1e-5)
     # padding: with s = H - d the old buffer is empty on arrival, so it is padded with its last action
-    q, src, acts = drive("chunk_smoothing:execute=3,overlap=2", 4, 1, 8)
+    q, src, acts = drive("chunk_smoothing:execute=3,overlap=2,blend=interior,count=query", 4, 1, 8)
     # chunk 0 arrives at 1 (positions 0-3 at steps 1-4); query 1 at 3; arrives 4 after one pop (step 3):
     # drop 1; old = [chunk0[3]] padded to 2 with chunk0[3]; new = chunk1[1:4]; blend L=2 (w 1/3, 2/3)
     assert q[:2] == [0, 3]
     assert acts[4][0] == pytest.approx((2 / 3) * value(0, 3) + (1 / 3) * value(1, 1), rel=1e-5)
     assert acts[5][0] == pytest.approx((1 / 3) * value(0, 3) + (2 / 3) * value(1, 2), rel=1e-5)
     assert acts[6][0] == pytest.approx(value(1, 3))
+
+
+def test_chunk_smoothing_by_default_follows_the_reference_buffer():
+    # [kai0]: old weighted linspace(1, 0, L), padding to 8, the drop counted from the last integration.
+    # H=8, s=5, d=1. Chunk 0 arrives at 1 (positions 0-7 at steps 1-8). Query 1 at step 5, arrives at 6:
+    # since the last integration (step 1) five actions ran (steps 1-5): drop 5 (count=query: 1);
+    # new = chunk1[5:8] (3); old = chunk0[5:8] (3) padded to 8 with chunk0[7]; L = 3, w = 0, 1/2, 1.
+    q, src, acts = drive("chunk_smoothing:execute=5", 8, 1, 9)
+    assert q[:2] == [0, 5]
+    for t, w in zip((6, 7, 8), (0, 0.5, 1), strict=True):
+        assert src[t] == (1, t - 1)
+        assert acts[t][0] == pytest.approx((1 - w) * value(0, t - 1) + w * value(1, t - 1), rel=1e-5)
+    # the gripper (chunk 0 open -1, chunk 1 closed +1) switches at the overlap's middle, never half-closed
+    assert [float(acts[t][6]) for t in (6, 7, 8)] == [-1.0, 1.0, 1.0]
+    _, src_q, _ = drive("chunk_smoothing:execute=5,count=query", 8, 1, 9)
+    assert src_q[6] == (1, 1)  # counted from the query: only the step in flight is dropped
+    _, _, interior = drive("chunk_smoothing:execute=5,blend=interior", 8, 1, 9)
+    assert {float(a[6]) for a in interior if a is not None} <= {-1.0, 1.0}
+
+
+def test_chunk_smoothing_refuses_an_unknown_blend_or_count():
+    with pytest.raises(ExecutionConfigError, match="blend='cosine'; choose from"):
+        make_execution("chunk_smoothing:blend=cosine")
+    with pytest.raises(ExecutionConfigError, match="count='chunk'; choose from"):
+        make_execution("chunk_smoothing:count=chunk")
 
 
 def test_chunk_smoothing_caps_the_drop_at_d_max():
