@@ -8,9 +8,17 @@ return finished episodes; the main process is the only writer (atomic per episod
 :mod:`data.writer`; a second process writing the same dataset is refused), so an interrupted collection
 keeps every episode it completed and a rerun skips the items already in the output. An item is done when
 the dataset holds an episode of the same ``(suite, task_id, trial, failure, init)`` *made the same way*
-(:func:`making`: policy, seed, action noise); one made otherwise (``--action-noise 0.3`` after a clean
-collection) is another episode and is recorded beside it. The views and their size are the dataset's
-schema: another ``--image-size`` or ``--cameras`` is refused by the writer, naming both.
+(:func:`making`: policy, seed, action noise, executor); one made otherwise (``--action-noise 0.3`` after a
+clean collection) is another episode and is recorded beside it.
+
+**Who drives.** The recorded action is always ``policy``'s (the oracle: a label). What is executed is that
+action, or it plus DART noise (``action_noise``), or, for the standard on-policy DAgger ([DAgger]), a
+*learner's* action (``executor``: a checkpoint run with re-planning every ``executor_execute`` steps, the
+oracle's own taking over a step with probability ``dagger_beta``): the oracle labels the states the learner
+visits (:class:`LearnerDrive`). ``wam-data dagger`` is the heuristic variant (designed failure states).
+
+The views and their size are the dataset's schema: another ``--image-size`` or ``--cameras`` is refused by
+the writer, naming both.
 
 Per frame: the rendered views (none with ``cameras=()``: collection then runs at simulator speed), state,
 ``observation.environment_state`` (the privileged scene state, always: :mod:`eval.environment_state`), action,
@@ -170,10 +178,15 @@ class Collector:
         max_steps: int | None = None,
         cameras: tuple[str, ...] = ("agentview", "wrist"),
         action_noise: float = 0.0,
+        executor: str = "",
+        executor_execute: int = 1,
+        dagger_beta: float = 0.0,
     ):
-        if action_noise < 0:
-            raise ValueError(f"action_noise must be >= 0, got {action_noise}")
+        check_driving(action_noise, executor, executor_execute, dagger_beta)
         self.action_noise = float(action_noise)
+        self.executor, self.executor_execute = executor, int(executor_execute)
+        self.dagger_beta = float(dagger_beta)
+        self._learner = None
         self.cameras = tuple(cameras)
         self.policy_spec, self.image_size, self.seed, self.max_steps = (
             policy,
@@ -240,6 +253,8 @@ class Collector:
                 "failure_type": item.failure,
                 "init": item.init,
                 "action_noise": self.action_noise,
+                **({"executor": self.executor, "executor_execute": self.executor_execute,
+                    "dagger_beta": self.dagger_beta} if self.executor else {}),
                 "error": result.error or "",
                 "collect_seconds": time.perf_counter() - t0,
             }
@@ -256,14 +271,22 @@ class Collector:
         action stays the policy's own choice, so a reactive demonstrator (the oracle) labels the states it
         is pushed into with its corrections. Seeded by the episode, so a rerun records the same episode.
         """
-        if not self.action_noise:
-            return None
         from eval.libero_env import episode_seed
 
         rng = np.random.RandomState((episode_seed(self.seed, item.trial) * 31 + item.task_id) % 2**32)
+        if self.executor:
+            if self._learner is None:
+                from eval.policy_specs import load_policy
+
+                self._learner = load_policy(self.executor)
+            drive = LearnerDrive(self._learner, self.executor_execute, self.dagger_beta, rng)
+            drive.reset(self.env(item.suite, item.task_id).language)
+            return drive
+        if not self.action_noise:
+            return None
         scale = self.action_noise * np.array([1.0, 1.0, 1.0, 0.5, 0.5, 0.5, 0.0])
 
-        def perturb(step: int, action: np.ndarray) -> np.ndarray:
+        def perturb(step: int, action: np.ndarray, obs) -> np.ndarray:
             return np.clip(action + scale * rng.standard_normal(7), -1.0, 1.0)
 
         return perturb
@@ -280,9 +303,55 @@ class Collector:
         self._envs.clear()
 
 
-def making(policy: str, seed: int, action_noise: float) -> tuple[str, int, float]:
-    """How an episode was made, beyond which scene it started in: part of its done-key."""
-    return (str(policy), int(seed), float(action_noise))
+def check_driving(action_noise: float, executor: str, executor_execute: int, dagger_beta: float) -> None:
+    """Named errors for what drives the episodes (module docstring, "Who drives")."""
+    if action_noise < 0:
+        raise ValueError(f"action_noise must be >= 0, got {action_noise}")
+    if executor and action_noise:
+        raise ValueError("give action_noise (DART) or executor (DAgger), not both")
+    if executor_execute < 1:
+        raise ValueError(f"executor_execute must be >= 1, got {executor_execute}")
+    if not 0.0 <= dagger_beta < 1.0:
+        raise ValueError(f"dagger_beta must be in [0, 1), got {dagger_beta}")
+
+
+class LearnerDrive:
+    """Standard DAgger ([DAgger]): execute the learner's action while the oracle's is recorded as the label.
+
+    The learner re-plans every ``execute`` steps from the current observation (the first action of a
+    fresh chunk, then the next ones, as ``sync:execute``); at each step, with probability ``beta``, the
+    oracle's own action is executed instead (the learner's chunk still advances). A ``perturb`` hook of
+    :func:`eval.episode.run_episode`."""
+
+    def __init__(self, learner, execute: int, beta: float, rng: np.random.RandomState):
+        self.learner, self.execute, self.beta, self.rng = learner, int(execute), float(beta), rng
+        self.goal_progress = bool(getattr(learner, "goal_progress", False))
+        self._chunk: np.ndarray | None = None
+        self._i = 0
+
+    def reset(self, task: str) -> None:
+        self.learner.reset(task)
+        self._chunk, self._i = None, 0
+
+    def __call__(self, step: int, action: np.ndarray, obs) -> np.ndarray:
+        if self._chunk is None or self._i >= min(self.execute, len(self._chunk)):
+            self._chunk, self._i = np.asarray(self.learner.infer(obs), np.float32), 0
+        learner_action = self._chunk[self._i]
+        self._i += 1
+        if self.beta and self.rng.random_sample() < self.beta:
+            return action
+        return np.clip(learner_action, -1.0, 1.0)
+
+
+def making(policy: str, seed: int, action_noise: float, executor: str = "") -> tuple[str, int, float, str]:
+    """How an episode was made, beyond which scene it started in: part of its done-key (``executor``: the
+    learner that drove it, with its re-planning and beta, or empty)."""
+    return (str(policy), int(seed), float(action_noise), str(executor))
+
+
+def executor_key(executor: str, execute: int, beta: float) -> str:
+    """The ``executor`` part of :func:`making` (empty when the policy drove)."""
+    return f"{executor}|execute={int(execute)}|beta={float(beta)}" if executor else ""
 
 
 def done_keys(staged: Iterable[dict]) -> set[tuple]:
@@ -290,7 +359,8 @@ def done_keys(staged: Iterable[dict]) -> set[tuple]:
     return {
         (r.get("suite"), r.get("task_id"), r.get("trial"), r.get("failure_type", "none"),
          r.get("init", "fixed"),
-         making(r.get("policy", "oracle"), r.get("seed", 7), r.get("action_noise", 0.0)))
+         making(r.get("policy", "oracle"), r.get("seed", 7), r.get("action_noise", 0.0),
+                executor_key(r.get("executor", ""), r.get("executor_execute", 1), r.get("dagger_beta", 0.0))))
         for r in staged
     }
 
@@ -332,17 +402,23 @@ def collect(
     progress: bool = True,
     cameras: tuple[str, ...] = ("agentview", "wrist"),
     action_noise: float = 0.0,
+    executor: str = "",
+    executor_execute: int = 1,
+    dagger_beta: float = 0.0,
 ) -> dict:
     """Record ``items`` into the dataset at ``out`` (created or resumed); returns a summary.
 
     ``cameras``: the views to render and record (``()``: none, at simulator speed). ``action_noise``:
     sigma of the noise injected into the executed actions (:meth:`Collector.perturbation`; 0 = none).
+    ``executor`` / ``executor_execute`` / ``dagger_beta``: a learner drives, ``policy`` labels
+    (:class:`LearnerDrive`).
     """
+    check_driving(action_noise, executor, executor_execute, dagger_beta)
     from eval.pool import imap_unordered
 
     writer = DatasetWriter(out, collection_schema(image_size, tuple(cameras)))
     done = done_keys(writer.staged_meta())
-    how = making(policy, seed, action_noise)
+    how = making(policy, seed, action_noise, executor_key(executor, executor_execute, dagger_beta))
     todo = [it for it in items if (*it.key, how) not in done]
     made_otherwise = sum(1 for it in todo if any(key[:5] == it.key for key in done))
     summary = {
@@ -364,6 +440,9 @@ def collect(
         max_steps=max_steps,
         cameras=tuple(cameras),
         action_noise=action_noise,
+        executor=executor,
+        executor_execute=executor_execute,
+        dagger_beta=dagger_beta,
     )
     try:
         bar = tqdm(total=len(todo), desc=f"collect -> {Path(out).name}", disable=not progress)

@@ -133,7 +133,7 @@ def run_episode(
     latency: Latency | None = None,
     staleness: int = 0,
     clock: Callable[[], float] = time.monotonic,
-    perturb: Callable[[int, np.ndarray], np.ndarray] | None = None,
+    perturb: Callable[[int, np.ndarray, Observation], np.ndarray] | None = None,
     success_hold: int = 1,
 ) -> EpisodeResult:
     """Run trial ``trial`` of ``env``'s task with ``policy``; see the module docstring.
@@ -146,8 +146,10 @@ def run_episode(
     ``staleness`` (control steps) as in :mod:`eval.latency`; ``clock`` times the queries (monotonic
     seconds). ``execution`` must already be configured for the delay
     (:func:`wam.core.execution.check_execution`; a fresh one is configured for ``d = 0``); its first chunk is
-    validated again here. ``perturb(step, action) -> action`` changes what is executed, not what is
-    recorded as chosen (noise injection for demonstrations); the trajectory records what was executed.
+    validated again here. ``perturb(step, action, obs) -> action`` changes what is executed, not what is
+    recorded as chosen (noise injection for demonstrations, a learner driving while the oracle labels); the
+    trajectory records what was executed; a ``perturb`` with ``goal_progress = True`` gets the observation's
+    goal progress filled like a policy that reads it.
     ``success_hold`` N: the episode succeeds once the goal predicate has held after N consecutive executed
     steps ([Staleness]'s criterion, N = 10 there; 1 = LIBERO's own, the first step it holds); the policy keeps
     acting while it holds, a step where it stops holding starts the count again, and the step cap ends an
@@ -188,7 +190,7 @@ def run_episode(
         )
     recorder = TrajectoryRecorder(env)
     recorder.sample()
-    wants_progress = bool(getattr(policy, "goal_progress", False))
+    wants_progress = bool(getattr(policy, "goal_progress", False) or getattr(perturb, "goal_progress", False))
     stage = "policy.reset"
     try:
         if hasattr(policy, "attach"):  # privileged policies (the oracle) read the live sim
@@ -201,7 +203,7 @@ def run_episode(
             if wants_progress:  # as of this observation: stale with it under staleness, like the scene state
                 obs.goal_progress = tracker.progress_vector()
             action = loop.step(t, obs)
-            executed = action if perturb is None else np.asarray(perturb(t, action), dtype=np.float32)
+            executed = action if perturb is None else np.asarray(perturb(t, action, obs), dtype=np.float32)
             stage = f"env.step at step {t}"
             next_obs, holds = env.step(executed)
             steps += 1

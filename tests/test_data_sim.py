@@ -206,3 +206,26 @@ def test_collect_cli_two_workers_and_resume(tmp_path):
     ds = LeRobotDataset(out)
     assert sorted(ds.row(e)["trial"] for e in ds.episode_ids) == [0, 1, 2]
     assert json.loads((out / "meta/info.json").read_text())["total_episodes"] == 3
+
+
+def test_standard_dagger_the_learner_drives_and_the_oracle_labels(tmp_path):
+    """With a learner that never moves (``zero``) driving, the robot stays put while every recorded action
+    is the oracle's correction toward the goal; the episode is recorded as made otherwise."""
+    from data.collect import expand_items
+
+    out = tmp_path / "dagger"
+    items = expand_items([SUITE], [TASK], range(1000, 1001), init="sampled")
+    s = collect(items, out, cameras=(), executor="zero", max_steps=30, progress=False)
+    assert s["written"] == 1 and s["failed"] == 1  # a learner that never moves does not succeed
+    ds = LeRobotDataset(out, names=None, check_videos=False)
+    e = ds.episode_ids[0]
+    assert ds.row(e)["executor"] == "zero" and ds.row(e)["policy"] == "oracle"
+    labels, eef = ds.column("action", e), ds.column("observation.state", e)[:, :3]
+    assert np.abs(labels[:, :3]).max() > 0.3  # the oracle asks to move, every step of the way
+    assert np.abs(eef - eef[0]).max() < 0.01  # but the learner's zero commands ran: the arm stayed put
+    again = collect(items, out, cameras=(), executor="zero", max_steps=30, progress=False)
+    assert again["already_done"] == 1  # the same making is skipped; the oracle driving is another episode
+    driven = collect(items, out, cameras=(), max_steps=30, progress=False)
+    assert driven["already_done"] == 0 and driven["beside_other_makings"] == 1
+    with pytest.raises(ValueError, match="action_noise .* or executor .*, not both"):
+        collect(items, out, executor="zero", action_noise=0.3, progress=False)

@@ -165,7 +165,7 @@ def test_perturbed_execution_keeps_the_chosen_action_as_the_label(env):
     from wam.core.policy_interface import ZeroPolicy
 
     records = []
-    push_x = lambda t, a: np.concatenate([[0.5], a[1:]]).astype(np.float32)  # noqa: E731
+    push_x = lambda t, a, obs: np.concatenate([[0.5], a[1:]]).astype(np.float32)  # noqa: E731
     x0 = env.reset(0).state[0]
     run_episode(env, ZeroPolicy(), Sync(), 0, on_step=records.append, max_steps=10, perturb=push_x)
     assert all(r.action[0] == 0.0 and r.executed[0] == 0.5 for r in records)
@@ -173,7 +173,7 @@ def test_perturbed_execution_keeps_the_chosen_action_as_the_label(env):
     noisy = Collector(action_noise=0.3).perturbation(CollectItem("libero_spatial", 0, 5))
     again = Collector(action_noise=0.3).perturbation(CollectItem("libero_spatial", 0, 5))
     a = np.zeros(7, np.float32)
-    first, second = noisy(0, a), again(0, a)
+    first, second = noisy(0, a, None), again(0, a, None)
     np.testing.assert_array_equal(first, second)  # seeded by the episode
     assert first[6] == 0.0 and np.abs(first[:3]).max() > 0
     assert Collector().perturbation(CollectItem("libero_spatial", 0, 5)) is None

@@ -52,6 +52,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="noise injection: sigma added to the executed position commands (half on rotations), "
         "the recorded action stays the policy's (DART); 0 = none",
     )
+    p.add_argument(
+        "--executor",
+        default="",
+        help="standard DAgger: this learner (a checkpoint) drives the episodes, --policy (the oracle) labels "
+        "the states it visits",
+    )
+    p.add_argument("--executor-execute", type=int, default=1, help="the learner re-plans every N steps")
+    p.add_argument(
+        "--dagger-beta", type=float, default=0.0, help="probability the labeller's own action runs a step"
+    )
     add_common(p)
     p.set_defaults(func=run)
 
@@ -72,6 +82,9 @@ def run(args: argparse.Namespace) -> int:
         max_steps=args.max_steps,
         cameras=cameras_arg(args.cameras),
         action_noise=args.action_noise,
+        executor=args.executor,
+        executor_execute=args.executor_execute,
+        dagger_beta=args.dagger_beta,
     )
     print(json.dumps(summary, indent=2))
     return 0
