@@ -229,3 +229,18 @@ def test_standard_dagger_the_learner_drives_and_the_oracle_labels(tmp_path):
     assert driven["already_done"] == 0 and driven["beside_other_makings"] == 1
     with pytest.raises(ValueError, match="action_noise .* or executor .*, not both"):
         collect(items, out, executor="zero", action_noise=0.3, progress=False)
+
+
+def test_dagger_cli_draws_sampled_scenes_without_cameras(tmp_path):
+    """``wam-data dagger --init sampled --cameras none``: recoveries away from the fixed init states (the
+    test set), at simulator speed."""
+    from data.cli import main
+
+    out = tmp_path / "recoveries"
+    args = ["dagger", "--suites", SUITE, "--tasks", str(TASK), "--episodes", "1", "--first-trial", "4000"]
+    args += ["--init", "sampled", "--cameras", "none", "--failures", "knocked_object", "--max-steps", "20"]
+    assert main([*args, "--out", str(out)]) == 0
+    ds = LeRobotDataset(out, names=None, check_videos=False)
+    row = ds.row(ds.episode_ids[0])
+    assert row["init"] == "sampled" and row["trial"] == 4000 and row["failure_type"] == "knocked_object"
+    assert not ds.schema.video_keys

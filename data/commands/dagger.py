@@ -26,10 +26,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from data.collect import collect, expand_items
+    from data.commands.collect import cameras_arg
     from data.dagger import DaggerCollector
 
     trials = range(args.first_trial, args.first_trial + args.episodes)
-    items = expand_items(args.suites, args.tasks, trials, failures=args.failures)
+    items = expand_items(args.suites, args.tasks, trials, failures=args.failures, init=args.init)
     summary = collect(
         items,
         args.out,
@@ -40,6 +41,7 @@ def run(args: argparse.Namespace) -> int:
         only_success=args.only_success,
         collector=DaggerCollector,
         max_steps=args.max_steps,
+        cameras=cameras_arg(args.cameras),
     )
     print(json.dumps(summary, indent=2))
     return 0
