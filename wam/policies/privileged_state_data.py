@@ -230,10 +230,14 @@ class StateChunkDataset(Dataset):
 
 
 def split_episodes(ds: LeRobotDataset, val_per_task: int, only_success: bool) -> tuple[list[int], list[int]]:
-    """``(train, val)`` episode indices: per ``(suite, task)``, the last ``val_per_task`` episodes are val."""
+    """``(train, val)`` episode indices: per ``(suite, task)``, the last ``val_per_task`` episodes are val.
+    ``only_success`` drops failed episodes, except those a learner drove while the oracle labelled them
+    (``executor`` in ``meta/episodes``: standard DAgger), whose labels are corrections whatever the
+    outcome."""
     by_task: dict[tuple[str, int, str], list[int]] = {}
     for e in ds.episode_ids:
-        if only_success and not bool(ds.row(e).get("success", True)):
+        row = ds.row(e)  # a learner-driven episode (standard DAgger) holds the oracle's labels either way
+        if only_success and not bool(row.get("success", True)) and not row.get("executor"):
             continue
         by_task.setdefault(episode_task(ds, e), []).append(e)
     if not by_task:

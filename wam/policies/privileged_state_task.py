@@ -31,7 +31,7 @@ class PrivilegedStateDataConfig:
     recovery_split: str = input_path("", "dir")  # held-out DAgger recoveries: wam-merge's default validation
     val_episodes: int = 0  # held out per task and part: the last N episodes of each task (0: no validation)
     stats: str = input_path("", "file")  # statistics file to normalise with instead of the data's own
-    only_success: bool = True  # train on the episodes whose meta says success (demonstrations that worked)
+    only_success: bool = True  # train on successful episodes (and learner-driven, oracle-labelled ones)
 
     def __post_init__(self):
         dataset_parts(self.path, self.mix)

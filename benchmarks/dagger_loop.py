@@ -1,0 +1,177 @@
+"""One DAgger loop at small scale ([Chi0] Section III-D; [DAgger]): train on demonstrations, gather
+recoveries, retrain on the mixture, and measure what the recoveries buy against the same number of extra
+clean demonstrations. The privileged-state flow policy, one suite (or some of its tasks).
+
+Data, all on sampled scenes (never LIBERO's fixed init states, the test set):
+
+- ``demos``: ``--demos`` clean oracle demonstrations per task (scene seeds ``1000..``);
+- ``heuristic``: ``--recoveries`` heuristic-DAgger recoveries per task (``wam-data dagger``: designed failure
+  states, the failure types in turn; seeds ``3000..``), shared by every seed;
+- ``standard``: per seed, ``--recoveries`` episodes per task driven by that seed's base policy while the
+  oracle labels every visited state (``wam-data collect --executor``; seeds ``3000..``; failures kept);
+- ``clean``: as many extra clean demonstrations per task as ``heuristic`` holds (seeds after ``demos``');
+- ``recovery_split``: ``--held-recoveries`` heuristic recoveries per task (seeds ``4000..``), held out: named
+  as every retrained recipe's ``data.recovery_split`` (``wam-merge``'s default validation set).
+
+Arms, each trained per ``--seeds`` with the suite's recipe (plus any overrides) and validated on sampled
+scenes (``--val-trials`` per task from 5000): ``base`` (demos), ``clean`` (demos + clean), ``heuristic``
+(demos + heuristic), ``standard`` (demos + standard); the mixtures weight each part by its episode count (the
+same as one dataset holding both). Every stage is resumable; ``ROOT/<suite>/<tag>/summary.json`` after each
+piece.
+
+    python benchmarks/dagger_loop.py libero_spatial --tasks 0 4 --demos 10 --recoveries 5 --seeds 0 1 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from state_policy_suite import VALIDATION_FIRST_TRIAL, evaluate, train, train_command  # noqa: E402
+
+from data.features import FAILURE_TYPES  # noqa: E402
+
+DEMO_SEED, RECOVERY_SEED, HELD_SEED = 1000, 3000, 4000
+ARMS = ("base", "clean", "heuristic", "standard")
+
+
+def gather(out: Path, suite: str, tasks, first: int, n: int, workers: int, **kwargs) -> dict:
+    """``n`` oracle-labelled episodes per task on sampled scenes from seed ``first`` into ``out``; with
+    ``failures``, heuristic-DAgger recoveries, the failure types in turn."""
+    from data.collect import collect, expand_items
+    from data.dagger import DaggerCollector
+    from eval.suites import n_tasks
+
+    failures = kwargs.pop("failures", None) or ("none",)
+    items = []
+    for t in tasks if tasks is not None else range(n_tasks(suite)):
+        trials = range(first, first + math.ceil(n / len(failures)))
+        items += expand_items([suite], [t], trials, failures=failures, init="sampled")[:n]
+    if failures != ("none",):
+        kwargs["collector"] = DaggerCollector
+    return collect(items, out, workers=workers, cameras=(), progress=False, **kwargs)
+
+
+def episodes(path: Path) -> int:
+    return int(json.loads((path / "meta" / "info.json").read_text())["total_episodes"])
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("suite")
+    p.add_argument("--tasks", type=int, nargs="+", default=None, help="task ids (default: all)")
+    p.add_argument("--root", default="runs/dagger_loop")
+    p.add_argument("--tag", default="loop")
+    p.add_argument("--demos", type=int, default=10, help="clean demonstrations per task")
+    p.add_argument("--recoveries", type=int, default=5, help="recovery episodes per task and kind")
+    p.add_argument("--held-recoveries", type=int, default=3, help="held-out recoveries per task (the split)")
+    p.add_argument("--failures", nargs="+", default=list(FAILURE_TYPES[1:]), choices=FAILURE_TYPES[1:])
+    p.add_argument("--executor-execute", type=int, default=4, help="the learner re-plans every N steps")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--arms", nargs="+", default=list(ARMS), choices=ARMS)
+    p.add_argument("--execution", default="sync:4", help="the learner's execution when validated")
+    p.add_argument("--val-trials", type=int, default=10)
+    p.add_argument("--max-steps", type=int, default=None, help="episode cap of every rollout (smoke runs)")
+    p.add_argument("--train-jobs", type=int, default=1)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("overrides", nargs="*", help="recipe overrides key=value")
+    args = p.parse_intermixed_args(argv)
+    from wam.core.fileio import write_json_atomic
+
+    root = Path(args.root) / args.suite / args.tag
+    root.mkdir(parents=True, exist_ok=True)
+    path = root / "summary.json"
+    summary = json.loads(path.read_text()) if path.is_file() else {}
+    summary.setdefault("args", {k: v for k, v in vars(args).items() if k != "overrides"})
+    summary.setdefault("overrides", args.overrides)
+
+    def save() -> None:
+        write_json_atomic(path, summary)
+
+    cap = {"max_steps": args.max_steps}
+    data = {"demos": root / "demos", "heuristic": root / "heuristic", "clean": root / "clean",
+            "recovery_split": root / "recovery_split"}
+    recover = {"failures": args.failures, "only_success": True}
+    plan = {  # name -> first seed, episodes per task, collection options
+        "demos": (DEMO_SEED, args.demos, {"only_success": True}),
+        "heuristic": (RECOVERY_SEED, args.recoveries, recover),
+        "recovery_split": (HELD_SEED, args.held_recoveries, recover),
+    }
+    collected = summary.setdefault("collect", {})
+    for name, (first, n, opts) in plan.items():
+        if name not in collected:
+            collected[name] = gather(data[name], args.suite, args.tasks, first, n, args.workers,
+                                     **cap, **opts)
+            save()
+    if "clean" in args.arms and "clean" not in collected:  # as many clean episodes as the recoveries hold
+        n_tasks = len(args.tasks) if args.tasks else None
+        per_task = math.ceil(episodes(data["heuristic"]) / n_tasks) if n_tasks else args.recoveries
+        collected["clean"] = gather(data["clean"], args.suite, args.tasks, DEMO_SEED + args.demos, per_task,
+                                    args.workers, only_success=True, **cap)
+        save()
+
+    def mix(*parts: Path) -> list[str]:
+        spec = ", ".join(f"{{path: {q}, weight: {episodes(q)}}}" for q in parts)
+        return ["data.path=", f"data.mix=[{spec}]", f"data.recovery_split={data['recovery_split']}"]
+
+    trained = summary.setdefault("train", {})
+
+    def train_arm(arm: str, seeds: list[int], data_args: dict[int, list[str]]) -> None:
+        todo = {s: (root / arm / f"seed{s}",
+                    train_command(args.suite, data["demos"], root / arm / f"seed{s}", s,
+                                  [*data_args[s], *args.overrides]))
+                for s in seeds if f"{arm}/seed{s}" not in trained}
+        for s, r in train(todo, args.train_jobs):
+            trained[f"{arm}/seed{s}"] = r
+            save()
+
+    train_arm("base", args.seeds, {s: [] for s in args.seeds})
+    if "clean" in args.arms:
+        train_arm("clean", args.seeds, {s: mix(data["demos"], data["clean"]) for s in args.seeds})
+    if "heuristic" in args.arms:
+        train_arm("heuristic", args.seeds, {s: mix(data["demos"], data["heuristic"]) for s in args.seeds})
+    if "standard" in args.arms:
+        for s in args.seeds:
+            key, out = f"standard/seed{s}", root / f"standard_data_seed{s}"
+            if key not in collected:  # driven by this seed's base policy; failed rollouts are states too
+                learner = trained[f"base/seed{s}"]["checkpoint"]
+                collected[key] = gather(out, args.suite, args.tasks, RECOVERY_SEED, args.recoveries,
+                                        args.workers, executor=learner,
+                                        executor_execute=args.executor_execute, **cap)
+                save()
+        train_arm("standard", args.seeds, {s: mix(data["demos"], root / f"standard_data_seed{s}")
+                                           for s in args.seeds})
+
+    scores = summary.setdefault("validate", {})
+    for arm in args.arms:
+        for s in args.seeds:
+            key = f"{arm}/seed{s}"
+            if key not in scores:
+                scores[key] = evaluate(args.suite, args.tasks, trained[key]["checkpoint"],
+                                       root / "eval" / f"{arm}_seed{s}", args.execution, args.val_trials,
+                                       VALIDATION_FIRST_TRIAL, "sampled", args.workers)
+                save()
+    extra = {"base": None, "clean": data["clean"], "heuristic": data["heuristic"]}
+    table = summary["table"] = {}
+    for arm in args.arms:
+        rates = [scores[f"{arm}/seed{s}"]["success"] for s in args.seeds]
+        parts = [extra[arm]] if arm != "standard" else [root / f"standard_data_seed{args.seeds[0]}"]
+        n_train = episodes(data["demos"]) + sum(episodes(q) for q in parts if q is not None)
+        sd = float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0
+        table[arm] = {"episodes": n_train, "success": float(np.mean(rates)), "sd": sd, "per_seed": rates}
+    save()
+    print(f"| arm | training episodes | validation success (mean ± sd over seeds {args.seeds}) |")
+    print("|---|---|---|")
+    for arm, row in table.items():
+        print(f"| {arm} | {row['episodes']} | {100 * row['success']:.1f} ± {100 * row['sd']:.1f} % |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
