@@ -42,7 +42,7 @@ class ClipConfig:
     width: int = 320
     start_stride: int = 1  # spacing of the clip start positions t0 within an episode
     names: FeatureNames = field(default_factory=FeatureNames)
-    advantage_key: str | None = None  # per-frame column giving the clip's advantage label (at t0)
+    advantage_key: str | None = None  # per-frame column of the advantage label (each block's, at its start)
 
     @property
     def video_blocks(self) -> int:
@@ -136,9 +136,10 @@ class _ClipBuilder:
             "episode_index": episode,
             "t0": t0,
         }
-        if cfg.advantage_key is not None:
-            out["advantage"] = torch.tensor(float(ds.column(cfg.advantage_key, episode)[t0].reshape(-1)[0]))
-            out["advantage_mask"] = torch.tensor(True)
+        if cfg.advantage_key is not None:  # each block's own label: the indicator at its first action step
+            labels = ds.column(cfg.advantage_key, episode).reshape(ds.length(episode), -1)[:, 0]
+            out["advantage"] = torch.from_numpy(labels[ix.states].astype(np.float32))
+            out["advantage_mask"] = torch.from_numpy(ix.action_mask[:, 0].copy())
         return out
 
 
@@ -243,7 +244,8 @@ class WAMClipStream(IterableDataset):
 def collate_clips(items: list[dict]) -> dict:
     """Stack clips into the WAM batch: ``video`` ``(B, 3, T, H, W)`` float32 in [-1, 1], ``video_mask``
     ``(B, T)``, ``state`` ``(B, n_blocks, 8)``, ``actions`` ``(B, n_blocks, H_a, 7)``, ``action_mask``
-    ``(B, n_blocks, H_a)``, ``task`` list of B strings (+ ``advantage``/``advantage_mask`` ``(B,)``)."""
+    ``(B, n_blocks, H_a)``, ``task`` list of B strings (+ ``advantage``/``advantage_mask`` ``(B, n_blocks)``:
+    each block's indicator at its first action step, masked past the episode's end)."""
     video = torch.stack([it["video"] for it in items]).float().div_(127.5).sub_(1.0)
     batch = {
         "video": video,

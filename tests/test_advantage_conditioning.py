@@ -93,3 +93,40 @@ def test_config_validation_and_prompt_suffix():
     assert advantage_prompt("open the drawer", True) == "open the drawer Advantage: positive"
     assert advantage_prompt("open the drawer", False).endswith("Advantage: negative")
     assert advantage_prompt("open the drawer", None) == "open the drawer"
+
+
+def test_each_block_is_conditioned_on_its_own_label():
+    """Per-block labels: flipping the label of the second block changes the loss; a per-clip label equals
+    the same label on every block."""
+    model = tiny_model("joint", advantage_condition=True).eval()
+    n = model.config.n_blocks
+    assert n >= 2
+
+    def loss(adv):
+        return _loss(model, _batch(model, adv, mask=[[True] * n] * 2))
+
+    same = [[1.0] * n, [1.0] * n]
+    flipped = [[1.0, 0.0, *[1.0] * (n - 2)], [1.0] * n]
+    assert loss(same) != loss(flipped)
+    per_clip = _loss(model, _batch(model, [1.0, 1.0]))
+    assert per_clip == pytest.approx(loss(same), rel=1e-6)
+
+
+def test_the_indicator_weights_the_loss_of_negative_blocks():
+    from wam.policies.advantage_conditioning import advantage_weights
+
+    batch = {"advantage": torch.tensor([[1.0, 0.0], [0.0, 1.0]]),
+             "advantage_mask": torch.tensor([[True, True], [False, True]])}
+    assert advantage_weights(batch, 0.25, (2, 2)).tolist() == [[1.0, 0.25], [1.0, 1.0]]  # masked: unknown
+    model = tiny_model("joint")  # no conditioning: the weight alone changes what is learned
+    n = model.config.n_blocks
+    negative_first = [[0.0, *[1.0] * (n - 1)]] * 2
+    weighted = tiny_model("joint", advantage_weight_negative=0.0).eval()
+    weighted.load_state_dict(model.state_dict())
+    full = _loss(model.eval(), _batch(model, negative_first, mask=[[True] * n] * 2))
+    assert _loss(weighted, _batch(model, negative_first, mask=[[True] * n] * 2)) != full
+    all_positive = [[1.0] * n] * 2
+    assert _loss(weighted, _batch(model, all_positive, mask=[[True] * n] * 2)) == pytest.approx(
+        _loss(model, _batch(model, all_positive, mask=[[True] * n] * 2)), rel=1e-6)
+    with pytest.raises(ValueError, match="advantage_weight_negative=2"):
+        tiny_model("joint", advantage_weight_negative=2.0)

@@ -157,7 +157,7 @@ def test_labels_reach_the_world_action_model(toy, tmp_path):
         ),
     )
     batch = collate_clips([clips[i] for i in (0, 7, 40)])
-    want = [ds.column(INDICATOR, int(e))[int(t), 0] for e, t in clips.starts[[0, 7, 40]]]
+    want = [[float(ds.column(INDICATOR, int(e))[int(t), 0])] for e, t in clips.starts[[0, 7, 40]]]
     assert batch["advantage"].tolist() == want and batch["advantage_mask"].all()
 
     recipe = load_recipe(
@@ -196,3 +196,32 @@ def test_stage_reading_follows_the_checkpoint_recipe(tmp_path):
     )
     assert _stage_reading(tmp_path, None, None) == ("stage_max", 3)
     assert _stage_reading(tmp_path, "stage_index", 1) == ("stage_index", 1)  # explicit arguments win
+
+
+def test_each_block_of_a_clip_carries_its_own_label(tmp_path):
+    """The indicator is estimated per chunk: a clip of several blocks carries the label at each block's
+    first action step, masked past the episode's end."""
+    from _advantage_helpers import annotated_episode
+
+    from data.clips import ClipConfig, WAMClipDataset
+    from data.features import FeatureSpec, Schema, libero_features
+    from data.writer import DatasetWriter
+
+    feats = {**libero_features((16, 16)), "advantage": FeatureSpec("advantage", "float32", (1,))}
+    with DatasetWriter(tmp_path / "ds", Schema(feats), resume=False) as w:
+        for i, n in enumerate((30, 17)):
+            ep = annotated_episode(None, length=n, seed=i)
+            ep.columns["advantage"] = ((np.arange(n) // 3 + i) % 2).astype(np.float32)[:, None]
+            w.add(ep)
+    ds = LeRobotDataset(tmp_path / "ds")
+    blocks = WAMClipDataset(ds, ClipConfig(n_blocks=3, frames_per_block=4, action_horizon=4, frame_stride=1,
+                                           height=16, width=32, advantage_key="advantage"))
+    seen = set()
+    for k in range(len(blocks)):
+        e, t0 = (int(v) for v in blocks.starts[k])
+        item, column, n = blocks[k], ds.column("advantage", e)[:, 0], ds.length(e)
+        starts = [t0 + 4 * b for b in range(3)]
+        assert item["advantage_mask"].tolist() == [t < n for t in starts]
+        assert item["advantage"].tolist() == [float(column[min(t, n - 1)]) for t in starts]
+        seen.add(tuple(item["advantage"].tolist()))
+    assert len(seen) >= 4  # the blocks of one clip differ: not one label for the clip

@@ -17,7 +17,8 @@ Keys (B samples, n = ``n_blocks``, H_a = ``action_horizon``, T = ``video_frames`
   actions          (B, n, H_a, 7) float, normalised
   action_mask      (B, n, H_a) bool, True = real action
   task             list of B instruction strings
-  advantage        (B,) float in {0, 1}, stage-advantage indicator  (optional; with advantage_mask (B,) bool)
+  advantage        (B, n_blocks) float in {0, 1}, each block's stage-advantage indicator (or (B,), one for
+                   the clip; optional; with advantage_mask of the same shape, bool)
 
 A pre-encoded batch always holds ``context_latents`` (``latents`` without them is refused); the
 action-only variant needs only ``context_latents``.

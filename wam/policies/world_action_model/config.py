@@ -182,6 +182,7 @@ class WAMConfig:
     advantage_condition: bool = False  # learned embedding of batch["advantage"] added to every state token
     advantage_dropout: float = 0.1  # training: P(indicator -> "unknown"), so both branches are learned
     advantage_deploy: Literal["positive", "negative", "none"] = "positive"  # the value used at inference
+    advantage_weight_negative: float = 1.0  # action-loss weight of blocks labelled negative (1: no weighting)
 
     def __post_init__(self) -> None:
         if isinstance(self.backbone, Mapping):
@@ -243,6 +244,8 @@ class WAMConfig:
             fail("time_shift and inference_shift must be > 0")
         if not 0 <= self.advantage_dropout <= 1:
             fail(f"advantage_dropout={self.advantage_dropout}: expected a probability in [0, 1]")
+        if not 0 <= self.advantage_weight_negative <= 1:
+            fail(f"advantage_weight_negative={self.advantage_weight_negative}: expected a weight in [0, 1]")
         if self.advantage_deploy not in ("positive", "negative", "none"):
             fail(f"advantage_deploy={self.advantage_deploy!r}: expected 'positive', 'negative' or 'none'")
         h, w = self.image_size

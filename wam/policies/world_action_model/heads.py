@@ -12,7 +12,8 @@ from torch import nn
 
 
 class StateEncoder(nn.Module):
-    """``(B, n, state_dim)`` normalised states (+ optional ``(B, D)`` condition) -> ``(B, n, D)``."""
+    """``(B, n, state_dim)`` normalised states (+ optional condition, ``(B, D)`` for every block or
+    ``(B, n, D)`` one per block) -> ``(B, n, D)``."""
 
     def __init__(self, state_dim: int, dim: int):
         super().__init__()
@@ -20,7 +21,9 @@ class StateEncoder(nn.Module):
 
     def forward(self, state: torch.Tensor, condition: torch.Tensor | None = None) -> torch.Tensor:
         x = self.net(state)
-        return x if condition is None else x + condition[:, None, :].to(x.dtype)
+        if condition is None:
+            return x
+        return x + (condition[:, None, :] if condition.dim() == 2 else condition).to(x.dtype)
 
 
 class ActionEncoder(nn.Module):

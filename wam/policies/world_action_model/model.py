@@ -31,6 +31,7 @@ from torch import nn
 from wam.core import flow_matching as fm
 from wam.core.pretrained import PretrainedModel
 from wam.core.training_time_rtc import prefix_mask, sample_delays
+from wam.policies.advantage_conditioning import advantage_weights
 from wam.policies.world_action_model import backbone as bb
 from wam.policies.world_action_model.batch import (
     check_batch,
@@ -86,13 +87,14 @@ class WorldActionModel(PretrainedModel, nn.Module):
     model_type = MODEL_TYPE
     config_class = WAMConfig
     #: checkpoints written before config_version 1 predate self-feedback's training options, before 2
-    #: training-time RTC
-    config_version = 2
+    #: training-time RTC, before 3 the advantage loss weight
+    config_version = 3
     legacy_defaults = {
         "feedback_dropout": 0.0,
         "feedback_noise": 0.0,
         "rtc_max_delay": 0,
         "rtc_delay_decay": 0.0,
+        "advantage_weight_negative": 1.0,
     }
 
     def __init__(self, config: WAMConfig, backbone: WanTransformer3DModel | None = None):
@@ -292,6 +294,8 @@ class WorldActionModel(PretrainedModel, nn.Module):
             x_v = _per_frame_interpolate(noise_v, target, tau_v, cfg.latent_frames_per_block)
         v_v, v_a = self.velocity(context, x_v, x_a, tau_v, tau_a)
 
+        if cfg.advantage_weight_negative != 1.0:  # [Chi0]'s indicator as a loss weight, block by block
+            m = m * advantage_weights(batch, cfg.advantage_weight_negative, (b, n)).to(dev)[..., None, None]
         err_a = (v_a.float() - fm.velocity_target(noise_a, actions).float()).pow(2)
         loss_action = (err_a * m).sum() / (m.sum() * cfg.action_dim).clamp(min=1.0)
         if cfg.has_video:
