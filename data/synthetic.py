@@ -28,6 +28,7 @@ from data.features import (
     STAGE_MAX,
     STATE,
     WRIST,
+    FeatureSpec,
     Schema,
     libero_features,
     pack_environment_state,
@@ -99,15 +100,21 @@ def write_synthetic_state_dataset(
     action_scale: float = 0.4,
     first_trial: int = 1000,
     failure: str = "none",
+    advantage: bool = False,
 ) -> None:
     """State-only episodes of one task (``libero_spatial`` task 0, sampled scenes ``first_trial..``) over
     ``objects``: random-walk robot state, random object positions, actions ``N(0, action_scale)`` clipped to
     [-1, 1], every episode a success with one two-stage goal conjunct; ``failure`` other than ``none``: the
-    episodes are marked as DAgger recoveries from that failure (``intervention`` on every frame)."""
+    episodes are marked as DAgger recoveries from that failure (``intervention`` on every frame);
+    ``advantage``: an ``advantage`` column (the stage-advantage indicator, alternating every 5 frames), as
+    ``wam-advantage label`` adds."""
     from data.collect import collection_schema  # collection drives the simulator: import it only here
 
     rng = np.random.default_rng(seed)
-    with DatasetWriter(root, collection_schema(cameras=())) as w:
+    schema = collection_schema(cameras=())
+    if advantage:
+        schema.features["advantage"] = FeatureSpec("advantage", "float32", (1,))
+    with DatasetWriter(root, schema) as w:
         for i, n in enumerate(lengths):
             rows = np.zeros((n, len(objects), 10), np.float32)
             rows[..., :3] = rng.normal(0, 0.2, (1, len(objects), 3)) + np.linspace(0, 0.05, n)[:, None, None]
@@ -115,6 +122,7 @@ def write_synthetic_state_dataset(
             state = np.concatenate(
                 [np.cumsum(rng.normal(0, 0.01, (n, 3)), 0), np.tile([np.pi, 0, 0, 0.04, -0.04], (n, 1))], 1
             )
+            labels = ((np.arange(n) // 5) % 2).astype(np.float32)[:, None]
             stages = np.full((n, MAX_CONJUNCTS), -1, np.int64)
             stages[:, 0] = np.minimum(np.arange(n) * 3 // n, 2)
             w.add(
@@ -130,6 +138,7 @@ def write_synthetic_state_dataset(
                         STAGE_MAX: np.maximum.accumulate(stages, 0),
                         INTERVENTION: np.full(n, failure != "none"),
                         FAILURE_TYPE: np.full(n, failure, dtype=object),
+                        **({"advantage": labels[:n]} if advantage else {}),
                     },
                     meta={
                         "success": True,

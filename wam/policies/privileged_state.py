@@ -197,11 +197,14 @@ def attend(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, heads: int, mask: 
 
 
 def add_observation_embeddings(
-    module: nn.Module, n_words: int, n_objects: int, max_words: int, dim: int, goal_progress: bool = False
+    module: nn.Module, n_words: int, n_objects: int, max_words: int, dim: int, goal_progress: bool = False,
+    advantage: tuple[float, str] | None = None,
 ) -> None:
     """Give ``module`` the embeddings :func:`observation_tokens` reads (attributes ``word_embed``,
-    ``word_pos``, ``instruction_proj``, ``robot_proj``, ``object_embed``, ``object_proj``, ``type_embed`` and,
-    with ``goal_progress``, ``goal_proj``): attributes of the model itself, so checkpoints keep their keys.
+    ``word_pos``, ``instruction_proj``, ``robot_proj``, ``object_embed``, ``object_proj``, ``type_embed``,
+    with ``goal_progress`` ``goal_proj``, with ``advantage`` (dropout, deploy value) ``advantage``, the
+    stage-advantage indicator's :class:`~wam.policies.advantage_conditioning.AdvantageConditioner`):
+    attributes of the model itself, so checkpoints keep their keys.
     ``word_pos`` and ``type_embed`` start at zero: the caller draws them (normal, std 0.02) with its other
     parameters, so a seed gives the same model as before the helper existed."""
     module.word_embed = nn.Embedding(n_words, dim)
@@ -213,6 +216,10 @@ def add_observation_embeddings(
     module.type_embed = nn.Parameter(torch.zeros(3, dim))
     if goal_progress:  # (progress, present) of each of MAX_CONJUNCTS goal conjuncts -> one token
         module.goal_proj = mlp(2 * MAX_CONJUNCTS, 2 * dim, dim)
+    if advantage is not None:  # (dropout, deploy): [Chi0]'s indicator, added to the instruction token
+        from wam.policies.advantage_conditioning import AdvantageConditioner
+
+        module.advantage = AdvantageConditioner(dim, *advantage)
 
 
 def observation_tokens(
@@ -221,10 +228,11 @@ def observation_tokens(
     """The observation tokens ``(B, 2 + K, dim)`` and their mask ``(B, 2 + K) bool`` (True = real).
 
     One instruction token (word embeddings plus word positions, mean-pooled over the words), one robot token
-    (plus ``robot_extra (B, dim)`` when given), with ``goal_proj`` one goal-progress token (``batch["goal"]``,
-    ``batch["goal_mask"]`` ``(B, MAX_CONJUNCTS)``), then one token per scene object (its name embedding plus a
-    projection of its 15 features); absent objects are masked. Batch keys: ``words (B, L) int64``,
-    ``word_mask (B, L)``, ``robot (B, 11)``, ``objects (B, K, 15)``, ``object_ids (B, K)``,
+    (plus ``robot_extra (B, dim)`` when given; the instruction token plus the stage-advantage embedding of
+    ``batch["advantage"] (B,)`` with ``advantage``), with ``goal_proj`` one goal-progress token
+    (``batch["goal"]``, ``batch["goal_mask"]`` ``(B, MAX_CONJUNCTS)``), then one token per scene object (its
+    name embedding plus a projection of its 15 features); absent objects are masked. Batch keys: ``words (B,
+    L) int64``, ``word_mask (B, L)``, ``robot (B, 11)``, ``objects (B, K, 15)``, ``object_ids (B, K)``,
     ``object_mask (B, K)``.
     """
     words, word_mask = batch["words"], batch["word_mask"]
@@ -232,6 +240,9 @@ def observation_tokens(
     wm = word_mask.to(w.dtype)[..., None]
     pooled = (w * wm).sum(1) / wm.sum(1).clamp(min=1.0)
     instruction = module.instruction_proj(pooled)[:, None] + module.type_embed[0]
+    if hasattr(module, "advantage"):  # the frame's indicator in training; the deployment value in closed loop
+        adv = module.advantage(batch) if "advantage" in batch else module.advantage.inference(len(pooled))
+        instruction = instruction + adv[:, None].to(instruction.dtype)
     robot = module.robot_proj(batch["robot"])
     if robot_extra is not None:
         robot = robot + robot_extra

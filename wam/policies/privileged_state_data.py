@@ -141,10 +141,13 @@ class StateChunkSource:
         settle: bool = False,
         lead_in: int = 0,
         robot_ahead: int = 0,
+        advantage_key: str | None = None,
     ):
         """``config``: a privileged-state config (``max_objects``, ``max_words``, ``goal_progress`` and the
         vocabulary lookups); ``window``: the action steps ``(lo, hi)`` relative to the frame (default
-        ``(0, config.horizon)``); ``settle`` / ``lead_in`` / ``robot_ahead``: the module docstring."""
+        ``(0, config.horizon)``); ``settle`` / ``lead_in`` / ``robot_ahead``: the module docstring;
+        ``advantage_key``: a per-frame column of the stage-advantage indicator, each frame's own as
+        ``advantage (T,)`` (``wam-advantage label`` writes it)."""
         if not episodes:
             raise ValueError(f"{ds.root}: no episodes selected")
         feat = Featurizer(stats)
@@ -156,7 +159,13 @@ class StateChunkSource:
         robot, objects, object_ids, object_mask, words, word_mask, actions, action_mask = (
             [] for _ in range(8)
         )
-        goals, goal_masks, ahead = [], [], []
+        goals, goal_masks, ahead, advantage = [], [], [], []
+        if advantage_key is not None and advantage_key not in ds.schema.features:
+            raise DatasetError(
+                f"{ds.root}: no advantage column {advantage_key!r} (data.advantage_key; "
+                "`wam-advantage label` writes it)",
+                path=ds.root,
+            )
         for e in episodes:
             n_steps = len(ds.column(STATE, e))
             frame = np.concatenate([np.zeros(lead_in, np.int64), np.arange(n_steps)])  # frame -> its obs step
@@ -195,6 +204,9 @@ class StateChunkSource:
                 g, gm = goal_progress(ds, e)
                 goals.append(g[frame])
                 goal_masks.append(gm[frame])
+            if advantage_key is not None:
+                labels = ds.column(advantage_key, e).reshape(n_steps, -1)[:, 0]
+                advantage.append(labels[frame].astype(np.float32))
         self.arrays = {
             "robot": np.concatenate(robot),
             "objects": np.concatenate(objects),
@@ -210,6 +222,9 @@ class StateChunkSource:
         if config.goal_progress:
             self.arrays["goal"] = np.concatenate(goals)
             self.arrays["goal_mask"] = np.concatenate(goal_masks)
+        if advantage_key is not None:
+            self.arrays["advantage"] = np.concatenate(advantage)
+            self.arrays["advantage_mask"] = np.ones(len(self.arrays["advantage"]), bool)
         self.n_objects = int(self.arrays["object_mask"].sum(1).max())
 
     def __len__(self) -> int:

@@ -31,6 +31,7 @@ class PrivilegedStateDataConfig:
     recovery_split: str = input_path("", "dir")  # held-out DAgger recoveries: wam-merge's default validation
     val_episodes: int = 0  # held out per task and part: the last N episodes of each task (0: no validation)
     stats: str = input_path("", "file")  # statistics file to normalise with instead of the data's own
+    advantage_key: str | None = None  # per-frame stage-advantage indicator column (wam-advantage label)
     only_success: bool = True  # train on successful episodes (and learner-driven, oracle-labelled ones)
 
     def __post_init__(self):
@@ -116,6 +117,16 @@ class PrivilegedStateTask(Task):
             stats = {**mixture_stats(parts, (STATE, ACTION)), **scene_stats(trains)}
         self._stats = stats
         cfg, options = self.model_config(), self.sample_options()
+        d: PrivilegedStateDataConfig = self.recipe.data
+        weighted = getattr(cfg, "advantage_weight_negative", 1.0) != 1
+        wants = getattr(cfg, "advantage_condition", False) or weighted
+        if wants and not d.advantage_key:
+            raise ValueError(
+                "model.advantage_condition / advantage_weight_negative read the stage-advantage indicator: "
+                "name its column (data.advantage_key=advantage; `wam-advantage label` writes it)"
+            )
+        if d.advantage_key:
+            options = {**options, "advantage_key": d.advantage_key}
 
         def source(ds, episodes) -> StateChunkDataset:
             return StateChunkDataset(StateChunkSource(ds, episodes, cfg, stats, **options))

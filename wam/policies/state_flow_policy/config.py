@@ -45,6 +45,11 @@ class StateFlowConfig(PrivilegedVocabulary):
     robot token isolated (the other observation tokens never read it), ``vlash_offsets`` offsets per sample
     packed into one forward over the shared observation; at inference (``--execution vlash``) the state is
     rolled forward through the committed actions. 0 (default): off.
+    advantage_condition / advantage_dropout / advantage_deploy: [Chi0]'s stage-advantage indicator of each
+    frame (``data.advantage_key``, written by ``wam-advantage label``) as an input, added to the instruction
+    token (:mod:`wam.policies.advantage_conditioning`: dropped to "unknown" with probability
+    ``advantage_dropout`` in training, ``advantage_deploy`` in closed loop). advantage_weight_negative: the
+    loss weight of samples whose indicator is negative (1, default: no weighting; 0: positive ones only).
     objects / words / tasks: filled from the training data (:meth:`with_vocabulary`): the scene object names,
     the instruction words, and ``[suite, task_id, instruction]`` of every task trained on.
     """
@@ -67,6 +72,10 @@ class StateFlowConfig(PrivilegedVocabulary):
     rtc_max_ramp: int = 0
     vlash_max_offset: int = 0
     vlash_offsets: int = 2
+    advantage_condition: bool = False
+    advantage_dropout: float = 0.1
+    advantage_deploy: Literal["positive", "negative", "none"] = "positive"
+    advantage_weight_negative: float = 1.0
     objects: tuple[str, ...] = ()
     words: tuple[str, ...] = ()
     tasks: tuple[tuple[str, int, str], ...] = ()
@@ -96,6 +105,11 @@ class StateFlowConfig(PrivilegedVocabulary):
             raise ValueError(f"horizon={self.horizon} must be a multiple of action_patch={self.action_patch}")
         if self.dim % self.heads:
             raise ValueError(f"dim={self.dim} must be a multiple of heads={self.heads}")
+        if not 0 <= self.advantage_dropout <= 1 or not 0 <= self.advantage_weight_negative <= 1:
+            raise ValueError(
+                f"advantage_dropout={self.advantage_dropout} and advantage_weight_negative="
+                f"{self.advantage_weight_negative} must lie in [0, 1]"
+            )
         if self.time_sampling not in ("uniform", "beta"):
             raise ValueError(f"time_sampling={self.time_sampling!r}: expected 'uniform' or 'beta'")
         if not 0 <= self.rtc_max_delay < self.horizon:

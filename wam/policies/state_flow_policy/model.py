@@ -147,8 +147,12 @@ class StateFlowModel(PretrainedModel, nn.Module):
 
     model_type = MODEL_TYPE
     config_class = StateFlowConfig
-    config_version = 5  # 2: goal_progress; 3: training-time RTC; 4: VLASH; 5: Legato-style ramp
+    config_version = 6  # 2: goal_progress; 3: training-time RTC; 4: VLASH; 5: Legato-style ramp; 6: advantage
     legacy_defaults = {
+        "advantage_condition": False,
+        "advantage_dropout": 0.1,
+        "advantage_deploy": "positive",
+        "advantage_weight_negative": 1.0,
         "goal_progress": False,
         "rtc_max_delay": 0,
         "rtc_delay_decay": 0.0,
@@ -165,7 +169,10 @@ class StateFlowModel(PretrainedModel, nn.Module):
             )
         self.config = c = config
         d = c.dim
-        add_observation_embeddings(self, len(c.words), len(c.objects), c.max_words, d, c.goal_progress)
+        advantage = (c.advantage_dropout, c.advantage_deploy) if c.advantage_condition else None
+        add_observation_embeddings(
+            self, len(c.words), len(c.objects), c.max_words, d, c.goal_progress, advantage
+        )
         self.encoder = nn.ModuleList(
             EncoderBlock(d, c.heads, c.mlp_ratio, c.dropout) for _ in range(c.encoder_layers)
         )
@@ -301,4 +308,10 @@ class StateFlowModel(PretrainedModel, nn.Module):
         pred = self.velocity(x_tau, tau, ctx)
         err = (pred - velocity_target(x0, x1)).pow(2).mean(-1)
         m = step_mask.to(err.dtype)
+        if c.advantage_weight_negative != 1.0:  # [Chi0]'s indicator as a loss weight, sample by sample
+            from wam.policies.advantage_conditioning import advantage_weights
+
+            b = len(batch["robot"])
+            w = advantage_weights(batch, c.advantage_weight_negative, (b, 1)).to(m.device, m.dtype)
+            m = m * w.repeat_interleave(len(m) // b, 0)
         return {"loss": (err * m).sum() / m.sum().clamp(min=1.0)}
