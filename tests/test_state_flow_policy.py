@@ -176,3 +176,32 @@ def test_goal_progress_adds_one_token_and_the_policy_requires_it(tmp_path):
     done = model.encode(policy.batch(obs_done))
     assert not torch.allclose(ctx.tokens[:, 1], done.tokens[:, 1])  # the progress reaches the robot token
     assert policy.infer(obs).shape == (8, 7)
+
+
+def test_sampling_reuses_the_context_keys_and_time_terms_and_gives_the_same_velocity():
+    """Without gradients the expert reuses the context's cross-attention keys and each time's adaLN terms;
+    the velocity equals the one computed afresh (with gradients on), also after the weights change."""
+    torch.manual_seed(0)
+    model = StateFlowModel(small_config()).eval()
+    for p in model.parameters():  # adaLN-Zero starts at zero: give every term a value
+        torch.nn.init.normal_(p, std=0.1)
+    rng = np.random.default_rng(0)
+    batch = model_batch(model.config, [observation(rng) for _ in range(3)], np.zeros((3, 8, 7), np.float32))
+    x = torch.randn(3, 8, 7)
+
+    def velocity(tau: float, reuse: bool, ctx=None) -> torch.Tensor:
+        with torch.set_grad_enabled(not reuse):
+            ctx = ctx if ctx is not None else model.encode(batch)
+            return model.velocity(x, tau, ctx).detach(), ctx
+
+    ctx = None
+    for tau in (0.0, 0.3, 0.3, 0.9):
+        cached, ctx = velocity(tau, True, ctx)
+        fresh, _ = velocity(tau, False)
+        torch.testing.assert_close(cached, fresh, rtol=1e-5, atol=1e-6)
+    assert ctx.cross_kv is not None and len(ctx.cross_kv) == len(model.expert)
+    with torch.no_grad():  # a weight update (in place, as an optimizer step) invalidates the cached terms
+        model.time_mlp[0].weight.mul_(2.0)
+    cached, _ = velocity(0.3, True)
+    fresh, _ = velocity(0.3, False)
+    torch.testing.assert_close(cached, fresh, rtol=1e-5, atol=1e-6)

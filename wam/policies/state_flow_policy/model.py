@@ -25,7 +25,7 @@ Batch (all tensors, ``B`` samples; ``K`` object slots; ``L`` words):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 import torch.nn.functional as F
@@ -46,10 +46,13 @@ from wam.policies.state_flow_policy.config import MODEL_TYPE, StateFlowConfig
 
 @dataclass
 class Context:
-    """Encoded observation: ``tokens (B, S, dim)`` and ``mask (B, S) bool`` (True = a real token)."""
+    """Encoded observation: ``tokens (B, S, dim)`` and ``mask (B, S) bool`` (True = a real token);
+    ``cross_kv``: each expert block's cross-attention keys and values of the tokens, filled by the first
+    velocity call without gradients and reused by the next ones (the context is the same at every step)."""
 
     tokens: torch.Tensor
     mask: torch.Tensor
+    cross_kv: list[tuple[torch.Tensor, torch.Tensor]] | None = field(default=None, repr=False, compare=False)
 
     def pooled(self) -> torch.Tensor:
         """The mean of the real tokens, ``(B, dim)`` (what a continuation router reads as ``z_k``)."""
@@ -85,8 +88,12 @@ class CrossAttention(nn.Module):
         self.kv = nn.Linear(dim, 2 * dim)
         self.out = nn.Linear(dim, dim)
 
-    def forward(self, x: torch.Tensor, ctx: torch.Tensor, ctx_mask: torch.Tensor) -> torch.Tensor:
-        k, v = self.kv(ctx).chunk(2, dim=-1)
+    def forward(
+        self, x: torch.Tensor, ctx: torch.Tensor, ctx_mask: torch.Tensor,
+        kv: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> torch.Tensor:
+        """``kv``: the keys and values of ``ctx`` computed before (:attr:`Context.cross_kv`)."""
+        k, v = self.kv(ctx).chunk(2, dim=-1) if kv is None else kv
         return self.out(attend(self.q(x), k, v, self.heads, ctx_mask[:, None, :]))
 
 
@@ -118,16 +125,24 @@ class ExpertBlock(nn.Module):
         nn.init.zeros_(self.modulation.weight)
         nn.init.zeros_(self.modulation.bias)
 
-    def forward(self, x: torch.Tensor, c: torch.Tensor, ctx: Context) -> torch.Tensor:
-        """``x (B, N, dim)``; ``c (B, dim)`` one time condition per sample, or ``(B, N, dim)`` per token."""
-        mods = self.modulation(F.silu(c if c.ndim == 3 else c[:, None])).chunk(9, dim=-1)
+    def modulations(self, c: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """The nine adaLN terms (shift, scale, gate per layer) of a time condition ``c``."""
+        return self.modulation(F.silu(c if c.ndim == 3 else c[:, None])).chunk(9, dim=-1)
+
+    def forward(
+        self, x: torch.Tensor, c: torch.Tensor, ctx: Context, mods: tuple[torch.Tensor, ...] | None = None,
+        kv: tuple[torch.Tensor, torch.Tensor] | None = None,
+    ) -> torch.Tensor:
+        """``x (B, N, dim)``; ``c (B, dim)`` one time condition per sample, or ``(B, N, dim)`` per token;
+        ``mods`` / ``kv``: its :meth:`modulations` and the context's cross-attention keys, if at hand."""
+        mods = self.modulations(c) if mods is None else mods
         for i, layer in enumerate((self.self_attn, self.cross_attn, self.mlp)):
             shift, scale, gate = mods[3 * i : 3 * i + 3]
             h = self.norms[i](x) * (1 + scale) + shift
             if i == 0:
                 h = layer(h)
             elif i == 1:
-                h = layer(h, ctx.tokens, ctx.mask)
+                h = layer(h, ctx.tokens, ctx.mask, kv)
             else:
                 h = layer(h)
             x = x + gate * h
@@ -147,6 +162,9 @@ class StateFlowModel(PretrainedModel, nn.Module):
 
     model_type = MODEL_TYPE
     config_class = StateFlowConfig
+    #: sampling (no gradients, eval mode) reuses the context's cross-attention keys and each flow time's adaLN
+    #: terms across the steps (:meth:`velocity`); False recomputes them every step (benchmarks compare)
+    reuse_sampling_terms: bool = True
     config_version = 6  # 2: goal_progress; 3: training-time RTC; 4: VLASH; 5: Legato-style ramp; 6: advantage
     legacy_defaults = {
         "advantage_condition": False,
@@ -241,16 +259,45 @@ class StateFlowModel(PretrainedModel, nn.Module):
         b, n = x.shape[0], c.n_action_tokens
         tau = torch.as_tensor(tau, dtype=torch.float32, device=x.device)
         h = self.action_in(x.reshape(b, n, c.action_patch * c.action_dim)) + self.action_pos
+        reuse = self.reuse_sampling_terms and not torch.is_grad_enabled() and not self.training
+        if reuse and ctx.cross_kv is None:
+            ctx.cross_kv = [block.cross_attn.kv(ctx.tokens).chunk(2, dim=-1) for block in self.expert]
+        kvs = ctx.cross_kv if reuse else [None] * len(self.expert)
         if tau.ndim == 2:  # per token: the adaLN modulation differs per token
             cond = self.time_mlp(time_features(tau.reshape(-1), c.dim)).reshape(b, n, c.dim)
+            mods, final = [block.modulations(cond) for block in self.expert], self._final_terms(cond)
+        elif reuse and (tau.ndim == 0 or bool((tau == tau.reshape(-1)[0]).all())):
+            mods, final = self._time_terms(float(tau.reshape(-1)[0]))  # one time for all: cached per time
         else:
             cond = self.time_mlp(time_features(tau.reshape(-1).expand(b), c.dim))
-        for block in self.expert:
-            h = block(h, cond, ctx)
-        per_token = cond if cond.ndim == 3 else cond[:, None]
-        shift, scale = self.final_modulation(F.silu(per_token)).chunk(2, dim=-1)
+            mods, final = [block.modulations(cond) for block in self.expert], self._final_terms(cond)
+        for block, m, kv in zip(self.expert, mods, kvs, strict=True):
+            h = block(h, None, ctx, m, kv)
+        shift, scale = final
         h = self.final_norm(h) * (1 + scale) + shift
         return self.head(h).reshape(b, c.horizon, c.action_dim)
+
+    def _final_terms(self, cond: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The output layer's adaLN shift and scale of a time condition ``(B, dim)`` or ``(B, N, dim)``."""
+        per_token = cond if cond.ndim == 3 else cond[:, None]
+        return self.final_modulation(F.silu(per_token)).chunk(2, dim=-1)
+
+    def _time_terms(self, tau: float) -> tuple[list[tuple[torch.Tensor, ...]], tuple[torch.Tensor, ...]]:
+        """Every block's adaLN terms and the output layer's for flow time ``tau``, ``(1, 1, dim)`` each,
+        cached per time for the parameters as they are (their identity and in-place version: a training step
+        or a load invalidates the entry). The sampler's time grid is the same at every query, so these are
+        computed once per time, not once per step of every query."""
+        params = (*self.time_mlp.parameters(), *self.final_modulation.parameters(),
+                  *(p for block in self.expert for p in block.modulation.parameters()))
+        key = (tau, tuple((id(p), p._version) for p in params))
+        cache = self.__dict__.setdefault("_time_cache", {})
+        if key not in cache:
+            if len(cache) > 256:
+                cache.clear()
+            t = torch.tensor([tau], device=self.action_pos.device)
+            cond = self.time_mlp(time_features(t, self.config.dim))
+            cache[key] = ([block.modulations(cond) for block in self.expert], self._final_terms(cond))
+        return cache[key]
 
     def offset_samples(
         self, batch: dict[str, torch.Tensor], offsets: torch.Tensor | None = None
