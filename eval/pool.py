@@ -9,6 +9,10 @@ a task's env once and reuses it for the following items of that task. Order the 
 * If ``fn`` has a ``close()`` method it is called when the worker is done (release envs, flush).
 * ``workers>1`` starts ``spawn`` processes (a fresh interpreter each: safe with EGL and MuJoCo).
   ``make_fn`` must then be picklable: a module-level function or a ``functools.partial`` of one.
+* Each spawned worker gets ``cpu_count // workers`` CPU threads (``OMP_NUM_THREADS``, ``MKL_NUM_THREADS``,
+  ``OPENBLAS_NUM_THREADS``, unless the caller set them): without the cap every worker's torch / OpenMP pool
+  takes every core and the workers spin against each other (measured: ~4x slower episodes with two workers on
+  two cores).
 * An exception inside ``fn`` (or ``make_fn``) stops the pool and is re-raised here as
   :class:`WorkerError`, naming the item and carrying the worker's traceback; a worker that dies
   (segfault, OOM kill) is reported the same way. Closing the generator early stops the workers;
@@ -30,6 +34,12 @@ from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
 _POLL_S = 0.5
+THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def worker_threads(workers: int) -> int:
+    """CPU threads each of ``workers`` pool processes gets: the cores shared out, at least one."""
+    return max(1, (os.cpu_count() or 1) // workers)
 
 
 class WorkerError(RuntimeError):
@@ -106,8 +116,18 @@ def imap_unordered(
     procs = [
         ctx.Process(target=_worker_main, args=(make_fn, tasks, results, w), daemon=True) for w in range(n)
     ]
-    for p in procs:
-        p.start()
+    saved = {k: os.environ.get(k) for k in THREAD_VARS}
+    for k in THREAD_VARS:  # a spawned interpreter reads these when its thread pools start; the caller's win
+        os.environ.setdefault(k, str(worker_threads(n)))
+    try:
+        for p in procs:
+            p.start()
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     current: dict[int, int | None] = dict.fromkeys(range(n))
     finished, exited = 0, set()
     try:

@@ -44,3 +44,23 @@ def test_worker_errors_name_the_item():
         list(imap_unordered([1, 2, 3, 4], partial(Worker, fail_on=3), workers=2))
     with pytest.raises(ValueError, match="workers must be >= 1"):
         list(imap_unordered([1], Worker, workers=0))
+
+
+def _threads_seen():
+    import torch
+
+    return lambda item: (os.environ.get("OMP_NUM_THREADS"), torch.get_num_threads())
+
+
+def test_spawned_workers_share_the_cores_out_and_the_callers_setting_wins(monkeypatch):
+    from eval.pool import worker_threads
+
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    want = worker_threads(2)
+    assert want == max(1, (os.cpu_count() or 1) // 2)
+    out = dict(imap_unordered([0, 1], _threads_seen, workers=2))
+    assert all(r == (str(want), want) for r in out.values())
+    assert "OMP_NUM_THREADS" not in os.environ  # the parent's environment is left as it was
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    out = dict(imap_unordered([0, 1], _threads_seen, workers=2))
+    assert all(r[0] == "3" for r in out.values())  # (torch caps its own count at the cores)
