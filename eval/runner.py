@@ -392,8 +392,16 @@ class EpisodeWorker:
 
 
 def _resume_value(doc: dict, key: str):
-    if key == "execution_identity" and key not in doc:  # written before it existed: the spec was the identity
-        return _resume_value(doc, "execution")
+    if key == "execution_identity":
+        # written before it existed, the spec was the identity; before every parameter's value was part of it,
+        # it was the spec (defaults left out): both read as the spec under today's defaults (a default changed
+        # since cannot be told apart there; every folder written since records each value)
+        value = doc.get(key) or _resume_value(doc, "execution")
+        spec, sep, rest = str(value).partition(" [")
+        try:
+            return make_execution(spec).resolved() + (sep + rest if sep else "")
+        except ValueError:
+            return value
     value = doc.get(key, RESUME_DEFAULTS.get(key))
     if key == "execution" and isinstance(value, str):
         try:  # older runs stored the spelling as given (e.g. sync:8)

@@ -248,9 +248,15 @@ def test_a_run_with_acr_is_keyed_on_the_routers_content_not_its_path(tmp_path):
     assert first == make_execution(f"acr:router={router}").identity() and "[router sha256:" in first
     write_tiny_checkpoint(router, seed=1, feature_dim=7, base_fingerprint=Noisy.fingerprint)  # retrained
     assert make_execution(f"acr:router={router}").identity() != first
-    assert make_execution("rtc:execute=4").identity() == "rtc:execute=4"  # a scheme naming no file: its spec
-    # a run folder written before the identity existed resumes on its spec (every scheme but acr is the same)
+    # a scheme naming no file: every parameter's value, defaults included (a changed default is another run)
+    assert make_execution("rtc:execute=4").identity() == "rtc:beta=5.0,execute=4,schedule=exp"
+    assert make_execution("sync").identity() == "sync:execute=None"
+    assert make_execution("sync").spec() == "sync"
+    # a run folder written before the identity existed, or before it held every value, reads as its spec
+    # under today's defaults
     assert _resume_value({"execution": "sync:8"}, "execution_identity") == "sync:execute=8"
+    old = {"execution": "rtc:execute=4", "execution_identity": "rtc:execute=4"}
+    assert _resume_value(old, "execution_identity") == make_execution("rtc:execute=4").identity()
 
 
 def test_the_router_config_names_an_incomplete_or_inconsistent_config():

@@ -145,21 +145,22 @@ def test_chunk_smoothing_drops_pads_and_blends():
     assert acts[6][0] == pytest.approx(value(1, 3))
 
 
-def test_chunk_smoothing_by_default_follows_the_reference_buffer():
-    # [kai0]: old weighted linspace(1, 0, L), padding to 8, the drop counted from the last integration.
-    # H=8, s=5, d=1. Chunk 0 arrives at 1 (positions 0-7 at steps 1-8). Query 1 at step 5, arrives at 6:
-    # since the last integration (step 1) five actions ran (steps 1-5): drop 5 (count=query: 1);
-    # new = chunk1[5:8] (3); old = chunk0[5:8] (3) padded to 8 with chunk0[7]; L = 3, w = 0, 1/2, 1.
-    q, src, acts = drive("chunk_smoothing:execute=5", 8, 1, 9)
+def test_chunk_smoothing_follows_the_reference_buffer():
+    # [kai0]: old weighted linspace(1, 0, L), padding to 8 (the defaults), the drop counted from the last
+    # integration (count=integration). H=8, s=5, d=1. Chunk 0 arrives at 1 (positions 0-7 at steps 1-8).
+    # Query 1 at step 5, arrives at 6: since the last integration (step 1) five actions ran (steps 1-5):
+    # drop 5 (count=query, the default: 1); new = chunk1[5:8] (3); old = chunk0[5:8] (3) padded to 8 with
+    # chunk0[7]; L = 3, w = 0, 1/2, 1.
+    q, src, acts = drive("chunk_smoothing:execute=5,count=integration", 8, 1, 9)
     assert q[:2] == [0, 5]
     for t, w in zip((6, 7, 8), (0, 0.5, 1), strict=True):
         assert src[t] == (1, t - 1)
         assert acts[t][0] == pytest.approx((1 - w) * value(0, t - 1) + w * value(1, t - 1), rel=1e-5)
     # the gripper (chunk 0 open -1, chunk 1 closed +1) switches at the overlap's middle, never half-closed
     assert [float(acts[t][6]) for t in (6, 7, 8)] == [-1.0, 1.0, 1.0]
-    _, src_q, _ = drive("chunk_smoothing:execute=5,count=query", 8, 1, 9)
-    assert src_q[6] == (1, 1)  # counted from the query: only the step in flight is dropped
-    _, _, interior = drive("chunk_smoothing:execute=5,blend=interior", 8, 1, 9)
+    _, src_q, _ = drive("chunk_smoothing:execute=5", 8, 1, 9)
+    assert src_q[6] == (1, 1)  # counted from the query (default): only the step in flight is dropped
+    _, _, interior = drive("chunk_smoothing:execute=5,blend=interior,count=integration", 8, 1, 9)
     assert {float(a[6]) for a in interior if a is not None} <= {-1.0, 1.0}
 
 

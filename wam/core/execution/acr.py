@@ -139,8 +139,8 @@ class ACR(ExecutionPolicy):
         return p > float(self.options["threshold"])
 
     def identity(self) -> str:
-        """The spec and the router's content: a router retrained into the same folder is another run."""
-        return f"{self.spec()} [router {self.router_fingerprint}]"
+        """Every parameter and the router's content: a router retrained in the same folder is another run."""
+        return f"{self.resolved()} [router {self.router_fingerprint}]"
 
     def describe(self) -> dict:
         return {**super().describe(), "base_execution": self.inner.spec()}

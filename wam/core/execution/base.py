@@ -242,9 +242,17 @@ class ExecutionPolicy(ABC):
         changed = {k: v for k, v in sorted(self.options.items()) if v != self.params[k]}
         return self.name + (":" + ",".join(f"{k}={v}" for k, v in changed.items()) if changed else "")
 
+    def resolved(self) -> str:
+        """Every parameter with the value it runs with, defaults included, sorted by key: unlike :meth:`spec`,
+        it changes when a default does."""
+        return self.name + "".join(
+            (":" if i == 0 else ",") + f"{k}={v}" for i, (k, v) in enumerate(sorted(self.options.items()))
+        )
+
     def identity(self) -> str:
-        """What a resumed run must match: the spec, plus the content of any file it names (default: spec)."""
-        return self.spec()
+        """What a resumed run must match: every parameter's value (:meth:`resolved`), plus the content of any
+        file it names (acr's router); a run written with other defaults is another run."""
+        return self.resolved()
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.spec()}>"

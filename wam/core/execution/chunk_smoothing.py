@@ -1,14 +1,18 @@
 """χ0 [Chi0]'s temporal chunk-wise smoothing: an action buffer that blends each new chunk into the old one.
 
-``chunk_smoothing[:execute=s,d_max=D,overlap=L0,blend=linspace|interior,count=integration|query]``
-([Chi0] Section III-D; in code, [kai0]'s ``StreamActionBuffer.integrate_new_chunk``, whose choices are the
-defaults). The robot executes from a buffer of actions, one a step. A query is issued every ``s`` steps (and
+``chunk_smoothing[:execute=s,d_max=D,overlap=L0,blend=linspace|interior,count=query|integration]``
+([Chi0] Section III-D; in code, [kai0]'s ``StreamActionBuffer.integrate_new_chunk``, whose blend and padding
+are the defaults; its count of the dropped actions is an option: in this loop, where a query is issued ``s``
+steps after an integration from the observation of that moment, it misaligns every chunk by ``s - d`` steps
+and measured 7.5 % success at d = 0 against 97.5 % for the count from the query; results in
+benchmarks/results/latency.md).
+The robot executes from a buffer of actions, one a step. A query is issued every ``s`` steps (and
 at once if the buffer runs dry); it lands ``d`` steps later. On arrival ("integration"):
 
 1. drop the first ``min(k, d_max)`` actions of the new chunk, ``k`` = the actions executed from the buffer
-   since the last integration (``count=integration``, [kai0]) or since the query was issued
-   (``count=query``: exactly the ``d`` actions whose time passed while it was in flight); ``d_max`` caps
-   the drop (no cap by default);
+   since the query was issued (``count=query``, default: exactly the ``d`` actions whose time passed while it
+   was in flight) or since the last integration (``count=integration``, [kai0]'s count, right where queries
+   follow integrations at once); ``d_max`` caps the drop (no cap by default);
 2. pad the old buffer's remainder with its last action up to ``overlap`` actions (``L0``: 8, [kai0]'s
    minimum padding) when it is shorter; an empty remainder pads with the last action executed;
 3. blend old -> new over the overlap ``L = min(len(old), len(new))``: position ``i`` (0-based) gets
@@ -40,8 +44,8 @@ class ChunkSmoothing(ExecutionPolicy):
     """Drop the stale head of each new chunk, blend it into the old buffer, then run it (module docstring)."""
 
     name = "chunk_smoothing"
-    params = {"execute": None, "d_max": None, "overlap": 8, "blend": "linspace", "count": "integration"}
-    BLENDS, COUNTS = ("linspace", "interior"), ("integration", "query")
+    params = {"execute": None, "d_max": None, "overlap": 8, "blend": "linspace", "count": "query"}
+    BLENDS, COUNTS = ("linspace", "interior"), ("query", "integration")
 
     @property
     def execute(self) -> int:
