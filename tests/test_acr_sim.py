@@ -112,7 +112,8 @@ def test_wam_eval_with_acr_refuses_to_resume_with_a_router_retrained_in_place(ch
     doc = evaluate(cfg, show_progress=False)
     episode = doc["suites"]["libero_spatial"]["tasks"]["0"]["episodes"][0]
     assert episode["continuation"]["boundaries"] >= 3
-    assert doc["config"]["execution_identity"].startswith(f"acr:router={router},threshold=0.5 [router sha256:")
+    identity = doc["config"]["execution_identity"]  # every parameter, then the router's content
+    assert identity.startswith(f"acr:router={router},threshold=0.5 [router sha256:")
     assert evaluate(cfg, show_progress=False)["n_episodes"] == 1  # the same router: resumes, nothing reruns
     write_tiny_checkpoint(router, seed=1, **made_for)  # retrained into the same folder
     with pytest.raises(ValueError, match="belongs to a different run.*execution_identity"):
