@@ -94,7 +94,8 @@ class EpisodeResult:
     """The outcome of one episode (one entry of metrics.json ``episodes``).
 
     quality: :func:`eval.quality.episode_quality` of the episode (None when nothing ran); latency:
-    :meth:`eval.latency.LatencyLoop.summary`; trajectory: the recorded arrays
+    :meth:`eval.latency.LatencyLoop.summary`; retries: per goal conjunct, its re-grasps
+    (:func:`eval.progress.retry_step`; empty when nothing ran); trajectory: the recorded arrays
     (:meth:`eval.trajectory.TrajectoryRecorder.arrays`), left out of :meth:`to_json`.
     """
 
@@ -112,6 +113,7 @@ class EpisodeResult:
     extras: dict = field(default_factory=dict)
     quality: dict | None = None
     latency: dict | None = None
+    retries: list[int] = field(default_factory=list)
     trajectory: dict | None = field(default=None, repr=False)
 
     def to_json(self) -> dict:
@@ -261,6 +263,7 @@ def run_episode(
         quality=quality,
         extras=_routing_extras(execution),
         latency=loop.summary(),
+        retries=list(tracker.retries),
         trajectory=arrays,
     )
 

@@ -18,6 +18,7 @@ Layout (all rates and progress in [0, 1])::
                             "reach_fractions": [r_j[1], ..., r_j[K_j]],   # r_j[K_j] = its success rate
                             "success_rate": float}],
               "quality": {...},                # the task's trajectory quality (below)
+              "retries": {"n", "mean", "episode_rate"},   # re-grasps (eval.progress), per episode
               "efficiency_basis": {"init_state" | "task_median" | "none": int},
               "episodes": [{"trial", "seed", "success", "episode_progress", "max_stages": [M_j],
                             "steps", "n_queries", "seconds", "error",
@@ -26,11 +27,12 @@ Layout (all rates and progress in [0, 1])::
                                         "path_efficiency", "joint_efficiency"},
                             "latency": {"delay_mean", "delay_max", "infer_ms_p50", "infer_ms_p95"},
                             "timing": {"infer_ms": [...], "roundtrip_ms": [...]},   # remote policies
-                            "continuation": {"boundaries", "released": int}}]      # rtc, legato, acr
+                            "continuation": {"boundaries", "released": int},       # rtc, legato, acr
+                            "retries": [per goal conjunct: re-grasps]}]
             }},
-          "quality": {...}},                 # pooled over the suite's episodes
+          "quality": {...}, "retries": {...}},   # pooled over the suite's episodes
       "macro_average": {"overall_mean_progress", "success_rate", "progress_std",
-                        "success_rate_std": float, "suites": [...], "quality": {...}},
+                        "success_rate_std": float, "suites": [...], "quality": {...}, "retries": {...}},
       "timing": {"n_calls", "infer_ms": {"p50", "p95", "mean", "max"}, "roundtrip_ms": {...}},  # remote
       "n_episodes": int, "n_errors": int,
       "efficiency_reference": {"file", "sha256", "command", "commit", "date", ...,   # its provenance
@@ -84,8 +86,9 @@ EPISODE_FIELDS = (
 )
 #: Aggregated per task / suite: the episode metrics, U_a in the post's units and the two efficiencies.
 AGGREGATE_KEYS = (*QUALITY_KEYS, "accel_uniformity_deg", "path_efficiency", "joint_efficiency")
-#: kept when present: a remote policy's per-call times; a routed scheme's boundaries and RELEASE count
-OPTIONAL_EPISODE_FIELDS = ("timing", "continuation")
+#: kept when present: a remote policy's per-call times; a routed scheme's boundaries and RELEASE count;
+#: the re-grasps per goal conjunct (runs written before the field have none)
+OPTIONAL_EPISODE_FIELDS = ("timing", "continuation", "retries")
 
 
 @cache
@@ -142,6 +145,25 @@ def mean_of_aggregates(aggregates: list[dict]) -> dict:
     return out
 
 
+def aggregate_retries(episodes: list[dict]) -> dict:
+    """``{"n", "mean", "episode_rate"}``: over the error-free episodes that record ``retries``, the mean
+    number of re-grasps per episode and the fraction with at least one (nulls when none has them)."""
+    counts = [sum(e["retries"]) for e in episodes if e.get("error") is None and e.get("retries") is not None]
+    if not counts:
+        return {"n": 0, "mean": None, "episode_rate": None}
+    rate = float(np.mean([c > 0 for c in counts]))
+    return {"n": len(counts), "mean": float(np.mean(counts)), "episode_rate": rate}
+
+
+def _mean_retries(aggregates: list[dict]) -> dict:
+    """The macro average of several suites' ``retries`` aggregates, ignoring nulls."""
+    out: dict = {"n": int(sum(a["n"] for a in aggregates))}
+    for key in ("mean", "episode_rate"):
+        vals = [a[key] for a in aggregates if a.get(key) is not None]
+        out[key] = float(np.mean(vals)) if vals else None
+    return out
+
+
 def aggregate_task(suite: str, task_id: int, episodes: list[dict], init: str = "fixed",
                    reference: EfficiencyReference | None = None) -> dict:
     """One task's entry: mean progress, success rate, reach fractions per sub-goal, episodes; the
@@ -167,6 +189,7 @@ def aggregate_task(suite: str, task_id: int, episodes: list[dict], init: str = "
         "n_errors": sum(e["error"] is not None for e in eps),
         "subgoals": entries,
         "quality": aggregate_quality(eps),
+        "retries": aggregate_retries(eps),
         "efficiency_basis": bases,
         "episodes": [
             {k: e.get(k) for k in EPISODE_FIELDS} | {k: e[k] for k in OPTIONAL_EPISODE_FIELDS if k in e}
@@ -205,6 +228,7 @@ def aggregate(config: dict, episodes: dict[tuple[str, int, int], dict],
             "n_episodes": len(eps),
             "n_errors": sum(e["error"] is not None for e in eps),
             "quality": aggregate_quality(eps),
+            "retries": aggregate_retries(eps),
             "tasks": tasks,
         }
     names = list(suites)
@@ -225,6 +249,7 @@ def aggregate(config: dict, episodes: dict[tuple[str, int, int], dict],
             macro[key] = _std_over_trials(per_trial)
         macro["main_suites_only"] = all(s in MAIN_SUITES for s in names)
         macro["quality"] = mean_of_aggregates([suites[s]["quality"] for s in names])
+        macro["retries"] = _mean_retries([suites[s]["retries"] for s in names])
     doc = {
         "config": config,
         "suites": suites,

@@ -28,6 +28,12 @@ the facts from a live LIBERO env:
 
 Positions are movable-body centres (``body_xpos``), region-site centres (``get_site_xpos``) or
 fixture body centres, whichever the argument names.
+
+Retries (a metric of ours, not the paper's) count re-grasps: a pick-and-place sub-goal's source, grasped
+once, released for at least ``RETRY_MIN_RELEASE`` consecutive steps and grasped again (a drop and a second
+try, a re-grasp of a misaligned grip, a second pick after a failed place) is one retry (:func:`retry_step`).
+The floor keeps the fingerpads' contact flicker out (scripted-oracle rollouts flicker for 1-3 steps and count
+none); push and articulation sub-goals hold nothing and count none.
 """
 
 from __future__ import annotations
@@ -55,6 +61,7 @@ _FAMILY_OF_PREDICATE = {
 }
 APPROACH_DIST = 0.07  # d_app, m ([WAM-AC] Appendix B)
 PLACE_DIST = 0.12  # d_tgt, m ([WAM-AC] Appendix B)
+RETRY_MIN_RELEASE = 10  # steps (0.5 s at 20 Hz) a grasp must be let go of before grasping again is a retry
 
 
 def subgoal_family(conjunct: list[str] | tuple[str, ...], instruction: str) -> str:
@@ -142,6 +149,20 @@ def latch(
         for f, x, m in zip(families, facts, maxima, strict=True)
     ]
     return sigma, [max(m, s) for m, s in zip(maxima, sigma, strict=True)]
+
+
+def retry_step(released: list[int | None], grasp: list[bool],
+               min_release: int = RETRY_MIN_RELEASE) -> tuple[list[int | None], list[bool]]:
+    """One step of the retry count per sub-goal: ``(steps released since the last grasp, retried)``.
+
+    ``released[j]`` is None until sub-goal ``j``'s source is first grasped, then the consecutive steps without
+    the grasp (0 while held); ``grasp[j]`` is this step's grasp fact. Grasping again after at least
+    ``min_release`` steps released is a retry."""
+    out, retried = [], []
+    for r, g in zip(released, grasp, strict=True):
+        retried.append(bool(g) and r is not None and r >= min_release)
+        out.append(0 if g else (None if r is None else r + 1))
+    return out, retried
 
 
 def episode_progress(maxima: list[int], counts: list[int]) -> float:
@@ -283,6 +304,8 @@ class ProgressTracker:
         """Forget the latched maxima (start of an episode)."""
         self.stage_maxima: list[int] = [0] * len(self.subgoals)
         self.last_stages: list[int] = [0] * len(self.subgoals)
+        self.retries: list[int] = [0] * len(self.subgoals)  # re-grasps per sub-goal (module docstring)
+        self._released: list[int | None] = [None] * len(self.subgoals)  # steps since the last grasp
 
     def facts(self) -> list[StepFacts]:
         """The per-sub-goal :class:`StepFacts` of the env's current state."""
@@ -304,10 +327,13 @@ class ProgressTracker:
         return out
 
     def update(self) -> list[int]:
-        """Latch the current state; returns the instantaneous stages ``sigma(t)``."""
+        """Latch the current state and count re-grasps; returns the instantaneous stages ``sigma(t)``."""
+        facts = self.facts()
         self.last_stages, self.stage_maxima = latch(
-            self.families, self.facts(), self.stage_maxima, self.approach_dist, self.place_dist
+            self.families, facts, self.stage_maxima, self.approach_dist, self.place_dist
         )
+        self._released, retried = retry_step(self._released, [f.grasp for f in facts])
+        self.retries = [n + int(r) for n, r in zip(self.retries, retried, strict=True)]
         return self.last_stages
 
     @property

@@ -10,7 +10,8 @@
   and suite, with the run's execution policy, delay ``d`` and staleness ``S``: jerk, EE oscillation, path
   length and trajectory efficiency, joint rotation and joint efficiency (both against the scripted oracle's
   path on the same init state, :mod:`eval.efficiency_reference`), actuator energy, U_a ([ACTSmooth], in its
-  10^3 deg^2/s^4 and in rad^2/step^4), completion time (definitions and which episodes each averages over:
+  10^3 deg^2/s^4 and in rad^2/step^4), completion time, re-grasps (retries, :mod:`eval.progress`) per
+  episode and the share of episodes with one (definitions and which episodes each averages over:
   :mod:`eval.quality`, :mod:`eval.metrics`).
 
 Each run is one row; :func:`format_tables` takes one metrics document or a list of ``(name, doc)``.
@@ -186,6 +187,8 @@ def quality_table(runs: list[tuple[str, dict]]) -> str:
         "SR %",
         "Pr %",
         *(h for _, h, _, _ in QUALITY_COLUMNS),
+        "retries / ep",
+        "ep. w/ retry %",
         "N",
     ]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -195,7 +198,7 @@ def quality_table(runs: list[tuple[str, dict]]) -> str:
         if len(rows) > 1 and "success_rate" in d["macro_average"]:
             rows.append(("Average", d["macro_average"], d["n_episodes"]))
         for label, x, n in rows:
-            q = x.get("quality") or {}
+            q, r = x.get("quality") or {}, x.get("retries") or {}
             cells = [
                 name,
                 *setting,
@@ -203,6 +206,8 @@ def quality_table(runs: list[tuple[str, dict]]) -> str:
                 f"{100 * x['success_rate']:.1f}",
                 f"{100 * x['overall_mean_progress']:.1f}",
                 *(_cell(q.get(k), sc, f) for k, _, sc, f in QUALITY_COLUMNS),
+                _cell(r.get("mean"), 1.0, "{:.2f}"),
+                _cell(r.get("episode_rate"), 100.0, "{:.1f}"),
                 str(n),
             ]
             lines.append("| " + " | ".join(cells) + " |")

@@ -126,6 +126,25 @@ def test_a_first_chunk_too_short_for_the_delay_stops_the_episode(spatial0):
         run_episode(spatial0, Undeclared(), ex, 0, max_steps=5, latency=Latency(delay=2))
 
 
+def test_a_forced_drop_is_counted_as_one_retry(spatial0):
+    """The oracle's own rollout re-grasps nothing; opening the gripper for 20 steps just after its grasp drops
+    the bowl, which the oracle then picks up again: one retry, in the result and in metrics.json's form."""
+    stages = []
+    clean = run_episode(spatial0, OraclePolicy(), Sync(), 0, on_step=lambda r: stages.append(r.stages[0]))
+    assert clean.success and clean.retries == [0]
+    grasped = stages.index(2)
+
+    def drop(step, action, obs):
+        a = np.array(action, np.float32)
+        if grasped + 5 <= step < grasped + 25:
+            a[:6], a[6] = 0.0, -1.0  # stand still, gripper open
+        return a
+
+    dropped = run_episode(spatial0, OraclePolicy(), Sync(), 0, perturb=drop)
+    assert dropped.success and dropped.steps > clean.steps + 20
+    assert dropped.retries == [1] and dropped.to_json()["retries"] == [1]
+
+
 def test_success_hold_needs_the_goal_held_for_n_consecutive_steps(spatial0):
     """[Staleness]'s criterion: with N = 10 the oracle's episode runs on until the goal has held after 10
     steps in a row (it keeps holding: nine steps past LIBERO's first success); a cap that cuts the count

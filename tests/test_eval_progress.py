@@ -12,6 +12,7 @@ from eval.progress import (
     episode_progress,
     instantaneous_stage,
     latch,
+    retry_step,
     run_stages,
     subgoal_family,
 )
@@ -183,3 +184,22 @@ def test_worked_example_moka_pots_and_stove_0333():
 def test_episode_progress_checks_lengths():
     with pytest.raises(ValueError, match="one stage maximum per sub-goal"):
         episode_progress([1, 2], [4])
+
+
+def _retries(grasps: list[list[bool]], min_release: int = 3) -> list[int]:
+    released, counts = [None] * len(grasps[0]), [0] * len(grasps[0])
+    for g in grasps:
+        released, retried = retry_step(released, g, min_release)
+        counts = [c + int(r) for c, r in zip(counts, retried, strict=True)]
+    return counts
+
+
+def test_a_regrasp_after_a_release_is_a_retry_and_flicker_is_not():
+    held, free = [True], [False]
+    assert _retries([free] * 4 + [held] * 5) == [0]  # the first grasp is no retry
+    assert _retries([held] * 3 + [free] * 2 + [held] * 3) == [0]  # 2 steps released: contact flicker
+    assert _retries([held] * 3 + [free] * 3 + [held] * 3) == [1]  # 3 steps (the floor): a retry
+    assert _retries([held, *[free] * 5, held, *[free] * 4, held, free, held]) == [2]
+    # per sub-goal: the second source's release does not count for the first
+    two = [[True, False]] * 2 + [[False, True]] * 4 + [[True, True]]
+    assert _retries(two) == [1, 0]

@@ -206,6 +206,29 @@ def test_old_metrics_without_quality_still_aggregate(doc):
     assert "| – |" in format_tables(doc)
 
 
+def test_retries_are_aggregated_per_task_suite_and_run():
+    """Re-grasps per episode (eval.progress): mean and share of episodes with one, errors left out; runs
+    written before the field aggregate to nulls."""
+    with_retries = {
+        ("libero_spatial", 0, 0): ep(0, [4], 1.0, success=True) | {"retries": [0]},
+        ("libero_spatial", 0, 1): ep(1, [2], 0.5) | {"retries": [3]},
+        ("libero_spatial", 0, 2): ep(2, [4], 1.0, success=True) | {"retries": [1]},
+        ("libero_spatial", 0, 3): ep(3, [1], 0.25, error="env.step raised ...") | {"retries": [5]},
+        ("libero_10", 8, 0): ep(0, [4, 4, 2], 1.0, success=True) | {"retries": [1, 1, 0]},
+    }
+    doc = aggregate({"policy": "x"}, with_retries)
+    task = doc["suites"]["libero_spatial"]["tasks"]["0"]
+    assert task["retries"] == {"n": 3, "mean": pytest.approx(4 / 3), "episode_rate": pytest.approx(2 / 3)}
+    assert [e["retries"] for e in task["episodes"]] == [[0], [3], [1], [5]]
+    assert doc["suites"]["libero_10"]["retries"] == {"n": 1, "mean": 2.0, "episode_rate": 1.0}
+    assert doc["macro_average"]["retries"]["mean"] == pytest.approx((4 / 3 + 2) / 2)
+    lines = format_tables(doc).splitlines()
+    row = next(line for line in lines if line.startswith("| run | sync | 0 | 0 | SPATIAL"))
+    assert row.endswith("| 1.33 | 66.7 | 4 |")
+    old = aggregate({"policy": "x"}, {("libero_spatial", 0, 0): ep(0, [4], 1.0, success=True)})
+    assert old["suites"]["libero_spatial"]["retries"] == {"n": 0, "mean": None, "episode_rate": None}
+
+
 def test_load_runs_errors(tmp_path):
     with pytest.raises(FileNotFoundError, match="no metrics.json"):
         load_runs([str(tmp_path)])
