@@ -73,11 +73,14 @@ CAMERA_FEATURE = {"agentview": AGENTVIEW, "wrist": WRIST}
 
 
 def collection_schema(
-    image_size: tuple[int, int] = (256, 256), cameras: tuple[str, ...] = ("agentview", "wrist")
+    image_size: tuple[int, int] = (256, 256),
+    cameras: tuple[str, ...] = ("agentview", "wrist"),
+    extra: dict | None = None,
 ) -> Schema:
     """The schema of collected and DAgger datasets (one schema, so the two can be mixed).
 
-    ``cameras``: the views recorded as videos (``()``: none, a state-only dataset).
+    ``cameras``: the views recorded as videos (``()``: none, a state-only dataset); ``extra``: a
+    collector's own features (:meth:`Collector.extra_features`).
     """
     unknown = [c for c in cameras if c not in CAMERA_FEATURE]
     if unknown:
@@ -91,6 +94,7 @@ def collection_schema(
     feats[STAGE_INDEX] = stage_feature()
     feats[STAGE_MAX] = stage_max_feature()
     feats.update(dagger_features())
+    feats.update(extra or {})
     return Schema(feats, fps=20, robot_type="panda", extras={"source": "LIBERO simulator (wam-data)"})
 
 
@@ -259,6 +263,7 @@ class Collector:
                 "collect_seconds": time.perf_counter() - t0,
             }
         )
+        meta = self.finish(item, meta)
         if result.steps == 0:
             return f"{item}: no step ran: {result.error}"
         return rec.episode(env.language, bool(result.success), item.failure, meta)
@@ -290,6 +295,15 @@ class Collector:
             return np.clip(action + scale * rng.standard_normal(7), -1.0, 1.0)
 
         return perturb
+
+    @classmethod
+    def extra_features(cls) -> dict:
+        """Features this collector writes beyond :func:`collection_schema`'s (name -> FeatureSpec)."""
+        return {}
+
+    def finish(self, item: CollectItem, meta: dict) -> dict:
+        """The episode's metadata once it ran (a subclass adds what it learnt during the episode)."""
+        return meta
 
     def prepare(self, item: CollectItem, env) -> tuple[EpisodeRecorder, Callable | None, dict]:
         """Recorder, ``modify_state`` hook and extra metadata of an item (DAgger overrides this)."""
@@ -416,7 +430,7 @@ def collect(
     check_driving(action_noise, executor, executor_execute, dagger_beta)
     from eval.pool import imap_unordered
 
-    writer = DatasetWriter(out, collection_schema(image_size, tuple(cameras)))
+    writer = DatasetWriter(out, collection_schema(image_size, tuple(cameras), collector.extra_features()))
     done = done_keys(writer.staged_meta())
     how = making(policy, seed, action_noise, executor_key(executor, executor_execute, dagger_beta))
     todo = [it for it in items if (*it.key, how) not in done]

@@ -300,6 +300,10 @@ class ProgressTracker:
         """Each sub-goal's predicate, family and stage names (JSON-ready)."""
         return [s.to_json() for s in self.subgoals]
 
+    def source_position(self, j: int) -> np.ndarray:
+        """``(3,)`` m: the world position of goal conjunct ``j``'s source argument now."""
+        return np.array(self._src_pos[j](), np.float64)
+
     def reset(self) -> None:
         """Forget the latched maxima (start of an episode)."""
         self.stage_maxima: list[int] = [0] * len(self.subgoals)

@@ -43,6 +43,8 @@ def cameras_arg(values: list[str]) -> tuple[str, ...]:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from data.failure_demos import DEMO_FAILURES
+
     p = sub.add_parser("collect", help="roll a policy in LIBERO and write a LeRobot v3 dataset")
     p.add_argument("--policy", default="oracle", help="oracle | zero | checkpoint folder | module:factory")
     p.add_argument(
@@ -62,18 +64,29 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--dagger-beta", type=float, default=0.0, help="probability the labeller's own action runs a step"
     )
+    p.add_argument(
+        "--inject",
+        nargs="+",
+        default=None,
+        choices=("none", *DEMO_FAILURES),
+        help="demonstrations with a failure in them (data.failure_demos): every trial once per kind given, "
+        "the executed failure recorded, with the advantage indicator (0 on the injected steps); 'none' "
+        "records the oracle's episode with the same columns",
+    )
     add_common(p)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from data.collect import collect, expand_items
+    from data.collect import Collector, collect, expand_items
+    from data.failure_demos import FailureDemoCollector
 
     trials = range(args.first_trial, args.first_trial + args.episodes)
-    items = expand_items(args.suites, args.tasks, trials, init=args.init)
+    items = expand_items(args.suites, args.tasks, trials, failures=args.inject or ("none",), init=args.init)
     summary = collect(
         items,
         args.out,
+        collector=FailureDemoCollector if args.inject else Collector,
         workers=args.workers,
         policy=args.policy,
         image_size=tuple(args.image_size),
