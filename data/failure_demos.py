@@ -13,12 +13,14 @@ the *executed* actions, and the executed action is what is recorded — the fail
 * ``stall``: at a step drawn in ``STALL_WINDOW`` (seeded by the episode) the arm stands still for
   ``STALL_STEPS`` steps, the gripper held at the oracle's command (idling).
 
-``none`` records the oracle's episode as it is. Every frame carries ``advantage`` (float32): 0 on the injected
-steps, 1 elsewhere — privileged labels, known from the injection itself, that stand in for a trained
-estimator's (``wam-advantage label``); ``intervention`` is True on the frames after the failure (the oracle's
-correction); ``failure_type`` names the injection; the metadata holds ``failure_start`` / ``failure_end``
-(the first and one past the last injected frame, -1 when the injection never fired, e.g. the source was never
-grasped). ``wam-data collect --inject none partial_drop stall`` writes them.
+``none`` records the oracle's episode as it is. Every frame carries ``advantage`` (float32): I(t) = 0 when any
+of the actions ``t .. t + LOOKAHEAD - 1`` is injected, 1 otherwise — the label of the chunk that starts at t,
+as χ0's estimator compares s_t with the state one chunk ahead; privileged labels, known from the injection
+itself, standing in for a trained estimator's (``wam-advantage label``); ``intervention`` is True on the
+frames after the failure (the oracle's correction); ``failure_type`` names the injection; the metadata holds
+``failure_start`` / ``failure_end`` (the first and one past the last injected frame, -1 when the injection
+never fired, e.g. the source was never carried).
+``wam-data collect --inject none partial_drop stall`` writes them.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ LIFT = 0.03  # m above its first height: the source counts as carried
 FAIL_STEPS = 15  # steps the gripper stays forced open
 STALL_STEPS = 20  # steps of zero motion
 STALL_WINDOW = (20, 80)  # the stall's first step is drawn in [lo, hi)
+LOOKAHEAD = 16  # frames: a label covers the chunk that starts at its frame (the state recipes' horizon)
 OPEN = -1.0
 
 
@@ -81,7 +84,8 @@ class Injection:
 
 @dataclass
 class DemoRecorder(EpisodeRecorder):
-    """Records the *executed* action (the failure is demonstrated) and the per-frame advantage indicator."""
+    """Records the *executed* action (the failure is demonstrated) and the advantage indicator (one chunk
+    ahead, module docstring)."""
 
     injected: Callable[[int], bool] = lambda t: False
     marks: list[bool] = field(default_factory=list)
@@ -93,7 +97,9 @@ class DemoRecorder(EpisodeRecorder):
 
     def episode(self, task: str, success: bool, failure: str, meta: dict):
         ep = super().episode(task, success, failure, meta)
-        ep.columns[ADVANTAGE] = np.where(np.asarray(self.marks), 0.0, 1.0).astype(np.float32)
+        marks = np.asarray(self.marks, bool)
+        ahead = np.convolve(marks, np.ones(LOOKAHEAD, bool))[LOOKAHEAD - 1 :] > 0  # any of t .. t+L-1
+        ep.columns[ADVANTAGE] = np.where(ahead, 0.0, 1.0).astype(np.float32)
         return ep
 
 

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from data.collect import CollectItem, collect
-from data.failure_demos import FAIL_STEPS, STALL_STEPS, FailureDemoCollector, Injection
+from data.failure_demos import FAIL_STEPS, LOOKAHEAD, STALL_STEPS, FailureDemoCollector, Injection
 from data.features import ADVANTAGE, INTERVENTION
 from data.reader import LeRobotDataset
 
@@ -38,7 +38,8 @@ def test_the_injected_steps_are_recorded_as_executed_and_labelled_negative(demos
     assert row["success"], "the oracle recovers from the failure"
     assert end - start == length
     adv = ds.column(ADVANTAGE, e).ravel()
-    assert np.flatnonzero(adv == 0).tolist() == list(range(start, end))
+    # negative where the chunk starting at the frame reaches an injected step
+    assert np.flatnonzero(adv == 0).tolist() == list(range(start - LOOKAHEAD + 1, end))
     actions = ds.column("action", e)
     if kind == "partial_drop":
         assert np.all(actions[start:end, 6] == -1.0)  # the gripper forced open, as executed
