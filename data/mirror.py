@@ -17,7 +17,12 @@ left-right flip of the agentview image is therefore the reflection of the scene 
   which the Panda hand is symmetric, so the mirrored pose is a pose of the same hand;
 - fingers: reflecting the hand's y axis exchanges the two fingers, so ``(q1, q2) -> (-q2, -q1)``
   (the identity for a symmetric grasp ``q2 = -q1``); the gripper command is unchanged;
-- task text: "left" and "right" are exchanged.
+- task text: "left" and "right" are exchanged;
+- the privileged scene state (``observation.environment_state``, when the episode has it): each object's
+  position ``y -> -y`` and its orientation ``M R M``, which for a w-first quaternion is
+  ``(w, x, y, z) -> (w, -x, y, -z)`` (the same rule as the rotation vector: the vector part is the rotation
+  axis times ``sin(angle / 2)``); joint positions (drawers, doors, knobs) are kept. Without it the mirrored
+  robot would face an unmirrored scene.
 
 The wrist camera flip matches the same reflection when the camera's horizontal image axis is
 parallel to world y, which is the case for LIBERO's top-down grasps; for strongly rolled wrists the
@@ -33,8 +38,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from data.features import ACTION, STATE
+from data.features import ACTION, ENVIRONMENT_STATE, STATE
 from data.writer import Episode
+from wam.core.policy_interface import ENV_STATE_FIELDS
 
 
 @dataclass(frozen=True)
@@ -53,6 +59,7 @@ class MirrorSpec:
 
     state_key: str = STATE
     action_key: str = ACTION
+    scene_key: str = ENVIRONMENT_STATE  # mirrored when the episode has it
     state_arms: tuple[ArmLayout, ...] = (ArmLayout(fingers=(6, 7)),)
     action_arms: tuple[ArmLayout, ...] = (ArmLayout(other=(6,)),)
     lateral_axis: int = 1
@@ -121,6 +128,22 @@ def mirror_text(text: str, swaps: tuple[tuple[str, str], ...] = LIBERO.word_swap
     return pattern.sub(sub, text)
 
 
+def mirror_environment_state(flat: np.ndarray, axis: int = 1) -> np.ndarray:
+    """``(T, slots * F)`` packed scene rows (fields :data:`ENV_STATE_FIELDS`) mirrored through the plane
+    normal to world ``axis``: position ``axis`` negated, the quaternion's vector part negated off ``axis``
+    (``M R M``), joints kept; zero-padded slots stay zero."""
+    f = len(ENV_STATE_FIELDS)
+    if flat.shape[-1] % f:
+        raise ValueError(f"environment state of width {flat.shape[-1]}: not a whole number of {f}-field rows")
+    rows = np.array(flat, dtype=np.float32).reshape(*flat.shape[:-1], -1, f)
+    pos, vec = ENV_STATE_FIELDS.index("x"), ENV_STATE_FIELDS.index("qx")
+    rows[..., pos + axis] *= -1.0
+    for k in range(3):
+        if k != axis:
+            rows[..., vec + k] *= -1.0
+    return rows.reshape(flat.shape)
+
+
 def mirror_episode(ep: Episode, spec: MirrorSpec = LIBERO) -> Episode:
     """The mirrored episode (a new object; other columns copied unchanged)."""
     frames = {k: mirror_images(v) for k, v in ep.frames.items()}
@@ -129,6 +152,8 @@ def mirror_episode(ep: Episode, spec: MirrorSpec = LIBERO) -> Episode:
     cols = dict(ep.columns)
     cols[spec.state_key] = mirror_vectors(ep.columns[spec.state_key], spec.state_arms, spec.lateral_axis)
     cols[spec.action_key] = mirror_vectors(ep.columns[spec.action_key], spec.action_arms, spec.lateral_axis)
+    if spec.scene_key in ep.columns:
+        cols[spec.scene_key] = mirror_environment_state(ep.columns[spec.scene_key], spec.lateral_axis)
     meta = dict(ep.meta)
     meta["mirrored"] = not bool(meta.get("mirrored", False))
     return replace(ep, task=mirror_text(ep.task, spec.word_swaps), frames=frames, columns=cols, meta=meta)

@@ -5,12 +5,19 @@ import numpy as np
 import pytest
 
 from data.cli import main
-from data.features import AGENTVIEW, STATE, WRIST
-from data.mirror import LIBERO, ArmLayout, mirror_episode, mirror_text, mirror_vectors
+from data.features import AGENTVIEW, ENVIRONMENT_STATE, STATE, WRIST, pack_environment_state
+from data.mirror import (
+    LIBERO,
+    ArmLayout,
+    mirror_environment_state,
+    mirror_episode,
+    mirror_text,
+    mirror_vectors,
+)
 from data.reader import LeRobotDataset
 from data.synthetic import decode_code, synthetic_episode, write_synthetic_dataset
 from data.timescale import POS_SCALE, ROT_SCALE, compose_actions, plan_groups
-from wam.core.rotation import axis_angle_to_matrix, matrix_to_axis_angle
+from wam.core.rotation import axis_angle_to_matrix, axis_angle_to_quat, matrix_to_axis_angle, quat_to_matrix
 
 M = np.diag([1.0, -1.0, 1.0])
 
@@ -48,6 +55,32 @@ def test_mirror_is_the_reflection_through_the_xz_plane():
     mirrored_after = M @ (d @ r0) @ M
     after_mirrored = axis_angle_to_matrix(ma[0, 3:6] * ROT_SCALE) @ axis_angle_to_matrix(m[0, 3:6])
     np.testing.assert_allclose(mirrored_after, after_mirrored, atol=1e-12)
+
+
+def test_the_scene_state_is_mirrored_with_the_robot():
+    """Objects' positions and orientations reflect like the eef's (an unmirrored scene beside a mirrored robot
+    would be a different, wrong episode): the eef-to-object offset and the relative rotation are mirrored."""
+    rng = np.random.default_rng(1)
+    rows = np.zeros((20, 3, 10))
+    rows[..., :3] = rng.normal(size=(20, 3, 3))
+    rows[..., 3:7] = axis_angle_to_quat(rng.normal(size=(20, 3, 3)))
+    rows[..., 7:] = rng.uniform(size=(20, 3, 3))
+    flat = pack_environment_state(rows)
+    rows = flat.reshape(20, -1, 10)[:, :3]  # as stored (float32)
+    m = mirror_environment_state(flat).reshape(20, -1, 10)
+    np.testing.assert_array_equal(m[:, 3:], 0.0)  # empty slots stay empty
+    np.testing.assert_array_equal(m[:, :3, :3], rows[..., :3] * [1, -1, 1])
+    np.testing.assert_array_equal(m[:, :3, 7:], rows[..., 7:])  # joints kept
+    for a, b in zip(rows.reshape(-1, 10), m[:, :3].reshape(-1, 10), strict=True):
+        np.testing.assert_allclose(quat_to_matrix(b[3:7]), M @ quat_to_matrix(a[3:7]) @ M, atol=1e-6)
+    np.testing.assert_array_equal(mirror_environment_state(mirror_environment_state(flat)), flat)
+    ep = synthetic_episode(3, 20)
+    ep.columns[ENVIRONMENT_STATE] = flat
+    once = mirror_episode(ep)
+    offset = lambda e: e.columns[ENVIRONMENT_STATE][:, :3] - e.columns[STATE][:, :3]  # noqa: E731
+    np.testing.assert_allclose(offset(once), offset(ep) * [1, -1, 1], atol=1e-6)
+    with pytest.raises(ValueError, match="not a whole number of 10-field rows"):
+        mirror_environment_state(np.zeros((2, 15)))
 
 
 def test_two_arm_layout_swaps_blocks():
