@@ -26,10 +26,16 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from state_policy_suite import VALIDATION_FIRST_TRIAL, evaluate, train, train_command  # noqa: E402
+from state_policy_suite import (  # noqa: E402
+    VALIDATION_FIRST_TRIAL,
+    arm_row,
+    episode_quality,
+    evaluate,
+    print_arm_table,
+    train,
+    train_command,
+)
 
 from data.failure_demos import DEMO_FAILURES  # noqa: E402
 
@@ -56,13 +62,6 @@ def gather(out: Path, suite: str, tasks, first: int, n: int, kinds: tuple[str, .
 
 def episodes(path: Path) -> int:
     return int(json.loads((path / "meta" / "info.json").read_text())["total_episodes"])
-
-
-def read_metrics(out: Path, suite: str) -> dict:
-    """Completion steps and retries of one validation run (its metrics.json)."""
-    s = json.loads((out / "metrics.json").read_text())["suites"][suite]
-    return {"completion_steps": s["quality"]["completion_steps"], "retries": s["retries"]["mean"],
-            "retry_rate": s["retries"]["episode_rate"]}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -127,29 +126,15 @@ def main(argv: list[str] | None = None) -> int:
                 scores[key] = evaluate(args.suite, args.tasks, trained[key]["checkpoint"], out,
                                        args.execution, args.val_trials, VALIDATION_FIRST_TRIAL, "sampled",
                                        args.workers)
-                scores[key] |= read_metrics(out, args.suite)
+                scores[key] |= episode_quality(out, args.suite)
                 save()
     table = summary["table"] = {}
     for arm in args.arms:
         runs = [scores[f"{arm}/seed{s}"] for s in args.seeds]
-        row: dict = {"episodes": episodes(clean) + (0 if arm == "clean" else episodes(injected))}
-        for k in ("success", "progress", "completion_steps", "retries", "retry_rate"):
-            vals = [r[k] for r in runs if r[k] is not None]
-            row[k] = float(np.mean(vals)) if vals else None
-            row[f"{k}_sd"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0
-        row["per_seed_success"] = [r["success"] for r in runs]
-        table[arm] = row
+        table[arm] = {"episodes": episodes(clean) + (0 if arm == "clean" else episodes(injected)),
+                      **arm_row(runs)}
     save()
-    print(f"| arm | training episodes | success | progress | completion (steps) | retries / ep | "
-          f"episodes with a retry | (mean ± sd over seeds {args.seeds}) |")
-    print("|---|---|---|---|---|---|---|")
-    def cell(r: dict, k: str, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
-        return "–" if r[k] is None else f"{fmt.format(scale * r[k])} ± {fmt.format(scale * r[k + '_sd'])}"
-
-    for arm, r in table.items():
-        print(f"| {arm} | {r['episodes']} | {cell(r, 'success', 100)} % | {cell(r, 'progress', 100)} % | "
-              f"{cell(r, 'completion_steps')} | {cell(r, 'retries', 1, '{:.2f}')} | "
-              f"{cell(r, 'retry_rate', 100)} % |")
+    print_arm_table(table, args.seeds)
     return 0
 
 

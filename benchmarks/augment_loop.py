@@ -21,10 +21,16 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from state_policy_suite import VALIDATION_FIRST_TRIAL, evaluate, train, train_command  # noqa: E402
+from state_policy_suite import (  # noqa: E402
+    VALIDATION_FIRST_TRIAL,
+    arm_row,
+    episode_quality,
+    evaluate,
+    print_arm_table,
+    train,
+    train_command,
+)
 
 ARMS = ("base", "mirror", "timescale", "both")
 PARTS = {"base": (), "mirror": ("mirror",), "timescale": ("timescale",), "both": ("mirror", "timescale")}
@@ -111,28 +117,15 @@ def main(argv: list[str] | None = None) -> int:
                 scores[key] = evaluate(args.suite, args.tasks, trained[key]["checkpoint"], out,
                                        args.execution, args.val_trials, VALIDATION_FIRST_TRIAL, "sampled",
                                        args.workers)
-                quality = json.loads((out / "metrics.json").read_text())["suites"][args.suite]["quality"]
-                scores[key]["completion_steps"] = quality["completion_steps"]
+                scores[key] |= episode_quality(out, args.suite)
                 save()
     table = summary["table"] = {}
     for arm in args.arms:
         runs = [scores[f"{arm}/seed{s}"] for s in args.seeds]
-        row: dict = {"episodes": sum(episodes(q) for q in [demos, *(root / q for q in PARTS[arm])])}
-        for k in ("success", "progress", "completion_steps"):
-            vals = [r[k] for r in runs if r[k] is not None]
-            row[k] = float(np.mean(vals)) if vals else None
-            row[f"{k}_sd"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0
-        row["per_seed_success"] = [r["success"] for r in runs]
-        table[arm] = row
+        table[arm] = {"episodes": sum(episodes(q) for q in [demos, *(root / q for q in PARTS[arm])]),
+                      **arm_row(runs)}
     save()
-    print(f"| arm | training episodes | success | progress | completion (steps) | "
-          f"(mean ± sd, seeds {args.seeds}) |")
-    print("|---|---|---|---|---|")
-    for arm, r in table.items():
-        steps = ("–" if r["completion_steps"] is None
-                 else f"{r['completion_steps']:.1f} ± {r['completion_steps_sd']:.1f}")
-        print(f"| {arm} | {r['episodes']} | {100 * r['success']:.1f} ± {100 * r['success_sd']:.1f} % | "
-              f"{100 * r['progress']:.1f} ± {100 * r['progress_sd']:.1f} % | {steps} |")
+    print_arm_table(table, args.seeds)
     return 0
 
 

@@ -30,10 +30,16 @@ import math
 import sys
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from state_policy_suite import VALIDATION_FIRST_TRIAL, evaluate, train, train_command  # noqa: E402
+from state_policy_suite import (  # noqa: E402
+    VALIDATION_FIRST_TRIAL,
+    arm_row,
+    episode_quality,
+    evaluate,
+    print_arm_table,
+    train,
+    train_command,
+)
 
 from data.features import FAILURE_TYPES  # noqa: E402
 
@@ -160,16 +166,13 @@ def main(argv: list[str] | None = None) -> int:
     extra = {"base": None, "clean": data["clean"], "heuristic": data["heuristic"]}
     table = summary["table"] = {}
     for arm in args.arms:
-        rates = [scores[f"{arm}/seed{s}"]["success"] for s in args.seeds]
+        runs = [scores[f"{arm}/seed{s}"] | episode_quality(root / "eval" / f"{arm}_seed{s}", args.suite)
+                for s in args.seeds]
         parts = [extra[arm]] if arm != "standard" else [root / f"standard_data_seed{args.seeds[0]}"]
         n_train = episodes(data["demos"]) + sum(episodes(q) for q in parts if q is not None)
-        sd = float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0
-        table[arm] = {"episodes": n_train, "success": float(np.mean(rates)), "sd": sd, "per_seed": rates}
+        table[arm] = {"episodes": n_train, **arm_row(runs)}
     save()
-    print(f"| arm | training episodes | validation success (mean ± sd over seeds {args.seeds}) |")
-    print("|---|---|---|")
-    for arm, row in table.items():
-        print(f"| {arm} | {row['episodes']} | {100 * row['success']:.1f} ± {100 * row['sd']:.1f} % |")
+    print_arm_table(table, args.seeds)
     return 0
 
 

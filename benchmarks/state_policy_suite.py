@@ -132,6 +132,48 @@ def evaluate(
     }
 
 
+def episode_quality(out: Path, suite: str) -> dict:
+    """Completion steps (successful episodes), retries per episode and the share of episodes with a retry
+    of one evaluation run, from its ``metrics.json``."""
+    s = json.loads((out / "metrics.json").read_text())["suites"][suite]
+    return {"completion_steps": s["quality"]["completion_steps"], "retries": s["retries"]["mean"],
+            "retry_rate": s["retries"]["episode_rate"]}
+
+
+ARM_COLUMNS = ("success", "progress", "completion_steps", "retries", "retry_rate")
+
+
+def arm_row(runs: list[dict], keys: tuple[str, ...] = ARM_COLUMNS) -> dict:
+    """Mean and sample standard deviation over seeds (``k`` and ``k_sd``) of each key of the runs (``None``
+    values left out; the mean ``None`` when none is left), and ``per_seed_success``."""
+    row: dict = {}
+    for k in keys:
+        vals = [r[k] for r in runs if r.get(k) is not None]
+        row[k] = float(np.mean(vals)) if vals else None
+        row[f"{k}_sd"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0
+    row["per_seed_success"] = [r["success"] for r in runs]
+    return row
+
+
+def arm_cell(row: dict, k: str, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
+    """``mean ± sd`` of one column of :func:`arm_row`, scaled (``–`` where it has no value)."""
+    return "–" if row[k] is None else f"{fmt.format(scale * row[k])} ± {fmt.format(scale * row[k + '_sd'])}"
+
+
+def print_arm_table(table: dict[str, dict], seeds: list[int], columns: tuple[str, ...] = ARM_COLUMNS) -> None:
+    """The arms' table in Markdown: training episodes, then each column as mean ± sd over ``seeds``."""
+    heads = {"success": ("success", 100, "{:.1f}", " %"), "progress": ("progress", 100, "{:.1f}", " %"),
+             "completion_steps": ("completion (steps)", 1, "{:.1f}", ""),
+             "retries": ("retries / ep", 1, "{:.2f}", ""),
+             "retry_rate": ("episodes with a retry", 100, "{:.1f}", " %")}
+    print(f"mean ± sd over seeds {seeds}\n")
+    print("| arm | training episodes | " + " | ".join(heads[c][0] for c in columns) + " |")
+    print("|---" * (len(columns) + 2) + "|")
+    for arm, r in table.items():
+        cells = [arm_cell(r, c, heads[c][1], heads[c][2]) + heads[c][3] for c in columns]
+        print(f"| {arm} | {r['episodes']} | " + " | ".join(cells) + " |")
+
+
 def mean_sd(values: list[float]) -> tuple[float, float]:
     """Mean and sample standard deviation (0 for one value)."""
     a = np.asarray(values, float)
