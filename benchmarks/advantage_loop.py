@@ -21,20 +21,18 @@ resumable; ``ROOT/<suite>/<tag>/summary.json`` after each piece.
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from state_policy_suite import (  # noqa: E402
-    VALIDATION_FIRST_TRIAL,
     arm_row,
-    episode_quality,
-    evaluate,
+    dataset_episodes,
+    loop_parser,
+    open_summary,
     print_arm_table,
-    train,
-    train_command,
+    train_arm,
+    validate_arms,
 )
 
 from data.failure_demos import DEMO_FAILURES  # noqa: E402
@@ -60,39 +58,15 @@ def gather(out: Path, suite: str, tasks, first: int, n: int, kinds: tuple[str, .
                    collector=FailureDemoCollector, max_steps=max_steps)
 
 
-def episodes(path: Path) -> int:
-    return int(json.loads((path / "meta" / "info.json").read_text())["total_episodes"])
-
-
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("suite")
-    p.add_argument("--tasks", type=int, nargs="+", default=None, help="task ids (default: all)")
-    p.add_argument("--root", default="runs/advantage_loop")
-    p.add_argument("--tag", default="loop")
+    p = loop_parser(__doc__, "runs/advantage_loop")
     p.add_argument("--demos", type=int, default=10, help="clean demonstrations per task")
     p.add_argument("--injected", type=int, default=5, help="demonstrations with a failure per task and kind")
     p.add_argument("--kinds", nargs="+", default=list(DEMO_FAILURES), choices=DEMO_FAILURES)
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--arms", nargs="+", default=list(ARMS), choices=ARMS)
-    p.add_argument("--execution", default="sync:4", help="the policies' execution when validated")
-    p.add_argument("--val-trials", type=int, default=10)
-    p.add_argument("--max-steps", type=int, default=None, help="episode cap of every rollout (smoke runs)")
-    p.add_argument("--train-jobs", type=int, default=1)
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("overrides", nargs="*", help="recipe overrides key=value")
     args = p.parse_intermixed_args(argv)
-    from wam.core.fileio import write_json_atomic
-
-    root = Path(args.root) / args.suite / args.tag
-    root.mkdir(parents=True, exist_ok=True)
-    path = root / "summary.json"
-    summary = json.loads(path.read_text()) if path.is_file() else {}
-    summary.setdefault("args", {k: v for k, v in vars(args).items() if k != "overrides"})
-    summary.setdefault("overrides", args.overrides)
-
-    def save() -> None:
-        write_json_atomic(path, summary)
+    root, summary, save = open_summary(args)
 
     clean, injected = root / "clean", root / "injected"
     collected = summary.setdefault("collect", {})
@@ -104,35 +78,19 @@ def main(argv: list[str] | None = None) -> int:
                                      args.max_steps)
             save()
 
-    mixture = ["data.path=", f"data.mix=[{{path: {clean}, weight: {episodes(clean)}}}, "
-                             f"{{path: {injected}, weight: {episodes(injected)}}}]"]
+    n_clean, n_injected = dataset_episodes(clean), dataset_episodes(injected)
+    mixture = ["data.path=", f"data.mix=[{{path: {clean}, weight: {n_clean}}}, "
+                             f"{{path: {injected}, weight: {n_injected}}}]"]
     trained = summary.setdefault("train", {})
     for arm in args.arms:
-        data_args = [] if arm == "clean" else mixture
-        todo = {s: (root / arm / f"seed{s}",
-                    train_command(args.suite, clean, root / arm / f"seed{s}", s,
-                                  [*data_args, *ARM_OVERRIDES[arm], *args.overrides]))
-                for s in args.seeds if f"{arm}/seed{s}" not in trained}
-        for s, r in train(todo, args.train_jobs):
-            trained[f"{arm}/seed{s}"] = r
-            save()
-
+        train_arm(trained, save, args, root, arm, clean,
+                  {s: [*([] if arm == "clean" else mixture), *ARM_OVERRIDES[arm]] for s in args.seeds})
     scores = summary.setdefault("validate", {})
-    for arm in args.arms:
-        for s in args.seeds:
-            key = f"{arm}/seed{s}"
-            if key not in scores:
-                out = root / "eval" / f"{arm}_seed{s}"
-                scores[key] = evaluate(args.suite, args.tasks, trained[key]["checkpoint"], out,
-                                       args.execution, args.val_trials, VALIDATION_FIRST_TRIAL, "sampled",
-                                       args.workers)
-                scores[key] |= episode_quality(out, args.suite)
-                save()
+    validate_arms(scores, save, args, root, trained)
     table = summary["table"] = {}
     for arm in args.arms:
         runs = [scores[f"{arm}/seed{s}"] for s in args.seeds]
-        table[arm] = {"episodes": episodes(clean) + (0 if arm == "clean" else episodes(injected)),
-                      **arm_row(runs)}
+        table[arm] = {"episodes": n_clean + (0 if arm == "clean" else n_injected), **arm_row(runs)}
     save()
     print_arm_table(table, args.seeds)
     return 0

@@ -24,21 +24,19 @@ piece.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from state_policy_suite import (  # noqa: E402
-    VALIDATION_FIRST_TRIAL,
     arm_row,
-    episode_quality,
-    evaluate,
+    dataset_episodes,
+    loop_parser,
+    open_summary,
     print_arm_table,
-    train,
-    train_command,
+    train_arm,
+    validate_arms,
 )
 
 from data.features import FAILURE_TYPES  # noqa: E402
@@ -64,16 +62,8 @@ def gather(out: Path, suite: str, tasks, first: int, n: int, workers: int, **kwa
     return collect(items, out, workers=workers, cameras=(), progress=False, **kwargs)
 
 
-def episodes(path: Path) -> int:
-    return int(json.loads((path / "meta" / "info.json").read_text())["total_episodes"])
-
-
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("suite")
-    p.add_argument("--tasks", type=int, nargs="+", default=None, help="task ids (default: all)")
-    p.add_argument("--root", default="runs/dagger_loop")
-    p.add_argument("--tag", default="loop")
+    p = loop_parser(__doc__, "runs/dagger_loop")
     p.add_argument("--demos", type=int, default=10, help="clean demonstrations per task")
     p.add_argument("--recoveries", type=int, default=5, help="recovery episodes per task and kind")
     p.add_argument("--held-recoveries", type=int, default=3, help="held-out recoveries per task (the split)")
@@ -81,24 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--executor-execute", type=int, default=4, help="the learner re-plans every N steps")
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--arms", nargs="+", default=list(ARMS), choices=ARMS)
-    p.add_argument("--execution", default="sync:4", help="the learner's execution when validated")
-    p.add_argument("--val-trials", type=int, default=10)
-    p.add_argument("--max-steps", type=int, default=None, help="episode cap of every rollout (smoke runs)")
-    p.add_argument("--train-jobs", type=int, default=1)
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("overrides", nargs="*", help="recipe overrides key=value")
     args = p.parse_intermixed_args(argv)
-    from wam.core.fileio import write_json_atomic
-
-    root = Path(args.root) / args.suite / args.tag
-    root.mkdir(parents=True, exist_ok=True)
-    path = root / "summary.json"
-    summary = json.loads(path.read_text()) if path.is_file() else {}
-    summary.setdefault("args", {k: v for k, v in vars(args).items() if k != "overrides"})
-    summary.setdefault("overrides", args.overrides)
-
-    def save() -> None:
-        write_json_atomic(path, summary)
+    root, summary, save = open_summary(args)
 
     cap = {"max_steps": args.max_steps}
     data = {"demos": root / "demos", "heuristic": root / "heuristic", "clean": root / "clean",
@@ -117,31 +91,21 @@ def main(argv: list[str] | None = None) -> int:
             save()
     if "clean" in args.arms and "clean" not in collected:  # as many clean episodes as the recoveries hold
         n_tasks = len(args.tasks) if args.tasks else None
-        per_task = math.ceil(episodes(data["heuristic"]) / n_tasks) if n_tasks else args.recoveries
+        per_task = math.ceil(dataset_episodes(data["heuristic"]) / n_tasks) if n_tasks else args.recoveries
         collected["clean"] = gather(data["clean"], args.suite, args.tasks, DEMO_SEED + args.demos, per_task,
                                     args.workers, only_success=True, **cap)
         save()
 
     def mix(*parts: Path) -> list[str]:
-        spec = ", ".join(f"{{path: {q}, weight: {episodes(q)}}}" for q in parts)
+        spec = ", ".join(f"{{path: {q}, weight: {dataset_episodes(q)}}}" for q in parts)
         return ["data.path=", f"data.mix=[{spec}]", f"data.recovery_split={data['recovery_split']}"]
 
     trained = summary.setdefault("train", {})
-
-    def train_arm(arm: str, seeds: list[int], data_args: dict[int, list[str]]) -> None:
-        todo = {s: (root / arm / f"seed{s}",
-                    train_command(args.suite, data["demos"], root / arm / f"seed{s}", s,
-                                  [*data_args[s], *args.overrides]))
-                for s in seeds if f"{arm}/seed{s}" not in trained}
-        for s, r in train(todo, args.train_jobs):
-            trained[f"{arm}/seed{s}"] = r
-            save()
-
-    train_arm("base", args.seeds, {s: [] for s in args.seeds})
-    if "clean" in args.arms:
-        train_arm("clean", args.seeds, {s: mix(data["demos"], data["clean"]) for s in args.seeds})
-    if "heuristic" in args.arms:
-        train_arm("heuristic", args.seeds, {s: mix(data["demos"], data["heuristic"]) for s in args.seeds})
+    demos = data["demos"]
+    train_arm(trained, save, args, root, "base", demos, {s: [] for s in args.seeds})
+    for arm in ("clean", "heuristic"):
+        if arm in args.arms:
+            train_arm(trained, save, args, root, arm, demos, {s: mix(demos, data[arm]) for s in args.seeds})
     if "standard" in args.arms:
         for s in args.seeds:
             key, out = f"standard/seed{s}", root / f"standard_data_seed{s}"
@@ -151,25 +115,17 @@ def main(argv: list[str] | None = None) -> int:
                                         args.workers, executor=learner,
                                         executor_execute=args.executor_execute, **cap)
                 save()
-        train_arm("standard", args.seeds, {s: mix(data["demos"], root / f"standard_data_seed{s}")
-                                           for s in args.seeds})
+        train_arm(trained, save, args, root, "standard", demos,
+                  {s: mix(demos, root / f"standard_data_seed{s}") for s in args.seeds})
 
     scores = summary.setdefault("validate", {})
-    for arm in args.arms:
-        for s in args.seeds:
-            key = f"{arm}/seed{s}"
-            if key not in scores:
-                scores[key] = evaluate(args.suite, args.tasks, trained[key]["checkpoint"],
-                                       root / "eval" / f"{arm}_seed{s}", args.execution, args.val_trials,
-                                       VALIDATION_FIRST_TRIAL, "sampled", args.workers)
-                save()
+    validate_arms(scores, save, args, root, trained)
     extra = {"base": None, "clean": data["clean"], "heuristic": data["heuristic"]}
     table = summary["table"] = {}
     for arm in args.arms:
-        runs = [scores[f"{arm}/seed{s}"] | episode_quality(root / "eval" / f"{arm}_seed{s}", args.suite)
-                for s in args.seeds]
+        runs = [scores[f"{arm}/seed{s}"] for s in args.seeds]
         parts = [extra[arm]] if arm != "standard" else [root / f"standard_data_seed{args.seeds[0]}"]
-        n_train = episodes(data["demos"]) + sum(episodes(q) for q in parts if q is not None)
+        n_train = dataset_episodes(demos) + sum(dataset_episodes(q) for q in parts if q is not None)
         table[arm] = {"episodes": n_train, **arm_row(runs)}
     save()
     print_arm_table(table, args.seeds)

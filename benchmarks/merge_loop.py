@@ -21,7 +21,6 @@ from 5000): success and progress. Resumable; ``ROOT/<suite>/<tag>/summary.json``
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import subprocess
@@ -29,7 +28,14 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from state_policy_suite import VALIDATION_FIRST_TRIAL, evaluate, train, train_command  # noqa: E402
+from state_policy_suite import (  # noqa: E402
+    VALIDATION_FIRST_TRIAL,
+    evaluate,
+    loop_parser,
+    open_summary,
+    train,
+    train_command,
+)
 
 from data.features import FAILURE_TYPES  # noqa: E402
 
@@ -69,11 +75,7 @@ def merge(checkpoints: list[str], out: Path, method: str, val_data: Path) -> dic
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("suite")
-    p.add_argument("--tasks", type=int, nargs="+", default=None, help="task ids (default: all)")
-    p.add_argument("--root", default="runs/merge_loop")
-    p.add_argument("--tag", default="loop")
+    p = loop_parser(__doc__, "runs/merge_loop")
     p.add_argument("--demos", type=int, default=10, help="clean demonstrations per task, all parts together")
     p.add_argument("--parts", type=int, default=2, help="disjoint parts: one candidate each")
     p.add_argument("--held-recoveries", type=int, default=3, help="recoveries per task in the recovery split")
@@ -81,25 +83,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="training seed of every model")
     p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     p.add_argument("--all-checkpoint", default=None, help="a model trained on every part's episodes")
-    p.add_argument("--execution", default="sync:4")
-    p.add_argument("--val-trials", type=int, default=10)
-    p.add_argument("--max-steps", type=int, default=None, help="episode cap of every rollout (smoke runs)")
-    p.add_argument("--train-jobs", type=int, default=1)
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("overrides", nargs="*", help="recipe overrides key=value")
     args = p.parse_intermixed_args(argv)
-    from wam.core.fileio import write_json_atomic
-
     if args.parts < 2 or args.demos < args.parts:
         raise SystemExit(f"--parts must be >= 2 and <= --demos, got {args.parts} parts of {args.demos}")
-    root = Path(args.root) / args.suite / args.tag
-    root.mkdir(parents=True, exist_ok=True)
-    path = root / "summary.json"
-    summary = json.loads(path.read_text()) if path.is_file() else {}
-    summary.setdefault("args", {k: v for k, v in vars(args).items() if k != "overrides"})
-
-    def save() -> None:
-        write_json_atomic(path, summary)
+    root, summary, save = open_summary(args)
 
     per = args.demos // args.parts
     plan = {f"part{k}": (range(DEMO_SEED + k * per, DEMO_SEED + (k + 1) * per), ("none",))

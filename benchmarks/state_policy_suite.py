@@ -28,7 +28,7 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -132,6 +132,75 @@ def evaluate(
     }
 
 
+def dataset_episodes(path: Path) -> int:
+    """How many episodes the dataset at ``path`` holds (its ``meta/info.json``)."""
+    return int(json.loads((path / "meta" / "info.json").read_text())["total_episodes"])
+
+
+def loop_parser(doc: str, root: str) -> argparse.ArgumentParser:
+    """The arguments every χ0 experiment loop takes: the suite and its tasks, the output folder
+    (``--root``/<suite>/``--tag``), validation (``--execution``, ``--val-trials``), ``--max-steps``,
+    ``--train-jobs``, ``--workers`` and trailing recipe overrides; each loop adds its own."""
+    p = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("suite")
+    p.add_argument("--tasks", type=int, nargs="+", default=None, help="task ids (default: all)")
+    p.add_argument("--root", default=root)
+    p.add_argument("--tag", default="loop")
+    p.add_argument("--execution", default="sync:4", help="the policies' execution when validated")
+    p.add_argument("--val-trials", type=int, default=10, help="sampled validation scenes per task")
+    p.add_argument("--max-steps", type=int, default=None, help="episode cap of every rollout (smoke runs)")
+    p.add_argument("--train-jobs", type=int, default=1)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("overrides", nargs="*", help="recipe overrides key=value")
+    return p
+
+
+def open_summary(args: argparse.Namespace) -> tuple[Path, dict, Callable[[], None]]:
+    """The loop's folder ``ROOT/<suite>/<tag>`` (made), its ``summary.json`` as left by an earlier run (or
+    new, with the arguments and overrides recorded) and the function that writes it atomically."""
+    from wam.core.fileio import write_json_atomic
+
+    root = Path(args.root) / args.suite / args.tag
+    root.mkdir(parents=True, exist_ok=True)
+    path = root / "summary.json"
+    summary = json.loads(path.read_text()) if path.is_file() else {}
+    summary.setdefault("args", {k: v for k, v in vars(args).items() if k != "overrides"})
+    summary.setdefault("overrides", args.overrides)
+    return root, summary, lambda: write_json_atomic(path, summary)
+
+
+def train_arm(
+    trained: dict, save: Callable[[], None], args: argparse.Namespace, root: Path, arm: str, data: Path,
+    extra: Mapping[int, list[str]],
+) -> None:
+    """Train ``arm`` for every ``args.seeds`` seed not yet in ``trained`` (run ``ROOT/<arm>/seed<s>``, the
+    suite's recipe on ``data`` with ``extra[s]`` and the loop's overrides), recording each as it ends."""
+    todo = {s: (root / arm / f"seed{s}",
+                train_command(args.suite, data, root / arm / f"seed{s}", s, [*extra[s], *args.overrides]))
+            for s in args.seeds if f"{arm}/seed{s}" not in trained}
+    for s, r in train(todo, args.train_jobs):
+        trained[f"{arm}/seed{s}"] = r
+        save()
+
+
+def validate_arms(
+    scores: dict, save: Callable[[], None], args: argparse.Namespace, root: Path, trained: dict,
+) -> None:
+    """Validate every ``args.arms`` × ``args.seeds`` checkpoint not yet in ``scores`` on the sampled
+    validation scenes (``ROOT/eval/<arm>_seed<s>``): success, progress, completion steps and retries."""
+    for arm in args.arms:
+        for s in args.seeds:
+            key = f"{arm}/seed{s}"
+            out = root / "eval" / f"{arm}_seed{s}"
+            if key not in scores:
+                scores[key] = evaluate(args.suite, args.tasks, trained[key]["checkpoint"], out,
+                                       args.execution, args.val_trials, VALIDATION_FIRST_TRIAL, "sampled",
+                                       args.workers)
+            if "retries" not in scores[key]:  # also a summary written before these columns existed
+                scores[key] |= episode_quality(out, args.suite)
+                save()
+
+
 def episode_quality(out: Path, suite: str) -> dict:
     """Completion steps (successful episodes), retries per episode and the share of episodes with a retry
     of one evaluation run, from its ``metrics.json``."""
@@ -155,9 +224,11 @@ def arm_row(runs: list[dict], keys: tuple[str, ...] = ARM_COLUMNS) -> dict:
     return row
 
 
-def arm_cell(row: dict, k: str, scale: float = 1.0, fmt: str = "{:.1f}") -> str:
-    """``mean ± sd`` of one column of :func:`arm_row`, scaled (``–`` where it has no value)."""
-    return "–" if row[k] is None else f"{fmt.format(scale * row[k])} ± {fmt.format(scale * row[k + '_sd'])}"
+def arm_cell(row: dict, k: str, scale: float = 1.0, fmt: str = "{:.1f}", unit: str = "") -> str:
+    """``mean ± sd`` of one column of :func:`arm_row`, scaled, with its unit (``–`` where it has no value)."""
+    if row[k] is None:
+        return "–"
+    return f"{fmt.format(scale * row[k])} ± {fmt.format(scale * row[k + '_sd'])}{unit}"
 
 
 def print_arm_table(table: dict[str, dict], seeds: list[int], columns: tuple[str, ...] = ARM_COLUMNS) -> None:
@@ -170,7 +241,7 @@ def print_arm_table(table: dict[str, dict], seeds: list[int], columns: tuple[str
     print("| arm | training episodes | " + " | ".join(heads[c][0] for c in columns) + " |")
     print("|---" * (len(columns) + 2) + "|")
     for arm, r in table.items():
-        cells = [arm_cell(r, c, heads[c][1], heads[c][2]) + heads[c][3] for c in columns]
+        cells = [arm_cell(r, c, *heads[c][1:]) for c in columns]
         print(f"| {arm} | {r['episodes']} | " + " | ".join(cells) + " |")
 
 
