@@ -136,10 +136,11 @@ def aggregate_quality(episodes: list[dict]) -> dict:
     return out
 
 
-def mean_of_aggregates(aggregates: list[dict]) -> dict:
-    """The macro average of several ``quality`` aggregates (suites), key by key, ignoring nulls."""
+def mean_of_aggregates(aggregates: list[dict], keys: tuple[str, ...] = AGGREGATE_KEYS) -> dict:
+    """The macro average of several suites' aggregates (``quality`` by default, or ``retries`` with its
+    keys), key by key, ignoring nulls; ``n`` summed."""
     out: dict = {"n": int(sum(a.get("n", 0) for a in aggregates))}
-    for key in AGGREGATE_KEYS:
+    for key in keys:
         vals = [a[key] for a in aggregates if a.get(key) is not None]
         out[key] = float(np.mean(vals)) if vals else None
     return out
@@ -153,15 +154,6 @@ def aggregate_retries(episodes: list[dict]) -> dict:
         return {"n": 0, "mean": None, "episode_rate": None}
     rate = float(np.mean([c > 0 for c in counts]))
     return {"n": len(counts), "mean": float(np.mean(counts)), "episode_rate": rate}
-
-
-def _mean_retries(aggregates: list[dict]) -> dict:
-    """The macro average of several suites' ``retries`` aggregates, ignoring nulls."""
-    out: dict = {"n": int(sum(a["n"] for a in aggregates))}
-    for key in ("mean", "episode_rate"):
-        vals = [a[key] for a in aggregates if a.get(key) is not None]
-        out[key] = float(np.mean(vals)) if vals else None
-    return out
 
 
 def aggregate_task(suite: str, task_id: int, episodes: list[dict], init: str = "fixed",
@@ -249,7 +241,7 @@ def aggregate(config: dict, episodes: dict[tuple[str, int, int], dict],
             macro[key] = _std_over_trials(per_trial)
         macro["main_suites_only"] = all(s in MAIN_SUITES for s in names)
         macro["quality"] = mean_of_aggregates([suites[s]["quality"] for s in names])
-        macro["retries"] = _mean_retries([suites[s]["retries"] for s in names])
+        macro["retries"] = mean_of_aggregates([suites[s]["retries"] for s in names], ("mean", "episode_rate"))
     doc = {
         "config": config,
         "suites": suites,
